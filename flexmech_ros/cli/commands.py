@@ -1,0 +1,159 @@
+"""The model commands of ``flexmech``: modes, linearize, simulate, bench, reproduce."""
+
+import os
+import time
+
+import numpy as np
+
+from ..core.dynamics import FlexibleModel
+from ..core.experiments import get_experiment, simulate
+from ..core.integration import ExponentialIntegrator, LinearSystem, NonlinearSystem
+from ..core.linearization import linearize, static_equilibrium
+from ..core.mechanism import load_mechanism
+from ..core.modal import modal_analysis
+from .common import CliError, parse_elements, print_json
+
+
+def cmd_modes(args):
+    if args.count < 6:
+        raise CliError(f"--count must be >= 6, got {args.count}")
+    result = modes(q=args.q, clamp_crank=args.clamp_crank, gravity=args.gravity,
+                   elements=parse_elements(args.elements), config=args.config,
+                   count=args.count, shapes=args.shapes)
+    if args.json:
+        print_json(result)
+    else:
+        kind = "clamped" if args.clamp_crank else "free"
+        print(f"q = {args.q:g} rad, crank {kind}, elements {result['elements']}")
+        for k, f in enumerate(result["frequencies_hz"], 1):
+            print(f"  mode {k:2d}: {f:10.3f} Hz")
+    return 0
+
+
+def modes(*, q, clamp_crank=False, gravity=False, elements=None, config=None, count=10, shapes=False):
+    """Natural frequencies (and shapes) as a JSON-ready dict."""
+    mech = load_mechanism(config, elements=elements, gravity=gravity)
+    model = FlexibleModel(mech)
+    qv = np.array([q])
+    u_e, tau_e = static_equilibrium(model, qv) if gravity else (None, None)
+    res = modal_analysis(model, qv, clamp_crank=clamp_crank, u=u_e, tau=tau_e)
+    out = {"q": q, "clamped": bool(clamp_crank), "gravity": bool(gravity),
+           "elements": [link.n_elements for link in mech.links],
+           "frequencies_hz": [float(f) for f in res.frequencies_hz[:count]]}
+    if shapes:
+        out["coordinates"] = res.names
+        out["shapes"] = res.shapes[:, :count].T.tolist()
+    return out
+
+
+def cmd_linearize(args):
+    out = args.out
+    if not (out.endswith(".npz") or out.endswith(".mat")):
+        raise CliError(f"--out must end in .npz or .mat, got {out!r}")
+    mech = load_mechanism(args.config, elements=parse_elements(args.elements), gravity=args.gravity)
+    lin = linearize(FlexibleModel(mech), [args.q])
+    data = lin.as_dict()
+    data["q_e"] = np.array([args.q])
+    if out.endswith(".mat"):
+        import scipy.io
+        scipy.io.savemat(out, data)
+    else:
+        np.savez(out, **data)
+    eig = np.linalg.eigvals(lin.F)
+    print(f"wrote {out}: {lin.F.shape[0]} states, {lin.G.shape[1]} input, {lin.H.shape[0]} outputs; "
+          f"tau_e = {lin.v_e[0]:.6g} N m; max Re(eig F) = {eig.real.max():.3g} 1/s")
+    return 0
+
+
+def cmd_simulate(args):
+    exp = get_experiment(args.experiment)
+    res = simulate(exp, model_kind=args.model, feedback=args.feedback,
+                   elements=parse_elements(args.elements), dt=args.dt, t_end=args.t_end,
+                   config=args.config, reference=args.reference)
+    res.to_csv(args.out)
+    print(f"{exp.id} ({exp.description}), {args.model} model: {len(res.data)} rows -> {args.out}")
+    return 0
+
+
+def _time_steps(integ, x, v, steps):
+    """Per-step wall times [us] of ``steps`` steps from state ``x``."""
+    times = np.empty(steps)
+    clock = time.perf_counter
+    for k in range(steps):
+        t0 = clock()
+        x = integ.step(x, v)
+        times[k] = clock() - t0
+    return times * 1e6, x
+
+
+def bench(*, dt=1e-3, steps=3000, max_elements=16, progress=None):
+    """Step-time benchmark of the non-linear and linear fixed-step integrators.
+
+    The non-linear case drives the paper's mesh with a constant 0.01 N m crank
+    torque from rest at q = 0 (the crank accelerates, so the table fills and the
+    non-linear terms are active). A first, untimed pass over the same trajectory
+    fills the tables and propagators, so the figures are those of the real-time
+    loop (the plant prefills its tables at start-up the same way).
+    """
+    mech = load_mechanism()
+    model = FlexibleModel(mech)
+    v = np.array([0.01])
+    out = {}
+    nl = NonlinearSystem(model)
+    integ = ExponentialIntegrator(nl, dt)
+    x0 = model.rest_state([0.0])
+    _time_steps(integ, x0, v, steps)
+    times, _ = _time_steps(integ, x0, v, steps)
+    out["nonlinear"] = _stats(times, dt)
+    lin = LinearSystem(linearize(model, [0.0]))
+    integ_l = ExponentialIntegrator(lin, dt)
+    integ_l.prefill(0, 0)
+    times, _ = _time_steps(integ_l, lin.lin.x_e.copy(), v, steps)
+    out["linear"] = _stats(times, dt)
+    scaling = []
+    n_el = 1
+    while n_el <= max_elements:
+        els = [n_el] * len(mech.links)
+        m = FlexibleModel(load_mechanism(elements=els))
+        integ_s = ExponentialIntegrator(NonlinearSystem(m), dt)
+        n_steps = max(100, steps // 10)
+        _time_steps(integ_s, m.rest_state([0.0]), v, n_steps)
+        t, _ = _time_steps(integ_s, m.rest_state([0.0]), v, n_steps)
+        scaling.append({"elements": els, "n_states": m.n_state,
+                        "step_us_p50": float(np.percentile(t, 50))})
+        if progress:
+            progress(f"scaling: {els} elements per link, {m.n_state} states, "
+                     f"p50 {scaling[-1]['step_us_p50']:.1f} us")
+        n_el *= 2
+    out["scaling"] = scaling
+    return out
+
+
+def _stats(times_us, dt):
+    return {"dt": dt, "steps": int(times_us.size),
+            "step_us_p50": float(np.percentile(times_us, 50)),
+            "step_us_p99": float(np.percentile(times_us, 99)),
+            "rtf": float(times_us.size * dt / (times_us.sum() * 1e-6))}
+
+
+def cmd_bench(args):
+    if args.steps < 100:
+        raise CliError(f"--steps must be >= 100, got {args.steps}")
+    res = bench(dt=args.dt, steps=args.steps, max_elements=args.max_elements,
+                progress=None if args.json else print)
+    if args.json:
+        print_json(res)
+        return 0
+    for key in ("nonlinear", "linear"):
+        r = res[key]
+        print(f"{key:9s}: dt {r['dt'] * 1e3:g} ms, step p50 {r['step_us_p50']:.1f} us, "
+              f"p99 {r['step_us_p99']:.1f} us, real-time factor {r['rtf']:.0f}x")
+    return 0
+
+
+def cmd_reproduce(args):
+    from ..core.reproduce import reproduce
+
+    os.makedirs(args.out, exist_ok=True)
+    reproduce(args.out, quick=args.quick, elements=parse_elements(args.elements))
+    return 0

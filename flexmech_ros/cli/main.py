@@ -1,0 +1,107 @@
+"""``flexmech``: the command line of flexmech_ros (model, experiments, ROS tools).
+
+Like ros2cli: ``main(argv=None) -> int``, an argparse front end, the work in
+plain functions; bad input becomes one ``flexmech: error: ...`` line and exit
+code 2.
+"""
+
+import argparse
+import sys
+
+from ..core.errors import FlexmechError
+from .common import EXIT_BAD_INPUT, CliError
+
+def _float(name):
+    def conv(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if v != v or v in (float("inf"), float("-inf")):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text!r}")
+        return v
+    return conv
+
+
+def _add_model_args(p, gravity=True):
+    p.add_argument("--config", help="mechanism YAML (default: the paper's four-bar)")
+    p.add_argument("--elements", help="elements per link, e.g. 1,2,2 (the paper's mesh)")
+    if gravity:
+        p.add_argument("--gravity", action="store_true", help="switch gravity on (-Y)")
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line and exit code 2."""
+
+    def error(self, message):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def build_parser():
+    from . import commands, ros_commands
+
+    parser = _Parser(
+        prog="flexmech", description="Flexible four-bar (Gasparetto 2001): model, experiments E1-E6/R, ROS tools.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("modes", help="natural frequencies [Hz] at an operating point")
+    p.add_argument("--q", type=_float("--q"), default=0.0, help="crank angle q [rad]")
+    p.add_argument("--clamp-crank", action="store_true", help="lock the crank shaft")
+    p.add_argument("--shapes", action="store_true", help="include mode shapes")
+    p.add_argument("--count", type=int, default=10, help="how many frequencies (>= 6)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    _add_model_args(p)
+    p.set_defaults(func=commands.cmd_modes)
+
+    p = sub.add_parser("linearize", help="linear state-space model about a static equilibrium")
+    p.add_argument("--q", type=_float("--q"), default=0.0, help="operating point q_e [rad]")
+    p.add_argument("--out", required=True, help="output .npz or .mat")
+    _add_model_args(p)
+    p.set_defaults(func=commands.cmd_linearize)
+
+    p = sub.add_parser("simulate", help="run a named experiment E1..E6 and write a CSV")
+    p.add_argument("--experiment", required=True, help="E1..E6")
+    p.add_argument("--model", default="nonlinear", choices=["nonlinear", "linear"])
+    p.add_argument("--feedback", default="q", choices=["q", "shaft"],
+                   help="what the PID measures: q (paper) or the crank shaft angle")
+    p.add_argument("--dt", type=_float("--dt"), default=1e-3, help="integrator step [s]")
+    p.add_argument("--t-end", type=_float("--t-end"), default=None, help="duration [s]")
+    p.add_argument("--reference", action="store_true", help="use the accurate Radau reference solver")
+    p.add_argument("--out", required=True, help="output CSV")
+    _add_model_args(p, gravity=False)
+    p.set_defaults(func=commands.cmd_simulate)
+
+    p = sub.add_parser("bench", help="step time and real-time factor of the integrators")
+    p.add_argument("--dt", type=_float("--dt"), default=1e-3, help="integrator step [s]")
+    p.add_argument("--steps", type=int, default=3000, help="timed steps per case")
+    p.add_argument("--max-elements", type=int, default=16, help="largest elements per link in the scaling")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=commands.cmd_bench)
+
+    p = sub.add_parser("reproduce", help="run E1-E6 and R with both models; figures and summary")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--quick", action="store_true", help="short runs and few R amplitudes (tests)")
+    p.add_argument("--elements", help="elements per link (default 1,2,2)")
+    p.set_defaults(func=commands.cmd_reproduce)
+
+    ros_commands.add_parsers(sub)
+    return parser
+
+
+def main(argv=None):
+    """Entry point of the ``flexmech`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (CliError, FlexmechError, ValueError, OSError) as exc:
+        print(f"flexmech: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("flexmech: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,266 @@
+r"""Non-linear dynamics of the flexible mechanism over its ERLS (eqs. (16)-(36)).
+
+Generalized coordinates are ``xi = [u, q]``: the independent elastic DOFs
+``u`` (world frame, shape (n_u,)) and the free coordinates ``q`` (n_q,). The
+nodal motion is ``b = r(q) + P u`` (eqs. (1), (10)-(15)), so virtual
+displacements are ``W d xi`` with ``W = [P | S]`` (shape (n_full, n)).
+Projecting eq. (29) with ``P^T`` and eq. (30) with ``S^T`` (both at once,
+``W^T``) gives eq. (31) in reduced form:
+
+.. math::
+    \mathbf{W}^T\mathbf{M}\mathbf{W}\,\ddot{\boldsymbol\xi}
+    = \mathbf{W}^T\big(\mathbf{f}_g + \mathbf{B}\boldsymbol\tau
+      - \mathbf{M}(\textstyle\sum_k \dot q_k\,\partial\mathbf{S}/\partial q_k)\dot{\mathbf q}
+      - 2\mathbf{M}_G\mathbf{P}\dot{\mathbf u}
+      - (\alpha\mathbf{M}+\beta\mathbf{K})\mathbf{P}\dot{\mathbf u}
+      - \mathbf{K}\mathbf{P}\mathbf{u}\big)
+
+with ``f_g = M g`` (Hermite shape functions reproduce a uniform translation,
+so the consistent gravity load of eq. (20) plus the lumped masses is exactly
+``M`` times the nodal gravity field). ``S^T K = 0`` because ERLS motions are
+rigid, which removes ``K`` and ``beta`` from the ``q`` rows as eq. (30) has
+it. The OCR of eqs. (31) and (34)-(35) is garbled (the paper's ``P^T``
+projection of the elastic rows is implicit there); this is the derivation
+used.
+
+Everything that depends on ``q`` only is gathered in :class:`ConfigTerms`,
+computed exactly by :meth:`FlexibleModel.terms`; the fixed-step integrator
+interpolates them from a table instead (:mod:`flexmech_ros.core.tables`).
+"""
+
+import numpy as np
+
+from .beam import J_HAT, BeamElement
+from .errors import ConfigurationError, require_finite
+from .kinematics import ErlsKinematics
+
+TERM_FIELDS = ("Minv", "g", "B", "c", "Gy", "D", "K", "r")
+
+
+class ConfigTerms:
+    """Configuration-dependent reduced matrices at one ``q``.
+
+    Attributes
+    ----------
+    Minv : (n, n)   inverse of ``W^T M W``.
+    g : (n,)        ``W^T M g``, generalized gravity force.
+    B : (n, n_in)   ``W^T B``, generalized input matrix.
+    c : (n, n_q^2)  ``W^T M dS``, so the velocity-quadratic force is ``c @ kron(qd, qd)``.
+    Gy : (n, n_q n_u)  ``W^T M_G' P`` per unit ``qd``, Coriolis force ``2 Gy @ kron(qd, ud)``.
+    D : (n, n_u)    ``W^T (alpha M + beta K) P``, Rayleigh damping.
+    K : (n, n_u)    ``W^T K P``, elastic force.
+    r : (n_full,)   ERLS nodal positions.
+    """
+
+    __slots__ = TERM_FIELDS + ("S",)
+
+
+class FlexibleModel:
+    """The non-linear model of Gasparetto (2001) for a :class:`Mechanism`.
+
+    Parameters
+    ----------
+    mech : Mechanism
+
+    Notes
+    -----
+    State ordering follows eq. (35): ``x = [ud, qd, u, q]``, shape (2 n,).
+    """
+
+    def __init__(self, mech):
+        self.mech = mech
+        self.kin = ErlsKinematics(mech)
+        self.n_u, self.n_q, self.n = mech.n_u, mech.n_q, mech.n
+        self.n_state = 2 * self.n
+        self.n_in = mech.n_in
+        els = [BeamElement(L, mech.links[l].EJ, mech.links[l].EA, mech.links[l].mu)
+               for L, l in zip(mech.element_length, mech.element_link)]
+        self.elements = els
+        self.Ml = np.array([e.M for e in els])            # (n_el, 6, 6) local
+        self.Kl = np.array([e.K for e in els])
+        self.Gl = np.array([e.G for e in els])
+        self.dMl = np.array([J_HAT @ e.M - e.M @ J_HAT for e in els])   # d(T^T M T)/dphi, local
+        self.dKl = np.array([J_HAT @ e.K - e.K @ J_HAT for e in els])
+        nodes = mech.elements
+        self.edofs = np.concatenate([3 * nodes[:, :1] + np.arange(3), 3 * nodes[:, 1:] + np.arange(3)], 1)
+        nf = mech.n_full
+        self._flat = (self.edofs[:, :, None] * nf + self.edofs[:, None, :]).ravel()
+        self.P = mech.P
+        self.state_names = ([f"d/dt {s}" for s in mech.u_names] + [f"d/dt {s}" for s in mech.q_names]
+                            + list(mech.u_names) + list(mech.q_names))
+
+    # -- indices into the state --------------------------------------------------------------
+    @property
+    def q_slice(self):
+        return slice(self.n + self.n_u, 2 * self.n)
+
+    def split(self, x):
+        """``(ud, qd, u, q)`` views of a state of shape (2 n,)."""
+        n, nu = self.n, self.n_u
+        return x[:nu], x[nu:n], x[n:n + nu], x[n + nu:]
+
+    def rest_state(self, q, u=None):
+        """State at rest at ``q`` with elastic displacement ``u`` (zero when omitted)."""
+        x = np.zeros(self.n_state)
+        x[self.q_slice] = q
+        if u is not None:
+            x[self.n:self.n + self.n_u] = u
+        return x
+
+    # -- assembly ----------------------------------------------------------------------------
+    def _rotations(self, phi):
+        c, s = np.cos(phi), np.sin(phi)
+        T = np.zeros((len(phi), 6, 6))
+        for a in (0, 3):
+            T[:, a, a] = c
+            T[:, a, a + 1] = s
+            T[:, a + 1, a] = -s
+            T[:, a + 1, a + 1] = c
+            T[:, a + 2, a + 2] = 1.0
+        return T
+
+    def _scatter(self, Ae):
+        nf = self.mech.n_full
+        return np.bincount(self._flat, weights=Ae.ravel(), minlength=nf * nf).reshape(nf, nf)
+
+    def _global(self, T, Al):
+        return self._scatter(np.transpose(T, (0, 2, 1)) @ Al @ T)
+
+    def full_matrices(self, q):
+        """Assembled world-frame matrices at ``q`` (before constraints).
+
+        Returns
+        -------
+        st : ErlsState
+        M, K : ndarray, shape (n_full, n_full)
+            Mass (eq. 18, plus lumped masses and inertias) and stiffness (eq. 19).
+        MG : ndarray, shape (n_q, n_full, n_full)
+            ``M_G1 + M_G2`` (eqs. 21-23) per unit rate of each free coordinate.
+        """
+        st = self.kin.solve(q)
+        T = self._rotations(st.phi)
+        M = self._global(T, self.Ml) + np.diag(self.mech.lumped_mass)
+        K = self._global(T, self.Kl)
+        MG = np.array([self._global(T, self.Gl * st.dphi[:, k, None, None]) for k in range(self.n_q)])
+        return st, T, M, K, MG
+
+    def terms(self, q, derivatives=False):
+        """Exact :class:`ConfigTerms` at ``q``.
+
+        With ``derivatives=True`` also returns the analytic ``q``-derivatives of
+        ``W^T M W``, ``g``, ``B`` and of ``W^T K P`` that the rest-state
+        Jacobian needs, as a dict of arrays with a trailing axis of length n_q.
+        """
+        mech = self.mech
+        st, T, M, K, MG = self.full_matrices(q)
+        W = np.hstack([self.P, st.S])
+        Mr = W.T @ M @ W
+        try:
+            Minv = np.linalg.inv(Mr)
+        except np.linalg.LinAlgError:
+            raise ConfigurationError(f"reduced mass matrix is singular at q={np.ravel(q).tolist()}") from None
+        t = ConfigTerms()
+        t.Minv = Minv
+        t.g = W.T @ (M @ mech.gravity)
+        t.B = W.T @ mech.input_matrix
+        t.c = W.T @ (M @ st.dS.reshape(mech.n_full, -1))
+        t.Gy = np.hstack([W.T @ MG[k] @ self.P for k in range(self.n_q)])
+        t.D = W.T @ ((mech.alpha * M + mech.beta * K) @ self.P)
+        t.K = W.T @ (K @ self.P)
+        t.r = st.r
+        t.S = st.S
+        if not derivatives:
+            return t
+        d = {"Mr": [], "g": [], "B": [], "KP": [], "Mr_value": Mr, "K_full": K, "M_full": M,
+             "W": W, "st": st}
+        for k in range(self.n_q):
+            dW = np.zeros_like(W)
+            dW[:, self.n_u:] = st.dS[:, :, k]
+            dM = self._global(T, self.dMl * st.dphi[:, k, None, None])
+            dK = self._global(T, self.dKl * st.dphi[:, k, None, None])
+            d["Mr"].append(dW.T @ M @ W + W.T @ M @ dW + W.T @ dM @ W)
+            d["g"].append(dW.T @ (M @ mech.gravity) + W.T @ (dM @ mech.gravity))
+            d["B"].append(dW.T @ mech.input_matrix)
+            d["KP"].append(dW.T @ (K @ self.P) + W.T @ (dK @ self.P))
+        for key in ("Mr", "g", "B", "KP"):
+            d[key] = np.stack(d[key], axis=-1)
+        return t, d
+
+    # -- equations of motion -----------------------------------------------------------------
+    def generalized_force(self, t, x, v):
+        """Right-hand side of eq. (31) in reduced form, shape (n,)."""
+        ud, qd, u, q = self.split(x)
+        f = t.g + t.B @ v - t.K @ u
+        if self.n_q == 1:
+            f -= t.c[:, 0] * (qd[0] * qd[0]) + 2.0 * qd[0] * (t.Gy @ ud)
+        else:
+            f -= t.c @ np.outer(qd, qd).ravel() + 2.0 * (t.Gy @ np.outer(qd, ud).ravel())
+        if self.mech.alpha or self.mech.beta:
+            f -= t.D @ ud
+        return f
+
+    def rhs_from_terms(self, t, x, v):
+        """``x_dot`` of eq. (36), ``A(x) x_dot = B(x) x + C(x) v``, given the terms at q."""
+        acc = t.Minv @ self.generalized_force(t, x, v)
+        return np.concatenate([acc, x[:self.n]])
+
+    def rhs(self, x, v):
+        """``x_dot = f(x, v)`` of the non-linear model (eqs. (29)-(31), (35)-(36)).
+
+        Parameters
+        ----------
+        x : array_like, shape (2 n,)
+            State ``[ud, qd, u, q]``.
+        v : array_like, shape (n_in,)
+            Inputs (crank torque [N m]).
+        """
+        x = require_finite("state x", x)
+        v = require_finite("input v", v)
+        if x.shape != (self.n_state,) or v.shape != (self.n_in,):
+            raise ValueError(f"x must have shape ({self.n_state},) and v ({self.n_in},), "
+                             f"got {x.shape} and {v.shape}")
+        return self.rhs_from_terms(self.terms(x[self.q_slice]), x, v)
+
+    def jacobian_at_rest(self, q, u=None, v=None):
+        r"""Exact Jacobian of ``f(x, v)`` at a rest state (``ud = 0``, ``qd = 0``).
+
+        At rest the velocity-quadratic terms have zero derivative, so
+
+        .. math::
+            \frac{\partial \mathbf f}{\partial \mathbf x} =
+            \begin{bmatrix} -\mathbf{M}_r^{-1}[\mathbf{D}\ \mathbf 0] &
+              \mathbf{M}_r^{-1}[-\mathbf{K}\ \ \partial_q\mathbf h - \partial_q\mathbf{M}_r \mathbf a]\\
+              \mathbf I & \mathbf 0\end{bmatrix},\quad
+            \mathbf h = \mathbf g + \mathbf B\mathbf v - \mathbf K\mathbf u,\
+            \mathbf a = \mathbf M_r^{-1}\mathbf h .
+
+        At an equilibrium ``a = 0`` and this is eq. (46): ``A^{-1}`` times
+        ``B(x_e) + dB/dx (x) x_e + dC/dx (x) v_e``.
+
+        Returns
+        -------
+        Fx : ndarray, shape (2 n, 2 n)
+        Fv : ndarray, shape (2 n, n_in)
+        """
+        n, nu = self.n, self.n_u
+        u = np.zeros(nu) if u is None else np.asarray(u, dtype=float)
+        v = np.zeros(self.n_in) if v is None else np.asarray(v, dtype=float)
+        t, d = self.terms(q, derivatives=True)
+        h = t.g + t.B @ v - t.K @ u
+        a = t.Minv @ h
+        dh = d["g"] + np.einsum("ijk,j->ik", d["B"], v) - np.einsum("ijk,j->ik", d["KP"], u)
+        dq = t.Minv @ (dh - np.einsum("ijk,j->ik", d["Mr"], a))
+        Fx = np.zeros((2 * n, 2 * n))
+        Fx[:n, :nu] = -t.Minv @ t.D
+        Fx[:n, n:n + nu] = -t.Minv @ t.K
+        Fx[:n, n + nu:] = dq
+        Fx[n:, :n] = np.eye(n)
+        Fv = np.zeros((2 * n, self.n_in))
+        Fv[:n] = t.Minv @ t.B
+        return Fx, Fv
+
+    # -- measured quantities -----------------------------------------------------------------
+    def nodal_displacements(self, u):
+        """World-frame elastic displacement of every node, shape (n_nodes, 3)."""
+        full = self.P @ u
+        return full.reshape(-1, 3)

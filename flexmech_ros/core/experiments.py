@@ -1,0 +1,274 @@
+"""The paper's experiments E1-E6 and R (shared/spec/fourbar.md) and their runner.
+
+Every run starts at rest in the static equilibrium of its operating point
+``q_e`` (``u_e``, ``tau_e``; both zero without gravity) and records, every
+1 ms, the columns of :data:`COLUMNS`.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from .dynamics import FlexibleModel
+from .errors import ConfigurationError
+from .integration import (ClosedLoop, ExponentialIntegrator, LinearSystem, NonlinearSystem,
+                          reference_solution)
+from .linearization import linearize, static_equilibrium
+from .mechanism import load_mechanism
+
+#: Torque pulse P of the spec: (start [s], end [s], torque [N m]).
+PULSE = ((0.0, 0.1, 0.05), (0.1, 0.2, -0.05))
+#: Step amplitudes of experiment R [rad].
+R_AMPLITUDES = tuple(round(0.1 * k, 1) for k in range(1, 13))
+#: Output spacing of every recorded run [s].
+OUTPUT_DT = 1e-3
+
+COLUMNS = ("t", "tau", "q", "shaft_angle", "rocker_angle", "B_x", "B_y", "C_x", "C_y",
+           "midBC_x", "midBC_y", "midCD_x", "midCD_y",
+           "s_midBC_x", "s_midBC_y", "s_midCD_x", "s_midCD_y")
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """One named experiment of the spec.
+
+    Attributes
+    ----------
+    id : str
+    loop : str            'open' (torque pulse) or 'closed' (PID set-point step).
+    gravity : bool
+    q_e : float           operating point [rad].
+    kp, ki, kd : float    PID gains [N m/rad], [N m/(rad s)], [N m s/rad].
+    step : float          set-point step [rad] (closed loop).
+    t_end : float         default duration [s].
+    figure : str          figure of the paper.
+    """
+
+    id: str
+    loop: str
+    gravity: bool
+    q_e: float
+    kp: float = 0.0
+    ki: float = 0.0
+    kd: float = 0.0
+    step: float = 0.0
+    t_end: float = 1.0
+    figure: str = ""
+
+    @property
+    def description(self):
+        g = "with gravity" if self.gravity else "without gravity"
+        if self.loop == "open":
+            torque = "tau_e + P" if self.gravity else "P"
+            return f"open loop, {g}, q_e = {self.q_e} rad, torque {torque}"
+        return (f"PID Kp={self.kp:g} Ki={self.ki:g} Kd={self.kd:g}, {g}, q_e = {self.q_e} rad, "
+                f"set-point step {self.step:g} rad")
+
+
+EXPERIMENTS = {
+    "E1": Experiment("E1", "open", False, 0.0, t_end=1.0, figure="4, 5"),
+    "E2": Experiment("E2", "open", True, 0.78, t_end=1.0, figure="6"),
+    "E3": Experiment("E3", "closed", False, 0.0, 10.0, 0.0, 0.1, 0.02, 2.0, "7"),
+    "E4": Experiment("E4", "closed", False, 0.78, 10.0, 1.0, 0.1, 0.02, 2.0, "8"),
+    "E5": Experiment("E5", "closed", True, 0.0, 10.0, 0.0, 0.1, 0.02, 2.0, "9"),
+    "E6": Experiment("E6", "closed", True, 0.78, 10.0, 1.0, 0.1, 0.02, 2.0, "10"),
+}
+
+
+def r_experiment(q_e, gravity, amplitude, t_end=6.0):
+    """One run of experiment R: the E4/E6 PID, a set-point step of ``amplitude`` [rad]."""
+    return Experiment(f"R(q_e={q_e:g},{'g' if gravity else 'nog'},{amplitude:g})", "closed",
+                      bool(gravity), float(q_e), 10.0, 1.0, 0.1, float(amplitude), t_end,
+                      "section 5.2")
+
+
+def get_experiment(name):
+    """The experiment called ``name`` (E1..E6), with a clear error otherwise."""
+    key = str(name).upper()
+    if key not in EXPERIMENTS:
+        raise ConfigurationError(
+            f"unknown experiment {name!r}: expected one of {', '.join(EXPERIMENTS)} "
+            "(R is run by 'flexmech reproduce')")
+    return EXPERIMENTS[key]
+
+
+def pulse_torque(t):
+    """Torque of the pulse P at time ``t`` [s] and its next breakpoint."""
+    for t0, t1, tau in PULSE:
+        if t0 <= t < t1:
+            return tau, t1
+    return 0.0, np.inf
+
+
+class FourBarOutputs:
+    """Measured quantities of the four-bar (CSV columns) from a plant state."""
+
+    def __init__(self, model):
+        mech = model.mech
+        self.model = model
+        self.n, self.nu = model.n, model.n_u
+        names = {link.name: link for link in mech.links}
+        for required in ("coupler", "rocker"):
+            if required not in names:
+                raise ConfigurationError(f"the four-bar outputs need a link named {required!r}")
+        self.node_B = mech.joint_nodes["B"][0]
+        self.node_C = mech.joint_nodes["C"][0]
+        self.node_mid_bc = mech.midspan_node("coupler")
+        self.node_mid_cd = mech.midspan_node("rocker")
+        self.node_D = mech.link_nodes[names["rocker"].index][-1]
+        self.node_A = mech.input_nodes[0]
+
+    def row(self, x, r, tau):
+        """One CSV row (without ``t``) from state ``x`` and ERLS positions ``r``."""
+        q = x[self.n + self.nu]
+        U = self.model.P @ x[self.n:self.n + self.nu]
+        b = r + U
+        rocker = np.angle(np.exp(1j * (b[3 * self.node_D + 2] + np.pi)))
+        out = [tau, q, b[3 * self.node_A + 2], rocker]
+        for node in (self.node_B, self.node_C, self.node_mid_bc, self.node_mid_cd):
+            out += [b[3 * node], b[3 * node + 1]]
+        for node in (self.node_mid_bc, self.node_mid_cd):
+            out += [U[3 * node], U[3 * node + 1]]
+        return out
+
+
+class SimulationResult:
+    """Recorded run: ``data[:, k]`` is column ``COLUMNS[k]``, one row every 1 ms."""
+
+    def __init__(self, experiment, model_kind, data, x_final, tau_e):
+        self.experiment = experiment
+        self.model_kind = model_kind
+        self.data = data
+        self.x_final = x_final
+        self.tau_e = tau_e
+
+    def __getitem__(self, name):
+        return self.data[:, COLUMNS.index(name)]
+
+    def to_csv(self, path):
+        np.savetxt(path, self.data, delimiter=",", header=",".join(COLUMNS), comments="",
+                   fmt="%.10g")
+
+
+def build(experiment, *, model_kind="nonlinear", feedback="q", elements=None, config=None,
+          alpha=None, beta=None, table_dq=0.01, exact=False, stiffness_scale=None):
+    """Model, system and initial state of an experiment.
+
+    Returns
+    -------
+    dict with ``model``, ``system``, ``x0``, ``tau_e``, ``schedule``.
+    """
+    if model_kind not in ("nonlinear", "linear"):
+        raise ConfigurationError(f"model must be 'nonlinear' or 'linear', got {model_kind!r}")
+    if feedback not in ("q", "shaft"):
+        raise ConfigurationError(f"feedback must be 'q' or 'shaft', got {feedback!r}")
+    mech = load_mechanism(config, elements=elements, gravity=experiment.gravity, alpha=alpha,
+                          beta=beta, stiffness_scale=stiffness_scale)
+    model = FlexibleModel(mech)
+    q_e = np.array([experiment.q_e])
+    if model_kind == "linear":
+        lin = linearize(model, q_e)
+        plant = LinearSystem(lin)
+        u_e, tau_e = lin.x_e[model.n:model.n + model.n_u], lin.v_e
+    else:
+        plant = NonlinearSystem(model, table_dq=table_dq, exact=exact)
+        u_e, tau_e = static_equilibrium(model, q_e)
+    x0 = model.rest_state(q_e, u_e)
+    tau_e = float(tau_e[0])
+    if experiment.loop == "open":
+        system = plant
+
+        def schedule(t):
+            tau, nxt = pulse_torque(t)
+            return np.array([tau_e + tau]), nxt
+    else:
+        system = ClosedLoop(plant, kp=experiment.kp, ki=experiment.ki, kd=experiment.kd,
+                            tau_ff=tau_e, feedback=feedback, model=model)
+        x0 = np.append(x0, 0.0)
+        q_ref = np.array([experiment.q_e + experiment.step])
+
+        def schedule(t):
+            return q_ref, np.inf
+    return {"model": model, "system": system, "x0": x0, "tau_e": tau_e, "schedule": schedule}
+
+
+def run_fixed_step(integrator, x0, schedule, t_end, on_sample, out_dt=OUTPUT_DT, progress=None):
+    """Step ``integrator`` to ``t_end``, splitting steps at input breakpoints.
+
+    ``on_sample(t, x, v)`` is called at t = 0 and every ``out_dt``.
+    """
+    dt = integrator.dt
+    ratio = out_dt / dt
+    every = int(round(ratio))
+    if every < 1 or abs(ratio - every) > 1e-9:
+        raise ConfigurationError(f"dt = {dt:g} s must divide the output period {out_dt:g} s")
+    n_steps = int(round(t_end / dt))
+    x = np.array(x0, dtype=float)
+    on_sample(0.0, x, schedule(0.0)[0])
+    eps = 1e-9 * dt
+    for k in range(n_steps):
+        t, t1 = k * dt, (k + 1) * dt
+        while t < t1 - eps:
+            v, nxt = schedule(t + eps)
+            h = t1 - t
+            if nxt < t1 - eps:
+                h = nxt - t
+            x = integrator.step(x, v, None if abs(h - dt) <= eps else h)
+            t += h
+        if (k + 1) % every == 0:
+            on_sample(t1, x, schedule(t1)[0])
+            if progress is not None:
+                progress(t1, t_end)
+    return x
+
+
+def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None, dt=1e-3,
+             t_end=None, config=None, alpha=None, beta=None, reference=False, progress=None,
+             stiffness_scale=None):
+    """Run an experiment and record the CSV columns every 1 ms.
+
+    Parameters
+    ----------
+    experiment : Experiment or str
+    model_kind : {'nonlinear', 'linear'}
+    feedback : {'q', 'shaft'}
+        What the PID measures (closed loop).
+    dt : float
+        Fixed step of the exponential integrator [s]; must divide 1 ms.
+    reference : bool
+        Solve with the accurate Radau reference instead (error-controlled, variable step).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    if isinstance(experiment, str):
+        experiment = get_experiment(experiment)
+    t_end = experiment.t_end if t_end is None else float(t_end)
+    if not (t_end > 0 and np.isfinite(t_end)):
+        raise ConfigurationError(f"t_end must be a positive duration [s], got {t_end}")
+    parts = build(experiment, model_kind=model_kind, feedback=feedback, elements=elements,
+                  config=config, alpha=alpha, beta=beta, stiffness_scale=stiffness_scale)
+    model, system, schedule = parts["model"], parts["system"], parts["schedule"]
+    outputs = FourBarOutputs(model)
+    n_plant = model.n_state
+    table = getattr(getattr(system, "plant", system), "table", None)
+
+    def positions(q):
+        return table.at(q).r if table is not None else model.kin.solve([q]).r
+
+    rows = []
+
+    def on_sample(t, x, v):
+        tau = system.torque(x, v[0]) if experiment.loop == "closed" else v[0]
+        rows.append([t] + outputs.row(x[:n_plant], positions(x[model.n + model.n_u]), tau))
+
+    if reference:
+        t_out, X = reference_solution(system, parts["x0"], schedule, t_end)
+        for t, x in zip(t_out, X):
+            on_sample(t, x, schedule(t)[0])
+        x_final = X[-1]
+    else:
+        integ = ExponentialIntegrator(system, dt)
+        x_final = run_fixed_step(integ, parts["x0"], schedule, t_end, on_sample, progress=progress)
+    return SimulationResult(experiment, model_kind, np.array(rows), x_final, parts["tau_e"])

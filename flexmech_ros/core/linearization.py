@@ -1,0 +1,158 @@
+r"""Linearization about an operating point into state-space form (eqs. (37)-(47)).
+
+The operating point is a static equilibrium at ``q_e``: zero velocities, the
+static deflection ``u_e`` and the holding torque ``tau_e`` under gravity
+(both zero without gravity). There ``A(x_e) x_dot_e = 0`` (eq. 45), so the
+derivative of ``A^{-1}`` drops out and eq. (46) is the exact Jacobian of
+``f(x, v) = A^{-1}(B x + C v)``; it is computed analytically by
+:meth:`FlexibleModel.jacobian_at_rest` and checked against finite
+differences in the tests.
+"""
+
+import numpy as np
+import scipy.linalg
+
+from .errors import ConfigurationError
+
+
+class LinearModel:
+    r"""``dx/dt = F dx + G dv``, ``dy = H dx + D dv`` about ``(x_e, v_e)`` (eq. 33).
+
+    ``dx = x - x_e``, ``dv = v - v_e``, ``dy = y - y_e``.
+
+    Attributes
+    ----------
+    F : (n_x, n_x), G : (n_x, n_v), H : (n_y, n_x), D : (n_y, n_v)
+    x_e : (n_x,)  operating state ``[ud, qd, u_e, q_e]``.
+    v_e : (n_v,)  holding input ``tau_e`` [N m].
+    y_e : (n_y,)  outputs at the operating point.
+    state_names, input_names, output_names : list of str
+    """
+
+    def __init__(self, F, G, H, D, x_e, v_e, y_e, state_names, input_names, output_names, q_index):
+        self.F, self.G, self.H, self.D = F, G, H, D
+        self.x_e, self.v_e, self.y_e = x_e, v_e, y_e
+        self.state_names = state_names
+        self.input_names = input_names
+        self.output_names = output_names
+        self.q_index = q_index
+
+    def as_dict(self):
+        """Arrays and names, ready for ``numpy.savez`` or ``scipy.io.savemat``."""
+        return {
+            "F": self.F, "G": self.G, "H": self.H, "D": self.D,
+            "x_e": self.x_e, "v_e": self.v_e, "tau_e": self.v_e, "y_e": self.y_e,
+            "state_names": np.array(self.state_names), "input_names": np.array(self.input_names),
+            "output_names": np.array(self.output_names),
+        }
+
+
+def static_equilibrium(model, q_e):
+    r"""Static deflection and holding torque at ``q_e``.
+
+    Solves the rest condition of eq. (31) for ``u_e`` and ``tau_e``:
+
+    .. math::
+        \mathbf W^T(\mathbf M\mathbf g + \mathbf B\tau_e - \mathbf K\mathbf P\mathbf u_e) = 0
+
+    Returns
+    -------
+    u_e : ndarray, shape (n_u,)
+        Static elastic displacements [m, rad].
+    tau_e : ndarray, shape (n_in,)
+        Holding torque [N m].
+    """
+    if model.n_in != model.n_q:
+        raise ConfigurationError(
+            f"static equilibrium needs as many inputs as free coordinates ({model.n_in} != {model.n_q})")
+    t = model.terms(np.atleast_1d(q_e))
+    A = np.hstack([t.K, -t.B])
+    sol = np.linalg.solve(A, t.g)
+    for _ in range(2):                       # iterative refinement: the axial stiffness is large
+        sol += np.linalg.solve(A, t.g - A @ sol)
+    return sol[:model.n_u], sol[model.n_u:]
+
+
+def output_map(model, st, names=None):
+    """Linear output rows ``H`` (shape (n_y, 2n)) and names at an ERLS state ``st``.
+
+    Outputs: ``shaft_angle`` (``q + theta`` at the input node), the free
+    coordinates, and for every node ``s_x(i), s_y(i)`` (elastic, world frame)
+    and ``x(i), y(i)`` (absolute positions, linearized: ``S dq + ds``).
+    """
+    mech = model.mech
+    n, nu = model.n, model.n_u
+    rows, out = [], []
+
+    def row_of_full(dof):
+        r = np.zeros(2 * n)
+        k = mech.dofmap[dof]
+        if k >= 0:
+            r[n + k] = 1.0
+        return r
+
+    for node in mech.input_nodes[:1]:
+        r = row_of_full(3 * node + 2)
+        r[n + nu:] += st.S[3 * node + 2]
+        rows.append(r); out.append("shaft_angle")
+    for j, qn in enumerate(mech.q_names):
+        r = np.zeros(2 * n); r[n + nu + j] = 1.0
+        rows.append(r); out.append(qn)
+    for node in range(mech.n_nodes):
+        for c, label in ((0, "s_x"), (1, "s_y")):
+            rows.append(row_of_full(3 * node + c)); out.append(f"{label}({node + 1})")
+    for node in range(mech.n_nodes):
+        for c, label in ((0, "x"), (1, "y")):
+            r = row_of_full(3 * node + c)
+            r[n + nu:] += st.S[3 * node + c]
+            rows.append(r); out.append(f"{label}({node + 1})")
+    H = np.array(rows)
+    if names is not None:
+        keep = [out.index(nm) for nm in names]
+        H, out = H[keep], [out[k] for k in keep]
+    return H, out
+
+
+def linearize(model, q_e):
+    """Linear model about the static equilibrium at ``q_e`` [rad] (eqs. (37)-(47)).
+
+    Returns
+    -------
+    LinearModel
+    """
+    q_e = np.atleast_1d(np.asarray(q_e, dtype=float))
+    u_e, tau_e = static_equilibrium(model, q_e)
+    F, G = model.jacobian_at_rest(q_e, u_e, tau_e)
+    x_e = model.rest_state(q_e, u_e)
+    st = model.kin.solve(q_e)
+    H, names = output_map(model, st)
+    D = np.zeros((H.shape[0], model.n_in))
+    y_e = H @ x_e
+    # absolute positions: the linear rows act on deviations; y_e holds the ERLS positions
+    for k, nm in enumerate(names):
+        if nm[0] in "xy" and nm[1] == "(":
+            node = int(nm[2:-1]) - 1
+            y_e[k] = st.r[3 * node + (nm[0] == "y")] + (model.P @ u_e)[3 * node + (nm[0] == "y")]
+        elif nm == "shaft_angle":
+            node = model.mech.input_nodes[0]
+            y_e[k] = st.r[3 * node + 2] + (model.P @ u_e)[3 * node + 2]
+    return LinearModel(F, G, H, D, x_e, tau_e, y_e, model.state_names,
+                       model.mech.input_names, names, model.n + model.n_u)
+
+
+def discretize_zoh(F, G, dt):
+    """Zero-order-hold discretization: ``x[k+1] = Ad x[k] + Bd v[k]``.
+
+    Returns
+    -------
+    Ad : ndarray, shape (n_x, n_x)
+        ``exp(F dt)``.
+    Bd : ndarray, shape (n_x, n_v)
+        ``int_0^dt exp(F s) ds G``.
+    """
+    nx, nv = G.shape
+    aug = np.zeros((nx + nv, nx + nv))
+    aug[:nx, :nx] = F * dt
+    aug[:nx, nx:] = G * dt
+    E = scipy.linalg.expm(aug)
+    return E[:nx, :nx], E[:nx, nx:]

@@ -1,0 +1,88 @@
+"""The ``flexmech`` model commands: output formats and one-line errors with exit code 2."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import scipy.io
+
+from flexmech_ros.core.experiments import COLUMNS
+
+
+def flexmech(*args):
+    return subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_modes_json():
+    r = flexmech("modes", "--q", "0.0", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert set(out) >= {"q", "clamped", "elements", "frequencies_hz"}
+    f = out["frequencies_hz"]
+    assert len(f) >= 6 and f == sorted(f) and f[0] > 1.0, f
+    assert out["elements"] == [1, 2, 2]
+
+
+def test_modes_clamped_with_shapes_and_mesh():
+    r = flexmech("modes", "--q", "0.78", "--clamp-crank", "--elements", "2,2,2", "--shapes", "--json")
+    out = json.loads(r.stdout)
+    assert out["clamped"] is True and out["elements"] == [2, 2, 2]
+    assert len(out["shapes"]) == len(out["frequencies_hz"]) and len(out["shapes"][0]) == len(out["coordinates"])
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".mat"])
+def test_linearize_writes_state_space(tmp_path, suffix):
+    path = tmp_path / f"model{suffix}"
+    r = flexmech("linearize", "--q", "0.78", "--gravity", "--out", str(path))
+    assert r.returncode == 0, r.stderr
+    data = dict(np.load(path)) if suffix == ".npz" else scipy.io.loadmat(path)
+    F, G, H, D = (np.asarray(data[k]) for k in "FGHD")
+    assert F.shape == (32, 32) and G.shape == (32, 1) and H.shape[1] == 32 and D.shape == (H.shape[0], 1)
+    assert float(np.ravel(data["tau_e"])[0]) == pytest.approx(0.63789, rel=1e-4)
+    names = [str(s).strip() for s in np.ravel(data["output_names"])]
+    assert "shaft_angle" in names and "s_x(7)" in names
+
+
+def test_simulate_writes_the_spec_columns(tmp_path):
+    path = tmp_path / "run.csv"
+    r = flexmech("simulate", "--experiment", "E3", "--t-end", "0.3", "--out", str(path))
+    assert r.returncode == 0, r.stderr
+    with open(path) as fh:
+        rows = list(csv.reader(fh))
+    assert tuple(rows[0]) == COLUMNS
+    data = np.array(rows[1:], dtype=float)
+    assert data.shape == (301, len(COLUMNS))
+    np.testing.assert_allclose(np.diff(data[:, 0]), 1e-3, rtol=1e-9, err_msg="1 ms rows")
+    assert np.isfinite(data).all()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["simulate", "--experiment", "E9", "--out", "x.csv"], "unknown experiment 'E9'"),
+    (["modes", "--q", "3.0"], "cannot be assembled"),
+    (["modes", "--q", "nan"], "--q must be finite"),
+    (["modes", "--elements", "1,0,2"], "--elements must be integers >= 1"),
+    (["modes", "--config", "/nonexistent.yaml"], "cannot read mechanism config"),
+    (["linearize", "--q", "0", "--out", "model.txt"], "must end in .npz or .mat"),
+    (["simulate", "--experiment", "E1", "--dt", "0.0007", "--out", "x.csv"], "must divide the output period"),
+], ids=["experiment", "assembly", "nan", "elements", "config", "suffix", "dt"])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", *args], capture_output=True,
+                       text=True, cwd=tmp_path, timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_bench_json_keys():
+    r = flexmech("bench", "--json", "--steps", "200", "--max-elements", "2")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    for key in ("nonlinear", "linear"):
+        assert set(out[key]) >= {"dt", "step_us_p50", "step_us_p99", "rtf"}
+        assert out[key]["rtf"] > 0
+    assert [s["elements"] for s in out["scaling"]] == [[1, 1, 1], [2, 2, 2]]
