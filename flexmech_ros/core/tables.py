@@ -83,6 +83,15 @@ class TermTable:
         t = s - i
         return np.array([1.0, t, t * t, t * t * t]) @ self.cell(i)
 
+    def slope(self, q, name):
+        """``d/dq`` of the interpolated term ``name`` at scalar ``q`` (for ``r``: ``S``)."""
+        s = q / self.dq
+        i = int(s // 1.0)
+        t = s - i
+        sl, shape = self._slices[name]
+        C = self.cell(i)[:, sl]
+        return ((C[1] + 2.0 * t * C[2] + 3.0 * t * t * C[3]) / self.dq).reshape(shape)
+
     def at(self, q):
         """Interpolated :class:`ConfigTerms` at scalar ``q`` [rad] (views into one array)."""
         flat = self.flat(q)

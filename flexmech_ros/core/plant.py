@@ -1,0 +1,233 @@
+"""The real-time plant without ROS: motor-drive behaviour, deadlines, measurements.
+
+:class:`Plant` wraps the model and the fixed-step integrator with what a real
+drive does: it holds the last torque command, saturates it at the torque
+limit, zeroes it when commands stop (watchdog), rejects malformed commands,
+and stops integrating (with an error) when the state diverges.
+:class:`DeadlineClock` gives absolute deadlines and says how many steps are
+due, so a stalled process catches up by integrating the missed steps at once
+and simulated time stays aligned with wall time. The ROS node only moves data
+between these and messages.
+"""
+
+import math
+import time
+
+import numpy as np
+
+from .dynamics import FlexibleModel
+from .errors import ConfigurationError, FlexmechError, require_positive
+from .integration import ExponentialIntegrator, LinearSystem, NonlinearSystem
+from .linearization import linearize, static_equilibrium
+from .mechanism import load_mechanism
+from .tables import TermTable
+
+
+class DeadlineClock:
+    """Absolute deadlines ``start + k * period`` on a monotonic clock.
+
+    Parameters
+    ----------
+    period : float
+        Wall-clock period of one step [s] (``dt / real_time_factor``).
+    clock : callable
+        Monotonic time source [s], ``time.perf_counter`` by default.
+    """
+
+    def __init__(self, period, clock=time.perf_counter):
+        self.period = require_positive("step period [s]", period)
+        self.clock = clock
+        self.start = clock()
+        self.done = 0
+
+    def due(self, now=None):
+        """Steps whose deadline has passed and that have not run yet."""
+        now = self.clock() if now is None else now
+        return max(0, int((now - self.start) / self.period) - self.done)
+
+    def next_deadline(self):
+        """Wall time [s] at which the next step becomes due."""
+        return self.start + (self.done + 1) * self.period
+
+    def lag(self, now=None):
+        """How far simulated time is behind wall time [s] (>= 0 when behind)."""
+        now = self.clock() if now is None else now
+        return now - (self.start + self.done * self.period)
+
+    def advance(self, n=1):
+        self.done += n
+
+
+class CommandRejected(FlexmechError, ValueError):
+    """A torque command was malformed (wrong length, NaN or infinite)."""
+
+
+class Plant:
+    """The flexible four-bar as a motor-driven plant, stepped at a fixed ``dt``.
+
+    Parameters
+    ----------
+    model_kind : {'nonlinear', 'linear'}
+        The linear model is linearized about ``initial_q``.
+    config : str, optional
+        Mechanism YAML (the paper's four-bar by default).
+    elements : sequence of int, optional
+    gravity : bool
+    alpha, beta : float
+        Rayleigh damping [1/s], [s].
+    dt : float
+        Physics step [s].
+    initial_q : float
+        Crank angle at start and after a reset [rad]; with gravity the plant
+        starts in the static deflection of that configuration.
+    torque_limit : float
+        Saturation of the crank torque [N m].
+    command_timeout : float
+        Without a command for this long (simulated time) [s] the torque drops to zero.
+    """
+
+    def __init__(self, *, model_kind="nonlinear", config=None, elements=None, gravity=False,
+                 alpha=0.0, beta=0.0, dt=1e-3, initial_q=0.0, torque_limit=2.0, command_timeout=0.1):
+        if model_kind not in ("nonlinear", "linear"):
+            raise ConfigurationError(f"model must be 'nonlinear' or 'linear', got {model_kind!r}")
+        self.dt = require_positive("physics step dt [s]", dt)
+        if self.dt > 0.01:
+            raise ConfigurationError(f"physics step dt must be <= 0.01 s, got {dt}")
+        self.set_limits(torque_limit=torque_limit, command_timeout=command_timeout)
+        if not math.isfinite(float(initial_q)):
+            raise ConfigurationError(f"initial_q must be finite [rad], got {initial_q}")
+        mech = load_mechanism(config, elements=elements, gravity=gravity, alpha=alpha, beta=beta)
+        self.model = FlexibleModel(mech)
+        self.mech = mech
+        self.model_kind = model_kind
+        self.initial_q = float(initial_q)
+        q0 = np.array([self.initial_q])
+        u_e, self.tau_e = static_equilibrium(self.model, q0)
+        self.x0 = self.model.rest_state(q0, u_e if gravity else None)
+        if model_kind == "linear":
+            self.system = LinearSystem(linearize(self.model, q0))
+            self.table = TermTable(self.model)
+        else:
+            self.system = NonlinearSystem(self.model)
+            self.table = self.system.table
+        self.integrator = ExponentialIntegrator(self.system, self.dt)
+        self.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
+        n, nu = self.model.n, self.model.n_u
+        self._n, self._nu = n, nu
+        self._theta1 = mech.dofmap[3 * mech.input_nodes[0] + 2]
+        names = {link.name: link.index for link in mech.links}
+        self._joint_nodes = self._four_bar_nodes(names)
+        self.t = 0.0
+        self.steps = 0
+        self.reset()
+
+    def _four_bar_nodes(self, names):
+        mech = self.mech
+        for required in ("coupler", "rocker"):
+            if required not in names:
+                raise ConfigurationError(f"the plant's joint states need a link named {required!r}")
+        crank = mech.link_nodes[mech.q_links[0]]
+        coupler, rocker = mech.link_nodes[names["coupler"]], mech.link_nodes[names["rocker"]]
+        return {"A": crank[0], "B_crank": crank[-1], "B_coupler": coupler[0], "D": rocker[-1]}
+
+    def set_limits(self, *, torque_limit, command_timeout):
+        """Validate and set the drive limits (usable while running)."""
+        self.torque_limit = require_positive("torque_limit [N m]", torque_limit)
+        self.command_timeout = require_positive("command_timeout [s]", command_timeout)
+
+    # -- commands ----------------------------------------------------------------------------
+    def command(self, values):
+        """Accept a torque command (a sequence of one value [N m]) at the current time.
+
+        Raises
+        ------
+        CommandRejected
+            With the reason; the previous command stays in force.
+        """
+        try:
+            vals = [float(v) for v in values]
+        except (TypeError, ValueError):
+            raise CommandRejected(f"command must be a sequence of numbers, got {values!r}") from None
+        if len(vals) != self.model.n_in:
+            raise CommandRejected(f"command must hold {self.model.n_in} value(s) (crank torque [N m]), "
+                                  f"got {len(vals)}")
+        if not all(math.isfinite(v) for v in vals):
+            raise CommandRejected(f"command must be finite, got {vals}")
+        self.commanded = vals[0]
+        self.last_command_t = self.t
+        self.commands_accepted += 1
+        if self.watchdog_active:
+            self.watchdog_active = False
+
+    def applied_torque(self):
+        """Torque the drive applies now: held command, watchdog, saturation [N m]."""
+        if self.t - self.last_command_t > self.command_timeout:
+            if not self.watchdog_active:
+                self.watchdog_active = True
+                self.watchdog_trips += 1
+            return 0.0
+        return min(max(self.commanded, -self.torque_limit), self.torque_limit)
+
+    # -- stepping ----------------------------------------------------------------------------
+    def reset(self):
+        """Back to rest at ``initial_q`` with zero torque; clears a stopped integration."""
+        self.x = self.x0.copy()
+        self.commanded = 0.0
+        self.last_command_t = self.t
+        self.watchdog_active = False
+        self.watchdog_trips = getattr(self, "watchdog_trips", 0)
+        self.commands_accepted = getattr(self, "commands_accepted", 0)
+        self.error = None
+        self.tau = 0.0
+
+    def step(self):
+        """Advance one ``dt``. Returns False (and sets :attr:`error`) when integration stopped."""
+        if self.error is not None:
+            return False
+        self.tau = self.applied_torque()
+        try:
+            self.x = self.integrator.step(self.x, np.array([self.tau]))
+            self.table.at(self.q)                 # ERLS still assembles and is not singular
+        except FlexmechError as exc:
+            self.error = f"integration stopped at t = {self.t:.4f} s: {exc}"
+            return False
+        self.t = (self.steps + 1) * self.dt
+        self.steps += 1
+        return True
+
+    # -- measurements ------------------------------------------------------------------------
+    @property
+    def q(self):
+        """ERLS free coordinate [rad]."""
+        return float(self.x[self._n + self._nu])
+
+    @property
+    def qd(self):
+        """Its rate [rad/s]."""
+        return float(self.x[self._nu])
+
+    def measurements(self):
+        """Joint angles [rad], rates [rad/s], elastic displacements and rates, node positions.
+
+        Returns
+        -------
+        dict with ``joint_position``, ``joint_velocity`` (crank shaft, coupler
+        relative to crank at B, rocker at D pointing to C), ``u``, ``ud``
+        (shape (n_full,), world frame, node by node), ``r`` and ``b`` (ERLS and
+        deformed nodal positions, shape (n_full,)).
+        """
+        n, nu = self._n, self._nu
+        terms = self.table.at(self.q)
+        qd = self.x[nu]
+        U = self.model.P @ self.x[n:n + nu]
+        Ud = self.model.P @ self.x[:nu]
+        r = terms.r
+        b = r + U
+        rate = Ud + self.table.slope(self.q, "r") * qd
+        j = self._joint_nodes
+        shaft = b[3 * j["A"] + 2]
+        pos = [shaft, b[3 * j["B_coupler"] + 2] - b[3 * j["B_crank"] + 2],
+               math.remainder(b[3 * j["D"] + 2] + math.pi, 2 * math.pi)]
+        vel = [rate[3 * j["A"] + 2], rate[3 * j["B_coupler"] + 2] - rate[3 * j["B_crank"] + 2],
+               rate[3 * j["D"] + 2]]
+        return {"joint_position": pos, "joint_velocity": vel, "u": U, "ud": Ud, "r": r, "b": b}

@@ -1,0 +1,68 @@
+"""What the three nodes share: the Jazzy ``main`` pattern and time stamps."""
+
+import math
+import sys
+import threading
+
+import rclpy
+from builtin_interfaces.msg import Time
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+
+from ..core.errors import FlexmechError
+
+
+def to_stamp(t):
+    """``builtin_interfaces/Time`` of ``t`` seconds."""
+    sec = math.floor(t)
+    nsec = int(round((t - sec) * 1e9))
+    if nsec >= 1_000_000_000:
+        sec, nsec = sec + 1, nsec - 1_000_000_000
+    return Time(sec=int(sec), nanosec=nsec)
+
+
+def from_stamp(stamp):
+    """Seconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def start_worker(node, target, name):
+    """Start ``target`` in a daemon thread that ends quietly once rclpy shut the context down.
+
+    rclpy invalidates the context from its SIGINT/SIGTERM handler while the
+    worker may be publishing; that publish raises, and the worker stops.
+    """
+    def run():
+        try:
+            target()
+        except Exception:  # noqa: BLE001
+            if node.context.ok():
+                raise
+
+    thread = threading.Thread(target=run, name=name, daemon=True)
+    thread.start()
+    return thread
+
+
+def run_node(factory, name, args=None):
+    """``rclpy.init``, spin the node made by ``factory()``, clean up; returns the exit code.
+
+    Bad parameters (the node's own validation or rclpy's type checks) end the
+    process with one ``<name>: error: ...`` line and exit code 2.
+    """
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (FlexmechError, ParameterException) as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
