@@ -179,12 +179,20 @@ class Plant:
         self.commands_accepted = getattr(self, "commands_accepted", 0)
         self.error = None
         self.tau = 0.0
+        self._latched = 0.0
 
     def step(self):
-        """Advance one ``dt``. Returns False (and sets :attr:`error`) when integration stopped."""
+        """Advance one ``dt``. Returns False (and sets :attr:`error`) when integration stopped.
+
+        A command takes effect at the first step boundary after it arrived, as
+        on a drive with a fixed current-loop period: the step over
+        ``[t, t + dt]`` applies the torque latched at ``t`` (the previous call),
+        and latches the command known now for the next step.
+        """
         if self.error is not None:
             return False
-        self.tau = self.applied_torque()
+        self.tau = self._latched
+        self._latched = self.applied_torque()
         try:
             self.x = self.integrator.step(self.x, np.array([self.tau]))
             self.table.at(self.q)                 # ERLS still assembles and is not singular

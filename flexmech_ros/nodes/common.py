@@ -26,6 +26,34 @@ def from_stamp(stamp):
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+def coerce(default, value):
+    """``value`` in the type of ``default``: ``-p rate:=100`` (an integer) sets a float parameter."""
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(default, list) and isinstance(value, (list, tuple)):
+        return list(value)
+    return value
+
+
+def declare_parameters(node, table):
+    """Declare ``{name: (default, description, read_only)}``; returns the values, type-checked.
+
+    Numbers accept integers for float parameters; any other type mismatch is
+    an error naming the parameter, the value and the expected type.
+    """
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    values = {}
+    for name, (default, desc, read_only) in table.items():
+        node.declare_parameter(name, default, ParameterDescriptor(
+            description=desc, read_only=read_only, dynamic_typing=isinstance(default, float)))
+        value = coerce(default, node.get_parameter(name).value)
+        if type(value) is not type(default) and not (isinstance(default, list) and isinstance(value, list)):
+            raise FlexmechError(f"parameter {name} must be a {type(default).__name__}, got {value!r}")
+        values[name] = value
+    return values
+
+
 def start_worker(node, target, name):
     """Start ``target`` in a daemon thread that ends quietly once rclpy shut the context down.
 

@@ -18,7 +18,7 @@ import math
 import threading
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
@@ -27,7 +27,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from ..core.errors import ConfigurationError
 from ..core.pid import Pid
 from ..core.plant import DeadlineClock
-from .common import from_stamp, run_node, start_worker
+from .common import coerce, declare_parameters, from_stamp, run_node, start_worker
 
 PARAMETERS = {
     "kp": (10.0, "proportional gain [N m/rad]", False),
@@ -38,13 +38,14 @@ PARAMETERS = {
     "u_max": (2.0, "upper output limit [N m]", False),
     "derivative_filter_tc": (0.0, "first-order filter time constant of the derivative [s]", False),
     "rate": (1000.0, "update rate with trigger 'timer' [Hz]", True),
-    "trigger": ("timer", "'timer' (fixed rate) or 'measurement' (every joint state)", True),
+    "trigger": ("measurement", "'measurement' (every joint state, at the plant's rate) or 'timer' (own rate)", True),
     "feedback_joint": ("crank_erls", "joint of /joint_states that is measured: crank_erls (the paper's "
                        "y = q) or crank_joint (the shaft encoder, y = q + theta_1)", True),
     "setpoint": (float("nan"), "initial set-point [rad]; NaN: hold the first measurement", True),
     "step_size": (0.0, "built-in profile: set-point step [rad] (0: none)", True),
     "step_time": (1.0, "built-in profile: step time after the first measurement [s]", True),
     "qos_depth": (100, "history depth", True),
+    "publish_state": (False, "publish ~/controller_state (the loop-latency benchmark needs it)", True),
 }
 
 GAINS = ("kp", "ki", "kd", "tau_ff", "u_min", "u_max", "derivative_filter_tc")
@@ -55,9 +56,7 @@ class PidControllerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("pid_controller_node", **kwargs)
-        for name, (default, desc, ro) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=desc, read_only=ro))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         if p["trigger"] not in ("timer", "measurement"):
             raise ConfigurationError(f"trigger must be 'timer' or 'measurement', got {p['trigger']!r}")
         if not (0 < p["rate"] <= 10000):
@@ -97,7 +96,7 @@ class PidControllerNode(Node):
         for prm in params:
             if prm.name in PARAMETERS and PARAMETERS[prm.name][2]:
                 return SetParametersResult(successful=False, reason=f"{prm.name} is read-only")
-            new[prm.name] = prm.value
+            new[prm.name] = coerce(PARAMETERS[prm.name][0], prm.value) if prm.name in PARAMETERS else prm.value
         try:
             with self._lock:
                 self.pid.set_gains(**self._gains(new))
@@ -164,6 +163,8 @@ class PidControllerNode(Node):
             sp = self.setpoint(stamp)
             self.command = self.pid.update(sp, y, dt)
         self.pub_cmd.publish(Float64MultiArray(data=[self.command]))
+        if not self.params["publish_state"]:
+            return
         st = JointState()
         st.header.stamp = header_stamp
         st.name = [self.params["feedback_joint"]]
@@ -190,3 +191,9 @@ class PidControllerNode(Node):
 def main(args=None):
     """Console script ``pid_controller_node``."""
     return run_node(PidControllerNode, "pid_controller_node", args)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

@@ -21,7 +21,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -32,7 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.errors import FlexmechError
 from ..core.plant import CommandRejected, DeadlineClock, Plant
-from .common import run_node, start_worker, to_stamp
+from .common import coerce, declare_parameters, run_node, start_worker, to_stamp
 
 #: Crank shaft (encoder), coupler relative to crank at B, rocker at D (tangent D -> C), and
 #: the ERLS free coordinate q of the paper (a virtual sensor: the paper's PID feeds it back).
@@ -41,7 +41,7 @@ JOINT_NAMES = ["crank_joint", "coupler_joint", "rocker_joint", "crank_erls"]
 # name: (default, description, read_only)
 PARAMETERS = {
     "physics_dt": (0.001, "physics step [s]", True),
-    "publish_rate": (1000.0, "joint state / elastic displacement rate [Hz] (<= 1/physics_dt)", False),
+    "publish_rate": (500.0, "joint state / elastic displacement rate [Hz] (<= 1/physics_dt)", False),
     "marker_rate": (30.0, "MarkerArray rate [Hz] (0: off)", False),
     "diagnostics_rate": (1.0, "diagnostics rate [Hz]", False),
     "model": ("nonlinear", "'nonlinear' or 'linear' (linearized about initial_q)", True),
@@ -67,9 +67,7 @@ class PlantNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("plant_node", **kwargs)
-        for name, (default, desc, ro) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=desc, read_only=ro))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         self._check_rates(p)
         if p["qos_reliability"] not in ("reliable", "best_effort"):
             raise FlexmechError(f"qos_reliability must be 'reliable' or 'best_effort', got {p['qos_reliability']!r}")
@@ -105,6 +103,9 @@ class PlantNode(Node):
         self.catch_up_steps = 0
         self.max_lag = 0.0
         self._step_us = np.zeros(10000)
+        self._pub_period_us = np.zeros(10000)
+        self._n_pub = 0
+        self._last_pub = None
         self._n_timed = 0
         self._last_error_logged = None
         self._stop = threading.Event()
@@ -136,7 +137,7 @@ class PlantNode(Node):
             if prm.name in PARAMETERS and PARAMETERS[prm.name][2]:
                 return SetParametersResult(successful=False,
                                            reason=f"{prm.name} is read-only: restart the plant to change it")
-            new[prm.name] = prm.value
+            new[prm.name] = coerce(PARAMETERS[prm.name][0], prm.value) if prm.name in PARAMETERS else prm.value
         try:
             self._check_rates(new)
             self.plant.set_limits(torque_limit=new["torque_limit"], command_timeout=new["command_timeout"])
@@ -224,6 +225,11 @@ class PlantNode(Node):
             self.pub_clock.publish(Clock(clock=stamp))
         self.pub_joints.publish(js)
         self.pub_elastic.publish(el)
+        now = time.perf_counter()
+        if self._last_pub is not None:
+            self._pub_period_us[self._n_pub % self._pub_period_us.size] = (now - self._last_pub) * 1e6
+            self._n_pub += 1
+        self._last_pub = now
 
     def _publish_markers(self):
         plant = self.plant
@@ -255,11 +261,15 @@ class PlantNode(Node):
         steps = self._step_us[:n] if n else np.zeros(1)
         plant = self.plant
         wall = max(1e-9, time.perf_counter() - self._t_start)
+        n_pub = min(self._n_pub, self._pub_period_us.size)
+        nominal = 1e6 / self.params["publish_rate"]
+        jitter = np.abs(self._pub_period_us[:n_pub] - nominal) if n_pub else np.zeros(1)
         return {
             "sim_time_s": plant.t,
             "real_time_factor": plant.t / wall,
             "step_us_p50": float(np.percentile(steps, 50)),
             "step_us_p99": float(np.percentile(steps, 99)),
+            "publish_period_jitter_us_p99": float(np.percentile(jitter, 99)),
             "deadline_overruns": self.overruns,
             "catch_up_steps": self.catch_up_steps,
             "max_lag_ms": self.max_lag * 1e3,
@@ -298,3 +308,9 @@ class PlantNode(Node):
 def main(args=None):
     """Console script ``plant_node`` (``ros2 run flexmech_ros plant_node``)."""
     return run_node(PlantNode, "plant_node", args)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

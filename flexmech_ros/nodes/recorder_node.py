@@ -8,26 +8,35 @@ every ``flush_period``, so a SIGKILL loses at most the open chunk
 file cleanly. At exit it logs and prints the message count per topic.
 """
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 import importlib
 
 from ..bags import BagWriter
 from ..core.errors import ConfigurationError
-from .common import run_node
+from .common import declare_parameters, run_node
 
+#: Types of the project's topics: subscribed at start-up, before discovery sees them.
+KNOWN_TYPES = {
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/elastic_displacements": "sensor_msgs/msg/JointState",
+    "/effort_controller/commands": "std_msgs/msg/Float64MultiArray",
+    "/pid_controller_node/controller_state": "sensor_msgs/msg/JointState",
+    "/crank_setpoint": "std_msgs/msg/Float64",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/mechanism_markers": "visualization_msgs/msg/MarkerArray",
+}
 DEFAULT_TOPICS = ["/joint_states", "/elastic_displacements", "/effort_controller/commands",
                   "/pid_controller_node/controller_state", "/crank_setpoint", "/diagnostics"]
 
 PARAMETERS = {
-    "output": ("run.mcap", "bag file (.mcap); splits get _1, _2, ... suffixes"),
-    "topics": (DEFAULT_TOPICS, "topics to record"),
-    "split_size_mb": (0.0, "start a new file past this size [MB] (0: never)"),
-    "chunk_size_kb": (64, "zstd chunk size [kB]; smaller loses less on SIGKILL"),
-    "flush_period": (0.2, "how often complete chunks are flushed to the OS [s]"),
-    "qos_depth": (1000, "subscription history depth"),
-    "qos_reliability": ("reliable", "'reliable' or 'best_effort'"),
+    "output": ("run.mcap", "bag file (.mcap); splits get _1, _2, ... suffixes", True),
+    "topics": (DEFAULT_TOPICS, "topics to record", True),
+    "split_size_mb": (0.0, "start a new file past this size [MB] (0: never)", True),
+    "chunk_size_kb": (64, "zstd chunk size [kB]; smaller loses less on SIGKILL", True),
+    "flush_period": (0.2, "how often complete chunks are flushed to the OS [s]", True),
+    "qos_depth": (1000, "subscription history depth", True),
+    "qos_reliability": ("reliable", "'reliable' or 'best_effort'", True),
 }
 
 
@@ -42,9 +51,7 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("recorder_node", **kwargs)
-        for name, (default, desc) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=desc, read_only=True))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         if not str(p["output"]).endswith(".mcap"):
             raise ConfigurationError(f"output must end in .mcap, got {p['output']!r}")
         if p["qos_reliability"] not in ("reliable", "best_effort"):
@@ -65,19 +72,21 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {self.wanted} to {p['output']}")
 
     def _discover(self):
-        for topic, types in self.get_topic_names_and_types():
-            if topic in self.wanted and topic not in self.subs and types:
-                type_name = types[0]
-                try:
-                    self.writer.add_topic(topic, type_name)
-                    msg_class = get_message(type_name)
-                except (OSError, ImportError, AttributeError, ValueError) as exc:
-                    self.get_logger().error(f"cannot record {topic} ({type_name}): {exc}")
-                    self.subs[topic] = None
-                    continue
-                self.subs[topic] = self.create_subscription(
-                    msg_class, topic, lambda data, topic=topic: self._on_message(topic, data),
-                    self.qos, raw=True)
+        known = [(t, KNOWN_TYPES[t]) for t in self.wanted if t in KNOWN_TYPES]
+        for topic, type_name in known + [(t, types[0]) for t, types in self.get_topic_names_and_types() if types]:
+            if topic in self.wanted and topic not in self.subs:
+                self._subscribe(topic, type_name)
+
+    def _subscribe(self, topic, type_name):
+        try:
+            self.writer.add_topic(topic, type_name)
+            msg_class = get_message(type_name)
+        except (OSError, ImportError, AttributeError, ValueError) as exc:
+            self.get_logger().error(f"cannot record {topic} ({type_name}): {exc}")
+            self.subs[topic] = None
+            return
+        self.subs[topic] = self.create_subscription(
+            msg_class, topic, lambda data, topic=topic: self._on_message(topic, data), self.qos, raw=True)
 
     def _on_message(self, topic, data):
         self.writer.write(topic, data, self.get_clock().now().nanoseconds)
@@ -94,3 +103,9 @@ class RecorderNode(Node):
 def main(args=None):
     """Console script ``recorder_node``."""
     return run_node(RecorderNode, "recorder_node", args)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

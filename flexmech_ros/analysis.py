@@ -1,0 +1,144 @@
+"""Reading a recorded run back and judging it: step metrics, loop latency, gaps, plots.
+
+No rclpy: bags are read with ``rosbags`` (:func:`flexmech_ros.bags.read_topics`).
+"""
+
+import numpy as np
+
+from .bags import read_topics
+
+JOINTS = "/joint_states"
+ELASTIC = "/elastic_displacements"
+CTRL_STATE = "/pid_controller_node/controller_state"
+DIAG = "/diagnostics"
+
+
+def _stamp(msg):
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+class RecordedRun:
+    """Arrays of a bag of the plant (and controller).
+
+    Attributes
+    ----------
+    t : (m,) joint-state stamps [s] (simulation time)
+    q, shaft, tau : (m,) ERLS crank angle, shaft angle [rad], applied torque [N m]
+    t_el : (k,) stamps of the elastic displacements; ``elastic[name]`` (k,) [m]
+    ctrl_t, ctrl_setpoint, ctrl_command : controller state (stamp of the measurement used)
+    diagnostics : dict of the last plant diagnostics
+    counts : messages per topic
+    """
+
+    def __init__(self, path):
+        data = read_topics(path)
+        self.counts = {topic: len(msgs) for topic, msgs in data.items()}
+        js = data.get(JOINTS, [])
+        if not js:
+            raise ValueError(f"{path}: no {JOINTS} messages recorded")
+        names = list(js[0][1].name)
+        iq = names.index("crank_erls") if "crank_erls" in names else 0
+        self.t = np.array([_stamp(m) for _, m in js])
+        self.shaft = np.array([m.position[0] for _, m in js])
+        self.q = np.array([m.position[iq] for _, m in js])
+        self.tau = np.array([m.effort[0] for _, m in js])
+        el = data.get(ELASTIC, [])
+        self.t_el = np.array([_stamp(m) for _, m in el])
+        self.elastic = {}
+        if el:
+            for k, name in enumerate(el[0][1].name):
+                self.elastic[name] = np.array([m.position[k] for _, m in el])
+        cs = data.get(CTRL_STATE, [])
+        self.ctrl_t = np.array([_stamp(m) for _, m in cs])
+        self.ctrl_setpoint = np.array([m.position[0] for _, m in cs])
+        self.ctrl_command = np.array([m.effort[0] for _, m in cs])
+        self.diagnostics = {}
+        for _, m in data.get(DIAG, []):
+            for st in m.status:
+                if st.name.startswith("flexmech_ros: plant"):
+                    self.diagnostics = {kv.key: kv.value for kv in st.values}
+
+
+def missing_stamps(stamps, dt=None):
+    """Messages missing from a sequence published every ``dt`` [s] (between first and last).
+
+    ``dt`` defaults to the median spacing of the stamps.
+    """
+    if len(stamps) < 2:
+        return 0
+    if dt is None:
+        dt = float(np.median(np.diff(np.sort(stamps))))
+    idx = np.round((np.asarray(stamps) - stamps[0]) / dt).astype(int)
+    return int(idx[-1] + 1 - np.unique(idx).size)
+
+
+def step_metrics(t, y, *, t_step, y_start, y_target, band=0.02):
+    """Overshoot [%] and 2 % settling time [s] of a step response from ``t_step``."""
+    sel = t >= t_step
+    t, y = t[sel] - t_step, y[sel]
+    amp = y_target - y_start
+    if amp == 0 or not len(t):
+        return {"overshoot_pct": 0.0, "settling_time_s": float("nan"), "final_error_pct": float("nan")}
+    rel = (y - y_start) / amp
+    outside = np.flatnonzero(np.abs(rel - 1.0) > band)
+    settle = float("nan") if len(outside) and outside[-1] == len(t) - 1 else (
+        float(t[outside[-1] + 1]) if len(outside) else 0.0)
+    return {"overshoot_pct": float(max(0.0, rel.max() - 1.0) * 100.0), "settling_time_s": settle,
+            "final_error_pct": float((rel[-1] - 1.0) * 100.0)}
+
+
+def loop_latency(run, dt):
+    """Plant -> controller -> plant latency [s] of every command, from stamps.
+
+    The controller stamps its state with the measurement a command was
+    computed from; the plant's joint states report the torque applied over
+    the step ending at their stamp. The latency of a command is the start of
+    the first step applying exactly that torque minus the measurement stamp
+    (the plant applies a command at the first step boundary after it
+    arrives, so the floor is one physics step).
+    """
+    if not len(run.ctrl_t):
+        return np.zeros(0)
+    order = np.argsort(run.t)
+    t, tau = run.t[order], run.tau[order]
+    out = []
+    for s_k, c in zip(run.ctrl_t, run.ctrl_command):
+        j = np.searchsorted(t, s_k + 1e-9, side="left")
+        hit = np.flatnonzero(tau[j:j + 200] == c)
+        if hit.size:
+            out.append(t[j + hit[0]] - dt - s_k)
+    return np.asarray(out)
+
+
+def plot_run(run, path, title="flexmech_ros run"):
+    """Crank angle, torque and midspan displacements of a recorded run to a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t0 = run.t[0]
+    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    ax[0].plot(run.t - t0, run.q, label="q (ERLS crank angle)")
+    ax[0].plot(run.t - t0, run.shaft, "--", label="crank shaft angle q + theta_1")
+    if len(run.ctrl_t):
+        ax[0].step(run.ctrl_t - t0, run.ctrl_setpoint, ":", where="post", label="set-point")
+    ax[0].set_ylabel("angle [rad]")
+    ax[0].legend(loc="best", fontsize=8)
+    ax[1].plot(run.t - t0, run.tau, label="applied torque")
+    ax[1].set_ylabel("torque [N m]")
+    ax[1].legend(loc="best", fontsize=8)
+    for node, label in (("node4", "midspan BC (node 4)"), ("node7", "midspan CD (node 7)")):
+        for c in ("s_x", "s_y"):
+            key = f"{node}_{c}"
+            if key in run.elastic:
+                ax[2].plot(run.t_el - t0, run.elastic[key] * 1e3, label=f"{label} {c}")
+    ax[2].set_ylabel("elastic displacement [mm]")
+    ax[2].set_xlabel("time [s]")
+    ax[2].legend(loc="best", fontsize=8, ncol=2)
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
