@@ -11,6 +11,7 @@ JOINTS = "/joint_states"
 ELASTIC = "/elastic_displacements"
 CTRL_STATE = "/pid_controller_node/controller_state"
 DIAG = "/diagnostics"
+CMD = "/effort_controller/commands"
 
 
 def _stamp(msg):
@@ -39,6 +40,8 @@ class RecordedRun:
         names = list(js[0][1].name)
         iq = names.index("crank_erls") if "crank_erls" in names else 0
         self.t = np.array([_stamp(m) for _, m in js])
+        self.t_log = np.array([t for t, _ in js]) * 1e-9
+        self.cmd_log_t = np.array([t for t, _ in data.get(CMD, [])]) * 1e-9
         self.shaft = np.array([m.position[0] for _, m in js])
         self.q = np.array([m.position[iq] for _, m in js])
         self.tau = np.array([m.effort[0] for _, m in js])
@@ -59,6 +62,17 @@ class RecordedRun:
                     self.diagnostics = {kv.key: kv.value for kv in st.values}
 
 
+    def while_controlled(self):
+        """Mask of the joint states recorded while the controller was still commanding.
+
+        The controller stops before the plant at the end of a run; what the plant
+        does afterwards (watchdog, zero torque) is not part of the closed loop.
+        """
+        if not len(self.cmd_log_t):
+            return np.ones(len(self.t), dtype=bool)
+        return self.t_log <= self.cmd_log_t.max()
+
+
 def missing_stamps(stamps, dt=None):
     """Messages missing from a sequence published every ``dt`` [s] (between first and last).
 
@@ -70,21 +84,6 @@ def missing_stamps(stamps, dt=None):
         dt = float(np.median(np.diff(np.sort(stamps))))
     idx = np.round((np.asarray(stamps) - stamps[0]) / dt).astype(int)
     return int(idx[-1] + 1 - np.unique(idx).size)
-
-
-def step_metrics(t, y, *, t_step, y_start, y_target, band=0.02):
-    """Overshoot [%] and 2 % settling time [s] of a step response from ``t_step``."""
-    sel = t >= t_step
-    t, y = t[sel] - t_step, y[sel]
-    amp = y_target - y_start
-    if amp == 0 or not len(t):
-        return {"overshoot_pct": 0.0, "settling_time_s": float("nan"), "final_error_pct": float("nan")}
-    rel = (y - y_start) / amp
-    outside = np.flatnonzero(np.abs(rel - 1.0) > band)
-    settle = float("nan") if len(outside) and outside[-1] == len(t) - 1 else (
-        float(t[outside[-1] + 1]) if len(outside) else 0.0)
-    return {"overshoot_pct": float(max(0.0, rel.max() - 1.0) * 100.0), "settling_time_s": settle,
-            "final_error_pct": float((rel[-1] - 1.0) * 100.0)}
 
 
 def loop_latency(run, dt):

@@ -152,7 +152,7 @@ def cmd_bench(args):
 
 
 def cmd_reproduce(args):
-    from ..core.reproduce import reproduce
+    from ..reproduce import reproduce
 
     os.makedirs(args.out, exist_ok=True)
     reproduce(args.out, quick=args.quick, elements=parse_elements(args.elements))

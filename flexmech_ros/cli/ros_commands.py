@@ -68,10 +68,12 @@ def run_closed_loop(out, *, duration, step, step_time=1.0, plant_params=None, pi
     with NodeGroup(env, log_dir=out) as group:
         rec = group.start("recorder_node", {"output": os.path.abspath(bag)})
         plant = group.start("plant_node", plant_params or {})
+        say(f"started recorder and plant (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, DDS on loopback only)")
+        # The controller starts once the recorder holds plant data, so the bag has the whole step.
+        if not wait_for(lambda: os.path.exists(bag) and os.path.getsize(bag) > 20_000, timeout=60):
+            raise CliError(f"no data reached the recorder within 60 s; logs in {out}")
         pid = group.start("pid_controller_node", {"step_size": step, "step_time": step_time, **(pid_params or {})})
-        say(f"started recorder, plant and PID controller (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, loopback only)")
-        if not wait_for(lambda: os.path.exists(bag) and os.path.getsize(bag) > 20_000, timeout=30):
-            raise CliError(f"no data reached the recorder within 30 s; logs in {out}")
+        say("started the PID controller")
         t_end = time.monotonic() + duration
         while time.monotonic() < t_end:
             for p in (rec, plant, pid):
@@ -86,14 +88,17 @@ def run_closed_loop(out, *, duration, step, step_time=1.0, plant_params=None, pi
     return bag
 
 
-def summarize(bag, *, step, step_time=1.0):
+def summarize(bag, *, step):
     """One-screen figures of a closed-loop run from its bag."""
-    from ..analysis import RecordedRun, missing_stamps, step_metrics
+    from ..analysis import RecordedRun, missing_stamps
+    from ..core.metrics import step_metrics
 
     run = RecordedRun(bag)
-    t_first = run.t[0]
+    live = run.while_controlled()
+    moving = np.flatnonzero(run.tau != 0.0)
+    t_step = run.t[moving[0]] if len(moving) else run.t[0]
     y0 = run.q[0]
-    m = step_metrics(run.t, run.q, t_step=t_first + step_time, y_start=y0, y_target=y0 + step)
+    m = step_metrics(run.t[live], run.q[live], t_step=t_step, y_start=y0, y_target=y0 + step)
     peak = {k: float(np.abs(v).max()) for k, v in run.elastic.items()
             if k in ("node4_s_x", "node4_s_y", "node7_s_x", "node7_s_y")}
     return {

@@ -151,8 +151,11 @@ class SimulationResult:
 
 
 def build(experiment, *, model_kind="nonlinear", feedback="q", elements=None, config=None,
-          alpha=None, beta=None, table_dq=0.01, exact=False, stiffness_scale=None):
+          alpha=None, beta=None, table_dq=0.01, exact=False, stiffness_scale=None, cache=None):
     """Model, system and initial state of an experiment.
+
+    ``cache`` (a dict) keeps models and their term tables between runs of the
+    same mechanism, so a series of runs fills each table once.
 
     Returns
     -------
@@ -162,16 +165,21 @@ def build(experiment, *, model_kind="nonlinear", feedback="q", elements=None, co
         raise ConfigurationError(f"model must be 'nonlinear' or 'linear', got {model_kind!r}")
     if feedback not in ("q", "shaft"):
         raise ConfigurationError(f"feedback must be 'q' or 'shaft', got {feedback!r}")
-    mech = load_mechanism(config, elements=elements, gravity=experiment.gravity, alpha=alpha,
-                          beta=beta, stiffness_scale=stiffness_scale)
-    model = FlexibleModel(mech)
+    key = (config, tuple(elements or ()), experiment.gravity, alpha, beta, stiffness_scale, table_dq, exact)
+    cache = {} if cache is None else cache
+    if key not in cache:
+        mech = load_mechanism(config, elements=elements, gravity=experiment.gravity, alpha=alpha,
+                              beta=beta, stiffness_scale=stiffness_scale)
+        model = FlexibleModel(mech)
+        cache[key] = (model, NonlinearSystem(model, table_dq=table_dq, exact=exact))
+    model, nonlinear = cache[key]
     q_e = np.array([experiment.q_e])
     if model_kind == "linear":
         lin = linearize(model, q_e)
         plant = LinearSystem(lin)
         u_e, tau_e = lin.x_e[model.n:model.n + model.n_u], lin.v_e
     else:
-        plant = NonlinearSystem(model, table_dq=table_dq, exact=exact)
+        plant = nonlinear
         u_e, tau_e = static_equilibrium(model, q_e)
     x0 = model.rest_state(q_e, u_e)
     tau_e = float(tau_e[0])
@@ -224,7 +232,7 @@ def run_fixed_step(integrator, x0, schedule, t_end, on_sample, out_dt=OUTPUT_DT,
 
 def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None, dt=1e-3,
              t_end=None, config=None, alpha=None, beta=None, reference=False, progress=None,
-             stiffness_scale=None):
+             stiffness_scale=None, cache=None):
     """Run an experiment and record the CSV columns every 1 ms.
 
     Parameters
@@ -248,7 +256,7 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
     if not (t_end > 0 and np.isfinite(t_end)):
         raise ConfigurationError(f"t_end must be a positive duration [s], got {t_end}")
     parts = build(experiment, model_kind=model_kind, feedback=feedback, elements=elements,
-                  config=config, alpha=alpha, beta=beta, stiffness_scale=stiffness_scale)
+                  config=config, alpha=alpha, beta=beta, stiffness_scale=stiffness_scale, cache=cache)
     model, system, schedule = parts["model"], parts["system"], parts["schedule"]
     outputs = FourBarOutputs(model)
     n_plant = model.n_state

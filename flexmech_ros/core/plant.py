@@ -181,17 +181,18 @@ class Plant:
         self.tau = 0.0
         self._latched = 0.0
 
-    def step(self):
+    def step(self, torque=None):
         """Advance one ``dt``. Returns False (and sets :attr:`error`) when integration stopped.
 
         A command takes effect at the first step boundary after it arrived, as
         on a drive with a fixed current-loop period: the step over
         ``[t, t + dt]`` applies the torque latched at ``t`` (the previous call),
-        and latches the command known now for the next step.
+        and latches the command known now for the next step. ``torque`` [N m]
+        overrides that for this step (to replay a recorded run).
         """
         if self.error is not None:
             return False
-        self.tau = self._latched
+        self.tau = self._latched if torque is None else float(torque)
         self._latched = self.applied_torque()
         try:
             self.x = self.integrator.step(self.x, np.array([self.tau]))

@@ -1,0 +1,265 @@
+"""The nodes as separate processes over real topics (DDS on loopback, one domain per test)."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from flexmech_ros.analysis import RecordedRun, missing_stamps
+from flexmech_ros.bags import read_topics, recover
+from flexmech_ros.core.pid import Pid
+from flexmech_ros.core.plant import Plant
+from flexmech_ros.launch import NodeGroup, ros_env, wait_for
+
+pytestmark = pytest.mark.ros
+
+from rosprobe import RosProbe  # noqa: E402  (after the conftest set the DDS environment)
+
+
+@pytest.fixture
+def env(domain_id, tmp_path):
+    e = ros_env(domain_id)
+    assert e["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    return e
+
+
+@pytest.fixture
+def probe(domain_id):
+    p = RosProbe(domain_id)
+    yield p
+    p.close()
+
+
+def diagnostics_values(msgs):
+    for m in reversed(msgs):
+        for st in m.status:
+            if st.name.startswith("flexmech_ros: plant"):
+                return st, {kv.key: kv.value for kv in st.values}
+    return None, {}
+
+
+def test_closed_loop_three_processes_match_offline(env, tmp_path):
+    """Plant, PID and recorder; a 0.02 rad set-point step from q = 0; judged from the bag."""
+    bag = str(tmp_path / "run.mcap")
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        rec = group.start("recorder_node", {"output": bag})
+        group.start("plant_node")
+        assert wait_for(lambda: os.path.exists(bag) and os.path.getsize(bag) > 20_000, 60), "no data recorded"
+        group.start("pid_controller_node", {"step_size": 0.02, "step_time": 1.0})
+        time.sleep(9.0)
+        group.stop_all()
+        assert rec.proc.returncode == 0, rec.output()
+    run = RecordedRun(bag)
+    assert missing_stamps(run.t) == 0, "gaps in /joint_states"
+    assert missing_stamps(run.t_el) == 0, "gaps in /elastic_displacements"
+    step_idx = np.flatnonzero(run.tau != 0.0)[0]
+    t_step = run.t[step_idx]
+    assert np.all(run.q[:step_idx] == 0.0), "the bag holds the rest before the step"
+    live = run.while_controlled()
+    t_live_end = run.t[live][-1]
+    assert t_live_end - t_step > 4.0, "at least 4 s of closed loop after the step"
+    tail = run.q[live & (run.t > t_live_end - 0.5)]
+    assert abs(tail.mean() - 0.02) < 0.05 * 0.02, f"settles at {tail.mean():.5f} rad, set-point 0.02"
+    # Offline: the same model and PID, sampled at the plant's 500 Hz publication, command applied
+    # at the first physics step after the measurement (1 ms: the floor of the ROS loop latency).
+    # Each further ms of loop latency moves this lightly damped loop (phase margin ~9 deg) by
+    # ~5 % of the step over 5 s (measured offline); the ROS loop runs at 1-3 ms (ros-bench), so
+    # 15 % of the step over the first 2 s after the step is the tolerance.
+    plant, pid = Plant(), Pid(10.0, 0.0, 0.1)
+    q_off, tau_off = [], []
+    for k in range(1, 5001):
+        plant.step()                                   # state at t = k ms
+        q_off.append(plant.q)
+        tau_off.append(plant.tau)
+        if k % 2 == 0:                                 # published at 500 Hz, answered within 1 ms
+            plant.command([pid.update(0.02, plant.q, 2e-3)])
+    q_off, t_off = np.array(q_off), np.arange(1, 5001) * 1e-3
+    t_off_step = t_off[np.flatnonzero(np.array(tau_off) != 0.0)[0]]
+    sel = (run.t >= t_step) & (run.t <= t_step + 2.0)
+    q_interp = np.interp(run.t[sel] - t_step + t_off_step, t_off, q_off)
+    err = np.abs(run.q[sel] - q_interp).max() / 0.02
+    assert err < 0.15, f"ROS closed loop vs offline: max difference {err:.1%} of the step"
+
+
+def test_plant_integrates_exactly_the_model(env, probe):
+    """Torques sent at irregular times: the published state equals the core model replayed offline."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    js = probe.subscribe(JointState, "/joint_states", depth=5000)
+    pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
+    with NodeGroup(env) as group:
+        group.start("plant_node", {"publish_rate": 1000.0, "command_timeout": 10.0})
+        assert probe.wait_for(lambda: len(js) > 50 and pub.get_subscription_count() > 0, 60)
+        rng = np.random.default_rng(3)
+        for _ in range(20):
+            pub.publish(Float64MultiArray(data=[float(rng.uniform(-0.05, 0.05))]))
+            time.sleep(float(rng.uniform(0.005, 0.03)))
+        time.sleep(0.3)
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in js])
+    idx = np.round(stamps / 1e-3).astype(int)
+    assert np.all(np.diff(idx) == 1), "one joint state per physics step, no gaps"
+    tau = np.array([m.effort[0] for m in js])
+    q = np.array([m.position[3] for m in js])
+    assert tau[0] == 0.0 and q[0] == 0.0, "recording starts at rest, before the first command"
+    replay = Plant()                      # at rest: the same state whatever the plant's sim time
+    err = 0.0
+    for k in range(1, len(tau)):
+        replay.step(torque=tau[k])        # the torque the node applied over this step
+        err = max(err, abs(replay.q - q[k]))
+    assert err < 1e-12, f"replayed model differs from the node by {err:.2e} rad"
+
+
+def test_bad_commands_rejected_and_plant_keeps_running(env, probe, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    js = probe.subscribe(JointState, "/joint_states")
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
+    pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        plant = group.start("plant_node", {"diagnostics_rate": 5.0})
+        assert probe.wait_for(lambda: len(js) > 10 and pub.get_subscription_count() > 0, 60)
+        for data in ([math.nan], [math.inf]):
+            pub.publish(Float64MultiArray(data=data))
+        time.sleep(1.2)                                     # the warning is throttled to 1 per s
+        for data in ([0.1, 0.2], []):
+            pub.publish(Float64MultiArray(data=data))
+        pub.publish(Float64MultiArray(data=[0.01]))
+        assert probe.wait_for(lambda: int(diagnostics_values(diag)[1].get("commands_rejected", 0)) >= 4, 10)
+        n = len(js)
+        time.sleep(0.5)
+        assert len(js) > n + 100, "plant keeps publishing"
+        assert all(math.isfinite(v) for m in js for v in m.position)
+        assert plant.alive()
+        _, d = diagnostics_values(diag)
+        assert int(d["commands_accepted"]) >= 1 and d["error"] == ""
+        plant.stop()
+        log = plant.output()
+        assert "command rejected: command must be finite" in log, log
+        assert "must hold 1 value(s)" in plant.output()
+
+
+def test_controller_killed_watchdog_zeroes_torque(env, probe):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    js = probe.subscribe(JointState, "/joint_states")
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
+    with NodeGroup(env) as group:
+        group.start("plant_node", {"diagnostics_rate": 5.0, "command_timeout": 0.05})
+        pid = group.start("pid_controller_node", {"step_size": 0.02, "step_time": 0.2})
+        assert probe.wait_for(lambda: any(m.effort[0] != 0.0 for m in js[-50:]), 60), "controller drives"
+        pid.signal(signal.SIGKILL)
+        pid.proc.wait()
+        n = len(js)
+        assert probe.wait_for(lambda: len(js) > n + 200, 10)
+        assert all(m.effort[0] == 0.0 for m in js[-100:]), "zero torque after the watchdog"
+        assert probe.wait_for(lambda: int(diagnostics_values(diag)[1].get("watchdog_trips", 0)) >= 1, 5)
+        st, _ = diagnostics_values(diag)
+        assert st.level == st.WARN and "watchdog" in st.message
+
+
+def test_parameters_validated_with_reason_and_reset(env, probe):
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from std_srvs.srv import Trigger
+
+    js = probe.subscribe(JointState, "/joint_states")
+    pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
+    with NodeGroup(env) as group:
+        group.start("plant_node", {"command_timeout": 5.0})
+        assert probe.wait_for(lambda: len(js) > 10 and pub.get_subscription_count() > 0, 60)
+        bad = probe.set_parameters("plant_node", torque_limit=-1.0)[0]
+        assert not bad.successful and "torque_limit" in bad.reason, bad.reason
+        ro = probe.set_parameters("plant_node", physics_dt=0.002)[0]
+        assert not ro.successful and "read-only" in ro.reason, ro.reason
+        ok = probe.set_parameters("plant_node", torque_limit=0.5)[0]
+        assert ok.successful
+        pub.publish(Float64MultiArray(data=[5.0]))          # saturates at the new 0.5 N m
+        assert probe.wait_for(lambda: js[-1].effort[0] == 0.5, 5), "saturation at the torque limit"
+        assert probe.wait_for(lambda: js[-1].position[3] > 0.05, 10)
+        res = probe.call(Trigger, "/plant_node/reset", Trigger.Request())
+        assert res.success
+        pub.publish(Float64MultiArray(data=[0.0]))
+        assert probe.wait_for(lambda: abs(js[-1].position[3]) < 1e-9 and abs(js[-1].velocity[3]) < 1e-9, 5)
+
+
+def test_divergence_stops_integration_safely(env, probe):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from std_srvs.srv import Trigger
+
+    js = probe.subscribe(JointState, "/joint_states")
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
+    pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
+    with NodeGroup(env) as group:
+        plant = group.start("plant_node", {"torque_limit": 1e4, "command_timeout": 10.0, "diagnostics_rate": 5.0})
+        assert probe.wait_for(lambda: len(js) > 10 and pub.get_subscription_count() > 0, 60)
+        pub.publish(Float64MultiArray(data=[1e4]))           # drives q out of the assembly range
+        assert probe.wait_for(lambda: diagnostics_values(diag)[1].get("error", ""), 10)
+        st, d = diagnostics_values(diag)
+        assert st.level == st.ERROR and "integration stopped" in d["error"]
+        assert all(math.isfinite(v) for m in js for v in m.position), "no garbage published"
+        assert plant.alive()
+        pub.publish(Float64MultiArray(data=[0.0]))
+        assert probe.call(Trigger, "/plant_node/reset", Trigger.Request()).success
+        n = len(js)
+        assert probe.wait_for(lambda: len(js) > n + 50, 10), "running again after reset"
+
+
+def test_invalid_startup_parameter_is_one_line_exit_2(env):
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.nodes.plant_node", "--ros-args", "-p",
+                        "physics_dt:=-0.001"], env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1].startswith("plant_node: error: ")
+    assert "physics_dt" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=["SIGINT", "SIGTERM", "SIGKILL"])
+def test_recorder_keeps_what_it_has(env, tmp_path, sig):
+    bag = str(tmp_path / "rec.mcap")
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        group.start("plant_node")
+        rec = group.start("recorder_node", {"output": bag, "chunk_size_kb": 16})
+        assert wait_for(lambda: os.path.exists(bag) and os.path.getsize(bag) > 100_000, 60)
+        time.sleep(1.0)
+        rec.signal(sig)
+        rec.proc.wait(timeout=20)
+    if sig == signal.SIGKILL:
+        fixed = str(tmp_path / "fixed.mcap")
+        n = recover(bag, fixed)
+        assert n > 1000, f"recovered only {n} messages"
+        data = read_topics(fixed)
+        st = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in data["/joint_states"]])
+        assert missing_stamps(st) == 0, "recovered messages are complete, without holes"
+        return
+    assert rec.proc.returncode == 0, rec.output()
+    data = read_topics(bag)
+    out = rec.output()
+    for topic in ("/joint_states", "/elastic_displacements"):
+        assert f"{topic}: {len(data[topic])}" in out, f"counts at exit match the bag ({topic})"
+    st = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in data["/joint_states"]])
+    assert missing_stamps(st) == 0
+
+
+def test_demo_command_writes_bag_plot_and_summary(env, tmp_path):
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "demo", "--duration", "4", "--out", str(out),
+                        "--json"], env=env, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert (out / "run.mcap").exists() and (out / "run.png").exists() and (out / "summary.json").exists()
+    assert summary["messages"]["/joint_states"] > 1000 and summary["joint_states_missing"] == 0
+    assert 0 < summary["overshoot_pct"] < 200
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "bag-plot", str(out / "run.mcap"), "--out",
+                        str(tmp_path / "p.png")], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and (tmp_path / "p.png").stat().st_size > 10_000, r.stderr
