@@ -31,6 +31,8 @@ def add_parsers(sub):
     p.add_argument("--duration", type=_float_arg("--duration"), default=10.0, help="measured time [s]")
     p.add_argument("--trigger", default="measurement", choices=["measurement", "timer"],
                    help="PID trigger: every joint state, or its own 1 kHz timer")
+    p.add_argument("--publish-rate", type=_float_arg("--publish-rate"), default=500.0,
+                   help="plant publication rate [Hz] (physics stays at 1 kHz)")
     p.add_argument("--out", default=None, help="folder for the bag and logs (default: a temp folder)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_ros_bench)
@@ -147,24 +149,32 @@ def cmd_demo(args):
     return 0
 
 
-def ros_bench(*, duration=10.0, trigger="measurement", out=None, progress=None):
-    """Real-time figures of the three-process loop (see README, 'ROS benchmark')."""
+def ros_bench(*, duration=10.0, trigger="measurement", publish_rate=500.0, out=None, progress=None):
+    """Real-time figures of the three-process loop at the default rates (README, 'ROS benchmark').
+
+    Loop latency comes from stamps (:func:`flexmech_ros.analysis.loop_latency`):
+    exact when a command is applied at the first physics step after the
+    measurement; with publication every ``k`` steps a later application is
+    seen up to ``k - 1`` steps late, so the figure is then an upper bound.
+    """
     import tempfile
 
     from ..analysis import loop_latency, missing_stamps
 
     out = out or tempfile.mkdtemp(prefix="flexmech_ros_bench_")
-    bag = run_closed_loop(out, duration=duration, step=0.02, plant_params={"publish_rate": 1000.0},
+    bag = run_closed_loop(out, duration=duration, step=0.02, plant_params={"publish_rate": publish_rate},
                           pid_params={"trigger": trigger, "publish_state": True}, progress=progress)
     from ..analysis import RecordedRun
 
     run = RecordedRun(bag)
     lat = loop_latency(run, 1e-3) * 1e6
+    lat = lat[lat > 0]          # a zero torque before the step matches trivially
     d = run.diagnostics
     dropped = missing_stamps(run.t) + missing_stamps(run.t_el)
     return {
         "duration_s": duration,
         "trigger": trigger,
+        "publish_rate_hz": publish_rate,
         "rtf": float(d.get("real_time_factor", "nan")),
         "step_us_p50": float(d.get("step_us_p50", "nan")),
         "step_us_p99": float(d.get("step_us_p99", "nan")),
@@ -184,12 +194,13 @@ def ros_bench(*, duration=10.0, trigger="measurement", out=None, progress=None):
 def cmd_ros_bench(args):
     if args.duration < 2.0:
         raise CliError(f"--duration must be >= 2 s, got {args.duration}")
-    res = ros_bench(duration=args.duration, trigger=args.trigger, out=args.out,
+    res = ros_bench(duration=args.duration, trigger=args.trigger, publish_rate=args.publish_rate, out=args.out,
                     progress=None if args.json else print)
     if args.json:
         print_json(res)
         return 0
-    print(f"plant at 1 kHz, PID trigger '{res['trigger']}', {res['duration_s']:g} s:")
+    print(f"plant physics at 1 kHz, publishing at {res['publish_rate_hz']:g} Hz, PID trigger "
+          f"'{res['trigger']}', {res['duration_s']:g} s:")
     print(f"  real-time factor {res['rtf']:.4f}; step p50 {res['step_us_p50']:.0f} us, p99 {res['step_us_p99']:.0f} us")
     print(f"  publication period jitter p99 {res['period_jitter_us_p99']:.0f} us")
     print(f"  loop latency plant->controller->plant p50 {res['loop_latency_us_p50']:.0f} us, "
