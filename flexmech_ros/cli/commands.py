@@ -76,12 +76,18 @@ def cmd_simulate(args):
 
 
 def _time_steps(integ, x, v, steps):
-    """Per-step wall times [us] of ``steps`` steps from state ``x``."""
+    """Per-step wall times [us] of ``steps`` steps from state ``x``.
+
+    The torque ``v`` changes sign every 0.5 s, so the crank swings back and forth
+    (bounded) with the non-linear terms active.
+    """
     times = np.empty(steps)
     clock = time.perf_counter
+    flip = max(1, int(round(0.5 / integ.dt)))
     for k in range(steps):
+        vk = v if (k // flip) % 2 == 0 else -v
         t0 = clock()
-        x = integ.step(x, v)
+        x = integ.step(x, vk)
         times[k] = clock() - t0
     return times * 1e6, x
 
@@ -89,9 +95,8 @@ def _time_steps(integ, x, v, steps):
 def bench(*, dt=1e-3, steps=3000, max_elements=16, progress=None):
     """Step-time benchmark of the non-linear and linear fixed-step integrators.
 
-    The non-linear case drives the paper's mesh with a constant 0.01 N m crank
-    torque from rest at q = 0 (the crank accelerates, so the table fills and the
-    non-linear terms are active). A first, untimed pass over the same trajectory
+    The non-linear case drives the paper's mesh with a +-0.01 N m crank torque
+    from rest at q = 0 (see :func:`_time_steps`). A first, untimed pass over the same trajectory
     fills the tables and propagators, so the figures are those of the real-time
     loop (the plant prefills its tables at start-up the same way).
     """

@@ -184,6 +184,8 @@ class ExponentialIntegrator:
         self.max_state = max_state
         self._P = {}
         self._cells = {}
+        self._zoh = None
+        self._max2 = max_state * max_state
 
     def propagator(self, i, h=None):
         """``h phi_1(h J)`` at grid node ``i`` (``J`` constant: ``i`` is ignored)."""
@@ -225,10 +227,22 @@ class ExponentialIntegrator:
         IntegrationError
             If the new state is not finite or exceeds ``max_state``.
         """
+        if h is None and self._zoh is not None:            # affine system, default step
+            Ad, Bd, cd = self._zoh
+            x_new = Ad @ x
+            x_new += Bd @ v
+            x_new += cd
+            if not x_new @ x_new <= self._max2:
+                self._checked(x_new, x)
+            return x_new
         gs = self.system.grid_step
         if gs is None and hasattr(self.system, "affine"):
             Ad, Bd, cd = self._discrete(h)
-            x_new = Ad @ x + Bd @ v + cd
+            if h is None:
+                self._zoh = (Ad, Bd, cd)
+            x_new = Ad @ x
+            x_new += Bd @ v
+            x_new += cd
             return self._checked(x_new, x)
         f = self.system.rhs(x, v)
         if gs is None:
@@ -258,7 +272,8 @@ class ExponentialIntegrator:
         return d
 
     def _checked(self, x_new, x):
-        if not np.abs(x_new).max() <= self.max_state:
+        # one dot product: NaN or infinity anywhere makes it NaN or infinite
+        if not x_new @ x_new <= self._max2:
             raise IntegrationError(
                 f"integration diverged: the state left the finite range |x| <= {self.max_state:g} "
                 f"(q = {x[self.system.q_index]:.6g} rad before the step)")
