@@ -38,23 +38,27 @@ def require_finite(name, value):
     return arr
 
 
-def require_positive(name, value):
-    """Return ``float(value)`` or raise when it is not a finite positive number."""
+def _number(name, value):
     try:
         v = float(value)
     except (TypeError, ValueError):
         raise ConfigurationError(f"{name} must be a number, got {value!r}") from None
-    if not (v > 0.0) or v == float("inf"):
+    if v != v or v in (float("inf"), float("-inf")):
+        raise ConfigurationError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def require_positive(name, value):
+    """Return ``float(value)`` or raise when it is not a finite positive number."""
+    v = _number(name, value)
+    if not v > 0.0:
         raise ConfigurationError(f"{name} must be finite and > 0, got {value!r}")
     return v
 
 
 def require_nonnegative(name, value):
     """Return ``float(value)`` or raise when it is negative or not finite."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigurationError(f"{name} must be a number, got {value!r}") from None
-    if not (v >= 0.0) or v == float("inf"):
+    v = _number(name, value)
+    if not v >= 0.0:
         raise ConfigurationError(f"{name} must be finite and >= 0, got {value!r}")
     return v

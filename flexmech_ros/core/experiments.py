@@ -151,7 +151,7 @@ class SimulationResult:
 
 
 def build(experiment, *, model_kind="nonlinear", feedback="q", elements=None, config=None,
-          alpha=None, beta=None, table_dq=0.01, exact=False, stiffness_scale=None, cache=None):
+          alpha=None, beta=None, table_dq=0.01, stiffness_scale=None, cache=None):
     """Model, system and initial state of an experiment.
 
     ``cache`` (a dict) keeps models and their term tables between runs of the
@@ -165,13 +165,13 @@ def build(experiment, *, model_kind="nonlinear", feedback="q", elements=None, co
         raise ConfigurationError(f"model must be 'nonlinear' or 'linear', got {model_kind!r}")
     if feedback not in ("q", "shaft"):
         raise ConfigurationError(f"feedback must be 'q' or 'shaft', got {feedback!r}")
-    key = (config, tuple(elements or ()), experiment.gravity, alpha, beta, stiffness_scale, table_dq, exact)
+    key = (config, tuple(elements or ()), experiment.gravity, alpha, beta, stiffness_scale, table_dq)
     cache = {} if cache is None else cache
     if key not in cache:
         mech = load_mechanism(config, elements=elements, gravity=experiment.gravity, alpha=alpha,
                               beta=beta, stiffness_scale=stiffness_scale)
         model = FlexibleModel(mech)
-        cache[key] = (model, NonlinearSystem(model, table_dq=table_dq, exact=exact))
+        cache[key] = (model, NonlinearSystem(model, table_dq=table_dq))
     model, nonlinear = cache[key]
     q_e = np.array([experiment.q_e])
     if model_kind == "linear":

@@ -73,7 +73,7 @@ def static_equilibrium(model, q_e):
     return sol[:model.n_u], sol[model.n_u:]
 
 
-def output_map(model, st, names=None):
+def output_map(model, st):
     """Linear output rows ``H`` (shape (n_y, 2n)) and names at an ERLS state ``st``.
 
     Outputs: ``shaft_angle`` (``q + theta`` at the input node), the free
@@ -106,11 +106,7 @@ def output_map(model, st, names=None):
             r = row_of_full(3 * node + c)
             r[n + nu:] += st.S[3 * node + c]
             rows.append(r); out.append(f"{label}({node + 1})")
-    H = np.array(rows)
-    if names is not None:
-        keep = [out.index(nm) for nm in names]
-        H, out = H[keep], [out[k] for k in keep]
-    return H, out
+    return np.array(rows), out
 
 
 def linearize(model, q_e):
