@@ -263,3 +263,34 @@ def test_demo_command_writes_bag_plot_and_summary(env, tmp_path):
     r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "bag-plot", str(out / "run.mcap"), "--out",
                         str(tmp_path / "p.png")], env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and (tmp_path / "p.png").stat().st_size > 10_000, r.stderr
+
+
+def test_sim_clock_faster_than_real_time(env, probe):
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    clock = probe.subscribe(Clock, "/clock")
+    js = probe.subscribe(JointState, "/joint_states")
+    with NodeGroup(env) as group:
+        group.start("plant_node", {"publish_clock": True, "real_time_factor": 3.0, "publish_rate": 100.0})
+        assert probe.wait_for(lambda: len(clock) > 20, 60)
+        c0, w0 = clock[-1].clock, time.monotonic()
+        time.sleep(2.0)
+        c1, w1 = clock[-1].clock, time.monotonic()
+    sim = (c1.sec - c0.sec) + (c1.nanosec - c0.nanosec) * 1e-9
+    assert 2.0 < sim / (w1 - w0) < 3.3, f"simulated {sim:.2f} s in {w1 - w0:.2f} s of wall time"
+    assert js[-1].header.stamp.sec < 1e6, "stamps are simulation time from 0 with /clock"
+
+
+def test_recorder_splits_files_and_each_is_readable(env, tmp_path):
+    bag = str(tmp_path / "split.mcap")
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        group.start("plant_node")
+        rec = group.start("recorder_node", {"output": bag, "split_size_mb": 0.3, "chunk_size_kb": 16})
+        assert wait_for(lambda: os.path.exists(str(tmp_path / "split_2.mcap")), 60), rec.output()
+        group.stop_all()
+    files = sorted(tmp_path.glob("split*.mcap"))
+    stamps = []
+    for f in files:
+        stamps += [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in read_topics(str(f))["/joint_states"]]
+    assert len(files) >= 3 and missing_stamps(np.sort(stamps)) == 0, "splits hold the whole sequence"
