@@ -78,3 +78,14 @@ def test_divergence_and_nan_input_raise():
     integ = ExponentialIntegrator(NonlinearSystem(model), 1e-3)
     with pytest.raises(IntegrationError, match="diverged"):
         integ.step(model.rest_state([0.0]), np.array([np.nan]))
+
+
+def test_crossing_the_singular_erls_is_reported():
+    # S0 = dC_x/dq changes sign near q = 2.55 rad: a step across it is an error, not numbers.
+    from flexmech_ros.core.errors import SingularERLSError
+
+    model = FlexibleModel(load_mechanism())
+    table = TermTable(model)
+    with pytest.raises(SingularERLSError, match="singular"):
+        for q in np.arange(2.3, 2.7, 0.01):
+            table.at(q)

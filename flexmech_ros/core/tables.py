@@ -13,7 +13,7 @@ grid nodes). The interpolation error is ``O(dq^4)``: with the default
 import numpy as np
 
 from .dynamics import TERM_FIELDS, ConfigTerms
-from .errors import ConfigurationError
+from .errors import ConfigurationError, SingularERLSError
 
 
 class TermTable:
@@ -46,6 +46,7 @@ class TermTable:
         self.size = start
         self._nodes = {}
         self._cells = {}
+        self._zeroed = np.array(model.mech.erls_zero_dofs)
 
     def _flatten(self, t):
         return np.concatenate([getattr(t, name).ravel() for name in TERM_FIELDS])
@@ -71,6 +72,12 @@ class TermTable:
         if C is None:
             v0, d0 = self.node(i)
             v1, d1 = self.node(i + 1)
+            sl = self._slices["r"][0]
+            s0, s1 = d0[sl][self._zeroed], d1[sl][self._zeroed]
+            if np.any(s0 * s1 <= 0):
+                raise SingularERLSError(
+                    f"the ERLS is singular between q = {i * self.dq:.4f} and {(i + 1) * self.dq:.4f} rad: "
+                    f"S0 changes sign ({s0.tolist()} -> {s1.tolist()})")
             d0, d1 = d0 * self.dq, d1 * self.dq
             C = np.array([v0, d0, 3.0 * (v1 - v0) - 2.0 * d0 - d1, 2.0 * (v0 - v1) + d0 + d1])
             self._cells[i] = C
