@@ -41,9 +41,9 @@ JOINT_NAMES = ["crank_joint", "coupler_joint", "rocker_joint", "crank_erls"]
 # name: (default, description, read_only)
 PARAMETERS = {
     "physics_dt": (0.001, "physics step [s]", True),
-    "publish_rate": (500.0, "joint state / elastic displacement rate [Hz] (<= 1/physics_dt)", False),
+    "publish_rate": (500.0, "joint state / elastic displacement rate [Hz] (<= 1/physics_dt)", True),
     "marker_rate": (30.0, "MarkerArray rate [Hz] (0: off)", False),
-    "diagnostics_rate": (1.0, "diagnostics rate [Hz]", False),
+    "diagnostics_rate": (1.0, "diagnostics rate [Hz]", True),
     "model": ("nonlinear", "'nonlinear' or 'linear' (linearized about initial_q)", True),
     "mechanism_config": ("", "mechanism YAML; empty: the paper's four-bar", True),
     "elements": ([1, 2, 2], "beam elements per link", True),
