@@ -196,7 +196,7 @@ class Plant:
         self._latched = self.applied_torque()
         try:
             self.x = self.integrator.step(self.x, np.array([self.tau]))
-            self.table.at(self.q)                 # ERLS still assembles and is not singular
+            self.table.cell(int(self.q // self.table.dq))   # new q: still assembles, ERLS not singular
         except FlexmechError as exc:
             self.error = f"integration stopped at t = {self.t:.4f} s: {exc}"
             return False
