@@ -238,6 +238,9 @@ def test_recorder_keeps_what_it_has(env, tmp_path, sig):
         fixed = str(tmp_path / "fixed.mcap")
         n = recover(bag, fixed)
         assert n > 1000, f"recovered only {n} messages"
+        r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "bag-recover", bag, "--out",
+                            str(tmp_path / "cli.mcap")], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0 and f"recovered {n} messages" in r.stdout, r.stdout + r.stderr
         data = read_topics(fixed)
         st = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in data["/joint_states"]])
         assert missing_stamps(st) == 0, "recovered messages are complete, without holes"
@@ -294,3 +297,18 @@ def test_recorder_splits_files_and_each_is_readable(env, tmp_path):
     for f in files:
         stamps += [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in read_topics(str(f))["/joint_states"]]
     assert len(files) >= 3 and missing_stamps(np.sort(stamps)) == 0, "splits hold the whole sequence"
+
+
+def test_linear_model_plant_over_ros(env, probe):
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    js = probe.subscribe(JointState, "/joint_states")
+    pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
+    with NodeGroup(env) as group:
+        group.start("plant_node", {"model": "linear", "initial_q": 0.78, "command_timeout": 5.0})
+        assert probe.wait_for(lambda: len(js) > 10 and pub.get_subscription_count() > 0, 60)
+        assert all(m.position[3] == 0.78 for m in js), "at rest at q_e without torque"
+        pub.publish(Float64MultiArray(data=[0.02]))
+        assert probe.wait_for(lambda: js[-1].position[3] > 0.79, 10), "the linearized plant moves under torque"
+        assert js[-1].effort[0] == 0.02
