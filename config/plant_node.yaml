@@ -2,7 +2,8 @@
 plant_node:
   ros__parameters:
     physics_dt: 0.001          # [s]
-    publish_rate: 500.0        # /joint_states and /elastic_displacements [Hz] (physics stays at 1 kHz)
+    publish_rate: 500.0        # /joint_states [Hz] (physics stays at 1 kHz)
+    elastic_rate: 500.0        # /elastic_displacements [Hz], divides publish_rate
     marker_rate: 30.0          # /mechanism_markers [Hz]
     diagnostics_rate: 1.0      # /diagnostics [Hz]
     model: nonlinear           # or linear (linearized about initial_q)

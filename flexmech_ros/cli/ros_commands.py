@@ -33,6 +33,8 @@ def add_parsers(sub):
                    help="PID trigger: every joint state, or its own 1 kHz timer")
     p.add_argument("--publish-rate", type=_float_arg("--publish-rate"), default=500.0,
                    help="plant publication rate [Hz] (physics stays at 1 kHz)")
+    p.add_argument("--elastic-rate", type=_float_arg("--elastic-rate"), default=None,
+                   help="elastic displacement rate [Hz] (default: the publication rate)")
     p.add_argument("--out", default=None, help="folder for the bag and logs (default: a temp folder)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_ros_bench)
@@ -149,7 +151,8 @@ def cmd_demo(args):
     return 0
 
 
-def ros_bench(*, duration=10.0, trigger="measurement", publish_rate=500.0, out=None, progress=None):
+def ros_bench(*, duration=10.0, trigger="measurement", publish_rate=500.0, elastic_rate=None, out=None,
+              progress=None):
     """Real-time figures of the three-process loop at the default rates (README, 'ROS benchmark').
 
     Loop latency comes from stamps (:func:`flexmech_ros.analysis.loop_latency`):
@@ -162,7 +165,9 @@ def ros_bench(*, duration=10.0, trigger="measurement", publish_rate=500.0, out=N
     from ..analysis import loop_latency, missing_stamps
 
     out = out or tempfile.mkdtemp(prefix="flexmech_ros_bench_")
-    bag = run_closed_loop(out, duration=duration, step=0.02, plant_params={"publish_rate": publish_rate},
+    elastic_rate = publish_rate if elastic_rate is None else elastic_rate
+    bag = run_closed_loop(out, duration=duration, step=0.02,
+                          plant_params={"publish_rate": publish_rate, "elastic_rate": elastic_rate},
                           pid_params={"trigger": trigger, "publish_state": True}, progress=progress)
     from ..analysis import RecordedRun
 
@@ -170,11 +175,12 @@ def ros_bench(*, duration=10.0, trigger="measurement", publish_rate=500.0, out=N
     lat = loop_latency(run, 1e-3) * 1e6
     lat = lat[lat > 0]          # a zero torque before the step matches trivially
     d = run.diagnostics
-    dropped = missing_stamps(run.t) + missing_stamps(run.t_el)
+    dropped = missing_stamps(run.t, 1.0 / publish_rate) + missing_stamps(run.t_el, 1.0 / elastic_rate)
     return {
         "duration_s": duration,
         "trigger": trigger,
         "publish_rate_hz": publish_rate,
+        "elastic_rate_hz": elastic_rate,
         "rtf": float(d.get("real_time_factor", "nan")),
         "step_us_p50": float(d.get("step_us_p50", "nan")),
         "step_us_p99": float(d.get("step_us_p99", "nan")),
@@ -194,7 +200,8 @@ def ros_bench(*, duration=10.0, trigger="measurement", publish_rate=500.0, out=N
 def cmd_ros_bench(args):
     if args.duration < 2.0:
         raise CliError(f"--duration must be >= 2 s, got {args.duration}")
-    res = ros_bench(duration=args.duration, trigger=args.trigger, publish_rate=args.publish_rate, out=args.out,
+    res = ros_bench(duration=args.duration, trigger=args.trigger, publish_rate=args.publish_rate,
+                    elastic_rate=args.elastic_rate, out=args.out,
                     progress=None if args.json else print)
     if args.json:
         print_json(res)

@@ -41,7 +41,8 @@ JOINT_NAMES = ["crank_joint", "coupler_joint", "rocker_joint", "crank_erls"]
 # name: (default, description, read_only)
 PARAMETERS = {
     "physics_dt": (0.001, "physics step [s]", True),
-    "publish_rate": (500.0, "joint state / elastic displacement rate [Hz] (<= 1/physics_dt)", True),
+    "publish_rate": (500.0, "/joint_states rate [Hz] (<= 1/physics_dt)", True),
+    "elastic_rate": (500.0, "/elastic_displacements rate [Hz] (<= publish_rate)", True),
     "marker_rate": (30.0, "MarkerArray rate [Hz] (0: off)", False),
     "diagnostics_rate": (1.0, "diagnostics rate [Hz]", True),
     "model": ("nonlinear", "'nonlinear' or 'linear' (linearized about initial_q)", True),
@@ -124,6 +125,9 @@ class PlantNode(Node):
             raise FlexmechError(f"physics_dt must be a positive step [s], got {dt}")
         if not (0 < p["publish_rate"] <= 1.0 / dt + 1e-9):
             raise FlexmechError(f"publish_rate must be in (0, 1/physics_dt = {1 / dt:g}] Hz, got {p['publish_rate']}")
+        ratio = p["publish_rate"] / p["elastic_rate"] if p["elastic_rate"] > 0 else -1.0
+        if not (ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
+            raise FlexmechError(f"elastic_rate must divide publish_rate ({p['publish_rate']:g} Hz), got {p['elastic_rate']}")
         if not (0 <= p["marker_rate"] <= 1000):
             raise FlexmechError(f"marker_rate must be in [0, 1000] Hz, got {p['marker_rate']}")
         if not (0 < p["diagnostics_rate"] <= 100):
@@ -169,6 +173,7 @@ class PlantNode(Node):
         plant = self.plant
         clock = DeadlineClock(plant.dt / self.params["real_time_factor"])
         pub_every = max(1, int(round(1.0 / (self.params["publish_rate"] * plant.dt))))
+        el_every = max(1, int(round(1.0 / (self.params["elastic_rate"] * plant.dt))))
         last_marker = -1.0
         self._publish_state()
         while not self._stop.is_set():
@@ -200,13 +205,13 @@ class PlantNode(Node):
                 self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
                 self._n_timed += 1
                 if plant.steps % pub_every == 0:
-                    self._publish_state()
+                    self._publish_state(elastic=plant.steps % el_every == 0)
                 mr = self.params["marker_rate"]
                 if mr > 0 and plant.t - last_marker >= 1.0 / mr - 1e-9:
                     last_marker = plant.t
                     self._publish_markers()
 
-    def _publish_state(self):
+    def _publish_state(self, elastic=True):
         plant = self.plant
         m = plant.measurements()
         stamp = to_stamp(self.epoch + plant.t)
@@ -216,15 +221,16 @@ class PlantNode(Node):
         js.position = [float(v) for v in m["joint_position"]] + [plant.q]
         js.velocity = [float(v) for v in m["joint_velocity"]] + [plant.qd]
         js.effort = [float(plant.tau), 0.0, 0.0, 0.0]
-        el = JointState()
-        el.header.stamp = stamp
-        el.name = self._elastic_names
-        el.position = m["u"].tolist()
-        el.velocity = m["ud"].tolist()
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=stamp))
         self.pub_joints.publish(js)
-        self.pub_elastic.publish(el)
+        if elastic:
+            el = JointState()
+            el.header.stamp = stamp
+            el.name = self._elastic_names
+            el.position = m["u"].tolist()
+            el.velocity = m["ud"].tolist()
+            self.pub_elastic.publish(el)
         now = time.perf_counter()
         if self._last_pub is not None:
             self._pub_period_us[self._n_pub % self._pub_period_us.size] = (now - self._last_pub) * 1e6
