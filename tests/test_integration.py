@@ -89,3 +89,13 @@ def test_crossing_the_singular_erls_is_reported():
     with pytest.raises(SingularERLSError, match="singular"):
         for q in np.arange(2.3, 2.7, 0.01):
             table.at(q)
+
+
+def test_responses_converge_under_mesh_refinement():
+    # E3 with light damping (stable loop): 4,4,4 against 8,8,8 elements per link.
+    coarse = simulate("E3", elements=[4, 4, 4], beta=5e-5)
+    fine = simulate("E3", elements=[8, 8, 8], beta=5e-5)
+    for signal, tol in (("q", 1e-3), ("s_midCD_x", 0.02), ("s_midCD_y", 0.02), ("s_midBC_x", 0.02)):
+        peak = np.abs(fine[signal]).max()
+        err = np.abs(coarse[signal] - fine[signal]).max() / peak
+        assert err < tol, f"{signal}: 4,4,4 vs 8,8,8 differ by {err:.2%} of the peak"
