@@ -312,3 +312,19 @@ def test_linear_model_plant_over_ros(env, probe):
         pub.publish(Float64MultiArray(data=[0.02]))
         assert probe.wait_for(lambda: js[-1].position[3] > 0.79, 10), "the linearized plant moves under torque"
         assert js[-1].effort[0] == 0.02
+
+
+def test_pid_timer_trigger_publishes_at_its_rate(env, probe):
+    from std_msgs.msg import Float64MultiArray
+
+    cmds = probe.subscribe(Float64MultiArray, "/effort_controller/commands")
+    with NodeGroup(env) as group:
+        group.start("plant_node", {"publish_rate": 100.0, "elastic_rate": 100.0})
+        group.start("pid_controller_node", {"trigger": "timer", "rate": 200.0, "step_size": 0.02,
+                                            "step_time": 0.1})
+        assert probe.wait_for(lambda: len(cmds) > 20, 60)
+        n0, t0 = len(cmds), time.monotonic()
+        time.sleep(2.0)
+        rate = (len(cmds) - n0) / (time.monotonic() - t0)
+    assert 150 < rate < 230, f"{rate:.0f} commands/s at rate 200 Hz (measurements at 100 Hz: held and repeated)"
+    assert any(m.data[0] != 0.0 for m in cmds), "the step drives the crank"
