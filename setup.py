@@ -18,7 +18,7 @@ setup(
     install_requires=["setuptools", "numpy", "scipy", "pyyaml"],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces", "mcap",
-                "mcap-ros2-support"],
+                "mcap-ros2-support", "rosbags"],
         "plots": ["matplotlib"],
         "test": ["pytest", "rosbags", "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces",
                  "mcap", "mcap-ros2-support", "matplotlib", "colcon-core", "colcon-ros",
