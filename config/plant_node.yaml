@@ -3,7 +3,7 @@ plant_node:
   ros__parameters:
     physics_dt: 0.001          # [s]
     publish_rate: 500.0        # /joint_states [Hz] (physics stays at 1 kHz)
-    elastic_rate: 500.0        # /elastic_displacements [Hz], divides publish_rate
+    elastic_rate: 0.0          # /elastic_displacements [Hz], divides publish_rate (0: the same)
     marker_rate: 30.0          # /mechanism_markers [Hz]
     diagnostics_rate: 1.0      # /diagnostics [Hz]
     model: nonlinear           # or linear (linearized about initial_q)

@@ -268,15 +268,15 @@ def test_demo_command_writes_bag_plot_and_summary(env, tmp_path):
     assert r.returncode == 0 and (tmp_path / "p.png").stat().st_size > 10_000, r.stderr
 
 
-def test_sim_clock_faster_than_real_time(env, probe):
+def test_sim_clock_faster_than_real_time(env, probe, tmp_path):
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
     clock = probe.subscribe(Clock, "/clock")
     js = probe.subscribe(JointState, "/joint_states")
-    with NodeGroup(env) as group:
-        group.start("plant_node", {"publish_clock": True, "real_time_factor": 3.0, "publish_rate": 100.0})
-        assert probe.wait_for(lambda: len(clock) > 20, 60)
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        plant = group.start("plant_node", {"publish_clock": True, "real_time_factor": 3.0, "publish_rate": 100.0})
+        assert probe.wait_for(lambda: len(clock) > 20, 60), plant.output()
         c0, w0 = clock[-1].clock, time.monotonic()
         time.sleep(2.0)
         c1, w1 = clock[-1].clock, time.monotonic()
@@ -319,7 +319,7 @@ def test_pid_timer_trigger_publishes_at_its_rate(env, probe):
 
     cmds = probe.subscribe(Float64MultiArray, "/effort_controller/commands")
     with NodeGroup(env) as group:
-        group.start("plant_node", {"publish_rate": 100.0, "elastic_rate": 100.0})
+        group.start("plant_node", {"publish_rate": 100.0, "elastic_rate": 50.0})
         group.start("pid_controller_node", {"trigger": "timer", "rate": 200.0, "step_size": 0.02,
                                             "step_time": 0.1})
         assert probe.wait_for(lambda: len(cmds) > 20, 60)

@@ -165,7 +165,7 @@ def ros_bench(*, duration=10.0, trigger="measurement", publish_rate=500.0, elast
     from ..analysis import loop_latency, missing_stamps
 
     out = out or tempfile.mkdtemp(prefix="flexmech_ros_bench_")
-    elastic_rate = publish_rate if elastic_rate is None else elastic_rate
+    elastic_rate = publish_rate if not elastic_rate else elastic_rate
     bag = run_closed_loop(out, duration=duration, step=0.02,
                           plant_params={"publish_rate": publish_rate, "elastic_rate": elastic_rate},
                           pid_params={"trigger": trigger, "publish_state": True}, progress=progress)

@@ -42,7 +42,7 @@ JOINT_NAMES = ["crank_joint", "coupler_joint", "rocker_joint", "crank_erls"]
 PARAMETERS = {
     "physics_dt": (0.001, "physics step [s]", True),
     "publish_rate": (500.0, "/joint_states rate [Hz] (<= 1/physics_dt)", True),
-    "elastic_rate": (500.0, "/elastic_displacements rate [Hz] (<= publish_rate)", True),
+    "elastic_rate": (0.0, "/elastic_displacements rate [Hz], a divisor of publish_rate (0: publish_rate)", True),
     "marker_rate": (30.0, "MarkerArray rate [Hz] (0: off)", False),
     "diagnostics_rate": (1.0, "diagnostics rate [Hz]", True),
     "model": ("nonlinear", "'nonlinear' or 'linear' (linearized about initial_q)", True),
@@ -125,6 +125,8 @@ class PlantNode(Node):
             raise FlexmechError(f"physics_dt must be a positive step [s], got {dt}")
         if not (0 < p["publish_rate"] <= 1.0 / dt + 1e-9):
             raise FlexmechError(f"publish_rate must be in (0, 1/physics_dt = {1 / dt:g}] Hz, got {p['publish_rate']}")
+        if p["elastic_rate"] == 0.0:
+            p["elastic_rate"] = p["publish_rate"]
         ratio = p["publish_rate"] / p["elastic_rate"] if p["elastic_rate"] > 0 else -1.0
         if not (ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
             raise FlexmechError(f"elastic_rate must divide publish_rate ({p['publish_rate']:g} Hz), got {p['elastic_rate']}")
