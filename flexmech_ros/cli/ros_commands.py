@@ -21,14 +21,14 @@ def _float_arg(name):
 
 def add_parsers(sub):
     p = sub.add_parser("demo", help="closed loop over ROS: plant, PID and recorder as three processes")
-    p.add_argument("--duration", type=_float_arg("--duration"), default=5.0, help="run time after start-up [s]")
+    p.add_argument("--duration", type=_float_arg("--duration"), default=5.0, help="recorded time after the step [s]")
     p.add_argument("--step", type=_float_arg("--step"), default=0.02, help="set-point step [rad]")
     p.add_argument("--out", default="demo_out", help="output folder (run.mcap, run.png, summary.json)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("ros-bench", help="real-time figures of plant, controller and recorder over ROS")
-    p.add_argument("--duration", type=_float_arg("--duration"), default=10.0, help="measured time [s]")
+    p.add_argument("--duration", type=_float_arg("--duration"), default=10.0, help="measured time after the step [s]")
     p.add_argument("--trigger", default="measurement", choices=["measurement", "timer"],
                    help="PID trigger: every joint state, or its own 1 kHz timer")
     p.add_argument("--publish-rate", type=_float_arg("--publish-rate"), default=500.0,
@@ -77,8 +77,10 @@ def run_closed_loop(out, *, duration, step, step_time=1.0, plant_params=None, pi
         if not wait_for(lambda: os.path.exists(bag) and os.path.getsize(bag) > 20_000, timeout=60):
             raise CliError(f"no data reached the recorder within 60 s; logs in {out}")
         pid = group.start("pid_controller_node", {"step_size": step, "step_time": step_time, **(pid_params or {})})
-        say("started the PID controller")
-        t_end = time.monotonic() + duration
+        if not wait_for(lambda: "controlling" in pid.output(), timeout=60):
+            raise CliError(f"the PID controller did not start within 60 s; logs in {out}")
+        say(f"PID controller running; set-point step in {step_time:g} s")
+        t_end = time.monotonic() + step_time + duration
         while time.monotonic() < t_end:
             for p in (rec, plant, pid):
                 if not p.alive():
@@ -120,8 +122,8 @@ def summarize(bag, *, step):
 
 
 def cmd_demo(args):
-    if args.duration < 2.0:
-        raise CliError(f"--duration must be >= 2 s (the step comes at 1 s), got {args.duration}")
+    if args.duration < 1.0:
+        raise CliError(f"--duration must be >= 1 s, got {args.duration}")
     bag = run_closed_loop(args.out, duration=args.duration, step=args.step,
                           progress=None if args.json else print)
     summary, run = summarize(bag, step=args.step)
@@ -137,7 +139,7 @@ def cmd_demo(args):
     if args.json:
         print_json(summary)
         return 0
-    print(f"\nclosed-loop demo: set-point step {args.step:g} rad at t = 1 s (PID Kp=10, Kd=0.1, y = q)")
+    print(f"\nclosed-loop demo: set-point step {args.step:g} rad 1 s after the controller starts (PID Kp=10, Kd=0.1, y = q)")
     print(f"  overshoot           {summary['overshoot_pct']:.1f} %")
     print(f"  settling time (2 %) {summary['settling_time_s']:.2f} s")
     print(f"  final error         {summary['final_error_pct']:.2f} % of the step")

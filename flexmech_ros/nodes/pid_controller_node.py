@@ -127,6 +127,7 @@ class PidControllerNode(Node):
                 self._t_first = stamp
                 if self.base_setpoint is None:
                     self.base_setpoint = y
+                self.get_logger().info(f"first measurement {y:.6g} rad: controlling")
         if self.params["trigger"] == "measurement":
             self._update()
 
