@@ -249,9 +249,9 @@ def test_recorder_keeps_what_it_has(env, tmp_path, sig):
     data = read_topics(bag)
     out = rec.output()
     for topic in ("/joint_states", "/elastic_displacements"):
-        assert f"{topic}: {len(data[topic])}" in out, f"counts at exit match the bag ({topic})"
+        assert f"{topic}: {len(data[topic])}" in out, f"counts at exit match the bag ({topic}): {out}"
     st = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in data["/joint_states"]])
-    assert missing_stamps(st) == 0
+    assert missing_stamps(st) == 0, f"{missing_stamps(st)} missing of {len(st)}; {out}"
 
 
 def test_demo_command_writes_bag_plot_and_summary(env, tmp_path):
