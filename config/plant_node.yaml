@@ -15,7 +15,7 @@ plant_node:
     initial_q: 0.0             # [rad]
     torque_limit: 2.0          # [N m]
     command_timeout: 0.1       # [s]
-    qos_depth: 100
+    qos_depth: 1000
     qos_reliability: reliable
     publish_clock: false
     real_time_factor: 1.0

@@ -54,7 +54,8 @@ PARAMETERS = {
     "initial_q": (0.0, "crank angle at start and after reset [rad]", True),
     "torque_limit": (2.0, "crank torque saturation [N m]", False),
     "command_timeout": (0.1, "watchdog: zero torque after this long without a command [s]", False),
-    "qos_depth": (100, "history depth of publishers and the command subscription", True),
+    "qos_depth": (1000, "history depth of publishers and the command subscription (a reliable writer "
+                        "keeps this many samples for a slow reader such as the recorder)", True),
     "qos_reliability": ("reliable", "'reliable' or 'best_effort'", True),
     "publish_clock": (False, "publish /clock (run other nodes with use_sim_time)", True),
     "real_time_factor": (1.0, "simulated seconds per wall second (with publish_clock, may be > 1)", True),
