@@ -140,3 +140,21 @@ def test_linearized_model_is_marginally_stable_without_gravity():
     lin = linearize(FlexibleModel(load_mechanism()), [0.0])
     eig = np.linalg.eigvals(lin.F)
     assert np.abs(eig.real).max() < 1e-6 * np.abs(eig).max(), "undamped: eigenvalues on the imaginary axis"
+
+
+def test_linear_outputs_match_the_nonlinear_positions():
+    model = FlexibleModel(load_mechanism(gravity=True))
+    lin = linearize(model, [0.78])
+    rng = np.random.default_rng(5)
+    dx = np.zeros_like(lin.x_e)
+    dx[model.n:] = rng.normal(size=model.n) * 1e-6        # small displacement and crank rotation
+    x = lin.x_e + dx
+    st = model.kin.solve(x[model.n + model.n_u:])
+    b = st.r + model.P @ x[model.n:model.n + model.n_u]
+    y = lin.y_e + lin.H @ dx
+    for node in (2, 5, 7):
+        k = lin.output_names.index(f"x({node})")
+        np.testing.assert_allclose(y[k:k + 2], b[3 * node - 3:3 * node - 1], atol=1e-11,
+                                   err_msg=f"node {node} position, first order")
+    k = lin.output_names.index("shaft_angle")
+    np.testing.assert_allclose(y[k], b[2], atol=1e-11, err_msg="shaft angle q + theta_1")

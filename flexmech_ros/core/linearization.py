@@ -74,39 +74,48 @@ def static_equilibrium(model, q_e):
 
 
 def output_map(model, st):
-    """Linear output rows ``H`` (shape (n_y, 2n)) and names at an ERLS state ``st``.
+    """Linear output rows at an ERLS state ``st``: ``y = H x + y0`` to first order in ``q - q_e``.
 
     Outputs: ``shaft_angle`` (``q + theta`` at the input node), the free
     coordinates, and for every node ``s_x(i), s_y(i)`` (elastic, world frame)
-    and ``x(i), y(i)`` (absolute positions, linearized: ``S dq + ds``).
+    and ``x(i), y(i)`` (absolute positions, ``r(q) + s``, linearized as
+    ``r(q_e) + S (q - q_e) + s``).
+
+    Returns
+    -------
+    H : ndarray, shape (n_y, 2 n)
+    names : list of str
+    y0 : ndarray, shape (n_y,)
+        ``r(q_e) - S q_e`` on the rows that hold ERLS positions, 0 elsewhere.
     """
     mech = model.mech
     n, nu = model.n, model.n_u
-    rows, out = [], []
+    rows, out, y0 = [], [], []
 
-    def row_of_full(dof):
+    def row(dof, erls):
         r = np.zeros(2 * n)
         k = mech.dofmap[dof]
         if k >= 0:
             r[n + k] = 1.0
-        return r
+        if not erls:
+            return r, 0.0
+        r[n + nu:] += st.S[dof]
+        return r, st.r[dof] - st.S[dof] @ st.q
 
-    for node in mech.input_nodes[:1]:
-        r = row_of_full(3 * node + 2)
-        r[n + nu:] += st.S[3 * node + 2]
-        rows.append(r); out.append("shaft_angle")
+    def add(name, r_off):
+        rows.append(r_off[0]); y0.append(r_off[1]); out.append(name)
+
+    add("shaft_angle", row(3 * mech.input_nodes[0] + 2, True))
     for j, qn in enumerate(mech.q_names):
         r = np.zeros(2 * n); r[n + nu + j] = 1.0
-        rows.append(r); out.append(qn)
+        add(qn, (r, 0.0))
     for node in range(mech.n_nodes):
         for c, label in ((0, "s_x"), (1, "s_y")):
-            rows.append(row_of_full(3 * node + c)); out.append(f"{label}({node + 1})")
+            add(f"{label}({node + 1})", row(3 * node + c, False))
     for node in range(mech.n_nodes):
         for c, label in ((0, "x"), (1, "y")):
-            r = row_of_full(3 * node + c)
-            r[n + nu:] += st.S[3 * node + c]
-            rows.append(r); out.append(f"{label}({node + 1})")
-    return np.array(rows), out
+            add(f"{label}({node + 1})", row(3 * node + c, True))
+    return np.array(rows), out, np.array(y0)
 
 
 def linearize(model, q_e):
@@ -120,19 +129,9 @@ def linearize(model, q_e):
     u_e, tau_e = static_equilibrium(model, q_e)
     F, G = model.jacobian_at_rest(q_e, u_e, tau_e)
     x_e = model.rest_state(q_e, u_e)
-    st = model.kin.solve(q_e)
-    H, names = output_map(model, st)
+    H, names, y0 = output_map(model, model.kin.solve(q_e))
     D = np.zeros((H.shape[0], model.n_in))
-    y_e = H @ x_e
-    # absolute positions: the linear rows act on deviations; y_e holds the ERLS positions
-    for k, nm in enumerate(names):
-        if nm[0] in "xy" and nm[1] == "(":
-            node = int(nm[2:-1]) - 1
-            y_e[k] = st.r[3 * node + (nm[0] == "y")] + (model.P @ u_e)[3 * node + (nm[0] == "y")]
-        elif nm == "shaft_angle":
-            node = model.mech.input_nodes[0]
-            y_e[k] = st.r[3 * node + 2] + (model.P @ u_e)[3 * node + 2]
-    return LinearModel(F, G, H, D, x_e, tau_e, y_e, model.state_names,
+    return LinearModel(F, G, H, D, x_e, tau_e, H @ x_e + y0, model.state_names,
                        model.mech.input_names, names, model.n + model.n_u)
 
 
