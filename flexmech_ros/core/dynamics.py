@@ -258,9 +258,3 @@ class FlexibleModel:
         Fv = np.zeros((2 * n, self.n_in))
         Fv[:n] = t.Minv @ t.B
         return Fx, Fv
-
-    # -- measured quantities -----------------------------------------------------------------
-    def nodal_displacements(self, u):
-        """World-frame elastic displacement of every node, shape (n_nodes, 3)."""
-        full = self.P @ u
-        return full.reshape(-1, 3)

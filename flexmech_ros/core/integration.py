@@ -172,8 +172,8 @@ class ExponentialIntegrator:
     system : NonlinearSystem, LinearSystem or ClosedLoop
     dt : float
         Step [s].
-    max_displacement : float
-        A state whose elastic displacements exceed this [m] counts as diverged.
+    max_state : float
+        A state whose 2-norm exceeds this counts as diverged.
     """
 
     def __init__(self, system, dt, max_state=1e3):

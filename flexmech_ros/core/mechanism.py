@@ -356,12 +356,6 @@ class Mechanism:
         """Generalized coordinates ``[u_in, q]``: ``n_u + n_q``."""
         return self.n_u + self.n_q
 
-    def node_index(self, number):
-        """0-based index of the spec's 1-based node ``number``, validated."""
-        if not 1 <= int(number) <= self.n_nodes:
-            raise ConfigurationError(f"node {number} does not exist (1..{self.n_nodes})")
-        return int(number) - 1
-
     def midspan_node(self, link_name):
         """Node nearest to the middle of a link (node 4 / 7 on the paper's mesh)."""
         link = next((l for l in self.links if l.name == link_name), None)

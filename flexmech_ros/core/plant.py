@@ -102,7 +102,7 @@ class Plant:
         self.model_kind = model_kind
         self.initial_q = float(initial_q)
         q0 = np.array([self.initial_q])
-        u_e, self.tau_e = static_equilibrium(self.model, q0)
+        u_e, _ = static_equilibrium(self.model, q0)
         self.x0 = self.model.rest_state(q0, u_e if gravity else None)
         if model_kind == "linear":
             self.system = LinearSystem(linearize(self.model, q0))

@@ -111,7 +111,3 @@ class TermTable:
         """Compute every node covering ``[q_min, q_max]`` ahead of a real-time run."""
         for i in range(int(np.floor(q_min / self.dq)), int(np.floor(q_max / self.dq)) + 2):
             self.node(i)
-
-    @property
-    def nodes_filled(self):
-        return len(self._nodes)

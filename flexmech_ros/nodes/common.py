@@ -54,22 +54,31 @@ def declare_parameters(node, table):
     return values
 
 
-def start_worker(node, target, name):
-    """Start ``target`` in a daemon thread that ends quietly once rclpy shut the context down.
+class Worker:
+    """``target`` in a daemon thread, until :meth:`stop` or until rclpy shuts the context down.
 
-    rclpy invalidates the context from its SIGINT/SIGTERM handler while the
-    worker may be publishing; that publish raises, and the worker stops.
+    ``target(stopping)`` loops while ``not stopping.is_set()``. rclpy invalidates
+    the context from its SIGINT/SIGTERM handler while the worker may be
+    publishing; that publish raises, and the worker ends quietly.
     """
-    def run():
-        try:
-            target()
-        except Exception:  # noqa: BLE001
-            if node.context.ok():
-                raise
 
-    thread = threading.Thread(target=run, name=name, daemon=True)
-    thread.start()
-    return thread
+    def __init__(self, node, target, name):
+        self.stopping = threading.Event()
+
+        def run():
+            try:
+                target(self.stopping)
+            except Exception:  # noqa: BLE001
+                if node.context.ok():
+                    raise
+
+        self.thread = threading.Thread(target=run, name=name, daemon=True)
+        self.thread.start()
+
+    def stop(self, timeout=2.0):
+        self.stopping.set()
+        if self.thread.is_alive():
+            self.thread.join(timeout=timeout)
 
 
 def run_node(factory, name, args=None):

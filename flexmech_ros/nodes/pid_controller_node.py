@@ -27,7 +27,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from ..core.errors import ConfigurationError
 from ..core.pid import Pid
 from ..core.plant import DeadlineClock
-from .common import coerce, declare_parameters, from_stamp, run_node, start_worker
+from .common import Worker, coerce, declare_parameters, from_stamp, run_node
 
 PARAMETERS = {
     "kp": (10.0, "proportional gain [N m/rad]", False),
@@ -80,10 +80,7 @@ class PidControllerNode(Node):
         self.external_setpoint = None
         self.command = 0.0
         self.bad_measurements = 0
-        self._stop = threading.Event()
-        self._thread = None
-        if p["trigger"] == "timer":
-            self._thread = start_worker(self, self._run, "pid")
+        self._worker = Worker(self, self._run, "pid") if p["trigger"] == "timer" else None
 
     @staticmethod
     def _gains(p):
@@ -172,9 +169,9 @@ class PidControllerNode(Node):
         st.position, st.velocity, st.effort = [sp], [sp - y], [self.command]
         self.pub_state.publish(st)
 
-    def _run(self):
+    def _run(self, stopping):
         clock = DeadlineClock(1.0 / self.params["rate"])
-        while not self._stop.is_set():
+        while not stopping.is_set():
             due = clock.due()
             if due == 0:
                 time.sleep(max(0.0, min(clock.next_deadline() - clock.clock(), 0.01)))
@@ -183,9 +180,8 @@ class PidControllerNode(Node):
             self._update()
 
     def destroy_node(self):
-        self._stop.set()
-        if self._thread is not None and self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+        if self._worker is not None:
+            self._worker.stop()
         return super().destroy_node()
 
 

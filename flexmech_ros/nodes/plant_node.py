@@ -32,7 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.errors import FlexmechError
 from ..core.plant import CommandRejected, DeadlineClock, Plant
-from .common import coerce, declare_parameters, run_node, start_worker, to_stamp
+from .common import Worker, coerce, declare_parameters, run_node, to_stamp
 
 #: Crank shaft (encoder), coupler relative to crank at B, rocker at D (tangent D -> C), and
 #: the ERLS free coordinate q of the paper (a virtual sensor: the paper's PID feeds it back).
@@ -110,10 +110,9 @@ class PlantNode(Node):
         self._last_pub = None
         self._n_timed = 0
         self._last_error_logged = None
-        self._stop = threading.Event()
         self._t_start = time.perf_counter()
         self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate"], self._publish_diagnostics)
-        self._thread = start_worker(self, self._run, "physics")
+        self._worker = Worker(self, self._run, "physics")
         self.get_logger().info(
             f"plant running: {p['model']} model, elements {list(p['elements'])}, gravity {p['gravity']}, "
             f"dt {p['physics_dt'] * 1e3:g} ms, publishing at {p['publish_rate']:g} Hz")
@@ -172,14 +171,14 @@ class PlantNode(Node):
         return response
 
     # -- physics thread ----------------------------------------------------------------------
-    def _run(self):
+    def _run(self, stopping):
         plant = self.plant
         clock = DeadlineClock(plant.dt / self.params["real_time_factor"])
         pub_every = max(1, int(round(1.0 / (self.params["publish_rate"] * plant.dt))))
         el_every = max(1, int(round(1.0 / (self.params["elastic_rate"] * plant.dt))))
         last_marker = -1.0
         self._publish_state()
-        while not self._stop.is_set():
+        while not stopping.is_set():
             due = clock.due()
             if due == 0:
                 wait = clock.next_deadline() - clock.clock()
@@ -308,9 +307,7 @@ class PlantNode(Node):
         self.pub_diag.publish(arr)
 
     def destroy_node(self):
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+        self._worker.stop()
         return super().destroy_node()
 
 
