@@ -6,7 +6,8 @@ import pytest
 from flexmech_ros.core.dynamics import FlexibleModel
 from flexmech_ros.core.errors import IntegrationError
 from flexmech_ros.core.experiments import run_fixed_step, simulate
-from flexmech_ros.core.integration import ExponentialIntegrator, LinearSystem, NonlinearSystem
+from flexmech_ros.core.integration import ExponentialIntegrator
+from flexmech_ros.core.systems import LinearSystem, NonlinearSystem
 from flexmech_ros.core.linearization import discretize_zoh, linearize
 from flexmech_ros.core.mechanism import load_mechanism
 from flexmech_ros.core.tables import TermTable

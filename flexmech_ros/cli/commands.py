@@ -7,7 +7,8 @@ import numpy as np
 
 from ..core.dynamics import FlexibleModel
 from ..core.experiments import get_experiment, simulate
-from ..core.integration import ExponentialIntegrator, LinearSystem, NonlinearSystem
+from ..core.integration import ExponentialIntegrator
+from ..core.systems import LinearSystem, NonlinearSystem
 from ..core.linearization import linearize, static_equilibrium
 from ..core.mechanism import load_mechanism
 from ..core.modal import modal_analysis

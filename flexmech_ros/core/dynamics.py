@@ -34,7 +34,7 @@ from .beam import J_HAT, BeamElement
 from .errors import ConfigurationError, require_finite
 from .kinematics import ErlsKinematics
 
-TERM_FIELDS = ("Minv", "g", "B", "c", "Gy", "D", "K", "r")
+TERM_FIELDS = ("Minv", "g", "B", "c", "Gy", "D", "K", "r", "Mg")
 
 
 class ConfigTerms:
@@ -50,6 +50,7 @@ class ConfigTerms:
     D : (n, n_u)    ``W^T (alpha M + beta K) P``, Rayleigh damping.
     K : (n, n_u)    ``W^T K P``, elastic force.
     r : (n_full,)   ERLS nodal positions.
+    Mg : (n_full,)  ``M g``, the nodal gravity load (its work gives the potential energy).
     """
 
     __slots__ = TERM_FIELDS + ("S",)
@@ -161,7 +162,8 @@ class FlexibleModel:
             raise ConfigurationError(f"reduced mass matrix is singular at q={np.ravel(q).tolist()}") from None
         t = ConfigTerms()
         t.Minv = Minv
-        t.g = W.T @ (M @ mech.gravity)
+        t.Mg = M @ mech.gravity
+        t.g = W.T @ t.Mg
         t.B = W.T @ mech.input_matrix
         t.c = W.T @ (M @ st.dS.reshape(mech.n_full, -1))
         t.Gy = np.hstack([W.T @ MG[k] @ self.P for k in range(self.n_q)])
@@ -198,6 +200,27 @@ class FlexibleModel:
         if self.mech.alpha or self.mech.beta:
             f -= t.D @ ud
         return f
+
+    def energy(self, t, x):
+        r"""Kinetic, elastic and gravitational potential energy [J] of state ``x`` given the terms at q.
+
+        .. math::
+            T = \tfrac12 \dot{\boldsymbol\xi}^T \mathbf W^T\mathbf M\mathbf W\dot{\boldsymbol\xi},\quad
+            U_e = \tfrac12 \mathbf u^T \mathbf P^T\mathbf K\mathbf P\mathbf u,\quad
+            U_g = -(\mathbf r + \mathbf P\mathbf u)^T \mathbf M\mathbf g
+
+        Returns
+        -------
+        tuple of float
+            ``(T, U_e, U_g)``.
+        """
+        n, nu = self.n, self.n_u
+        xi_dot = x[:n]
+        u = x[n:n + nu]
+        kinetic = 0.5 * float(xi_dot @ np.linalg.solve(t.Minv, xi_dot))
+        elastic = 0.5 * float(u @ (t.K[:nu] @ u))
+        potential = -float((t.r + self.P @ u) @ t.Mg) if self.mech.gravity_on else 0.0
+        return kinetic, elastic, potential
 
     def rhs_from_terms(self, t, x, v):
         """``x_dot`` of eq. (36), ``A(x) x_dot = B(x) x + C(x) v``, given the terms at q."""

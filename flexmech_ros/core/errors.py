@@ -22,6 +22,10 @@ class SingularERLSError(FlexmechError, ValueError):
     """The ERLS choice is singular (S0 of eq. (15) is not invertible)."""
 
 
+class OutOfRangeError(FlexmechError, ValueError):
+    """A configuration lies outside the tabulated range of a chart."""
+
+
 class IntegrationError(FlexmechError, RuntimeError):
     """A time integration diverged."""
 

@@ -11,8 +11,8 @@ import numpy as np
 
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError
-from .integration import (ClosedLoop, ExponentialIntegrator, LinearSystem, NonlinearSystem,
-                          reference_solution)
+from .integration import ExponentialIntegrator, reference_solution
+from .systems import ClosedLoop, LinearSystem, NonlinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import load_mechanism
 
@@ -171,7 +171,7 @@ def build(experiment, *, model_kind="nonlinear", feedback="q", elements=None, co
         mech = load_mechanism(config, elements=elements, gravity=experiment.gravity, alpha=alpha,
                               beta=beta, stiffness_scale=stiffness_scale)
         model = FlexibleModel(mech)
-        cache[key] = (model, NonlinearSystem(model, table_dq=table_dq))
+        cache[key] = (model, NonlinearSystem(model, table=table_dq))
     model, nonlinear = cache[key]
     q_e = np.array([experiment.q_e])
     if model_kind == "linear":
@@ -260,7 +260,7 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
     model, system, schedule = parts["model"], parts["system"], parts["schedule"]
     outputs = FourBarOutputs(model)
     n_plant = model.n_state
-    table = getattr(getattr(system, "plant", system), "table", None)
+    table = system.table
 
     def positions(q):
         return table.at(q).r if table is not None else model.kin.solve([q]).r

@@ -151,3 +151,12 @@ def discretize_zoh(F, G, dt):
     aug[:nx, nx:] = G * dt
     E = scipy.linalg.expm(aug)
     return E[:nx, :nx], E[:nx, nx:]
+
+
+def phi1_step(J, h):
+    """``h phi_1(h J)`` of a square matrix, via the exponential of an augmented matrix."""
+    n = J.shape[0]
+    aug = np.zeros((2 * n, 2 * n))
+    aug[:n, :n] = J * h
+    aug[:n, n:] = np.eye(n) * h
+    return scipy.linalg.expm(aug)[:n, n:]

@@ -17,7 +17,8 @@ import numpy as np
 
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, require_positive
-from .integration import ExponentialIntegrator, LinearSystem, NonlinearSystem
+from .integration import ExponentialIntegrator
+from .systems import LinearSystem, NonlinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import load_mechanism
 from .tables import TermTable

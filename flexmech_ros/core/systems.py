@@ -1,0 +1,162 @@
+r"""Dynamical systems the integrators advance: one interface, three kinds.
+
+Every system follows the :class:`System` protocol: ``x_dot = rhs(x, v)``
+with a state of ``n_state`` entries, ``n_in`` inputs, the free coordinate at
+``x[q_index]``, and ``jacobian(q) -> (Fx, Fv)`` at rest at ``q``. A system
+whose Jacobian depends on ``q`` has a ``table`` (:class:`TermTable`, which
+also fixes its grid) and a ``rotation`` (:class:`CoRotation`, the
+co-rotated frame of its propagators); a system whose Jacobian is constant has
+``table = None`` and an exact affine form ``affine() -> (Fx, Fv, c)``.
+"""
+
+from typing import Optional, Protocol, runtime_checkable
+
+import numpy as np
+
+from .tables import CoRotation, TermTable, frame_pairs
+
+
+@runtime_checkable
+class System(Protocol):
+    """What an integrator needs of a system."""
+
+    n_state: int
+    n_in: int
+    q_index: int
+    table: Optional[TermTable]
+
+    def rhs(self, x, v):
+        """``x_dot``, shape (n_state,), for the state ``x`` and the held input ``v``."""
+
+    def jacobian(self, q):
+        """``(Fx, Fv)``: the Jacobian at rest at ``q``, shapes (n_state, n_state), (n_state, n_in)."""
+
+
+class NonlinearSystem:
+    """The non-linear model with tabulated configuration terms (the real-time path).
+
+    Parameters
+    ----------
+    model : FlexibleModel
+    table : TermTable or Grid or float
+        The term table, or the grid (or spacing [rad]) of a new one.
+    exact : bool
+        Evaluate the terms exactly at every call instead of from the table
+        (slow; for mechanisms with several free coordinates and for checks).
+    """
+
+    def __init__(self, model, table=0.01, exact=False):
+        self.model = model
+        self.n_state = model.n_state
+        self.n_in = model.n_in
+        self.q_index = model.n + model.n_u
+        self.exact = exact or model.n_q != 1
+        if self.exact:
+            self.table = None
+        else:
+            self.table = table if isinstance(table, TermTable) else TermTable(model, table)
+        self.rotation = CoRotation(frame_pairs(model.mech), model.n)
+
+    @property
+    def grid_step(self):
+        return self.table.dq if self.table is not None else 0.01
+
+    def terms(self, q):
+        return self.model.terms(np.atleast_1d(q)) if self.exact else self.table.at(q)
+
+    def rhs(self, x, v):
+        return self.model.rhs_from_terms(self.terms(x[self.q_index]), x, v)
+
+    def jacobian(self, q):
+        return self.model.jacobian_at_rest(np.atleast_1d(q))
+
+
+class LinearSystem:
+    """A :class:`LinearModel` in absolute coordinates: ``f = F (x - x_e) + G (v - v_e)``."""
+
+    table = None
+    rotation = None
+
+    def __init__(self, lin):
+        self.lin = lin
+        self.n_state = lin.F.shape[0]
+        self.n_in = lin.G.shape[1]
+        self.q_index = lin.q_index
+
+    def rhs(self, x, v):
+        return self.lin.F @ (x - self.lin.x_e) + self.lin.G @ (np.asarray(v) - self.lin.v_e)
+
+    def jacobian(self, q):
+        return self.lin.F, self.lin.G
+
+    def affine(self):
+        """``(Fx, Fv, c)`` with ``f(x, v) = Fx x + Fv v + c`` exactly."""
+        return self.lin.F, self.lin.G, -(self.lin.F @ self.lin.x_e + self.lin.G @ self.lin.v_e)
+
+
+class ClosedLoop:
+    r"""A system under a continuous-time PID on the crank (the paper's loop).
+
+    .. math::
+        \tau = \tau_{ff} + K_p e + K_i \int e\,dt - K_d \dot y,\qquad e = q_{ref} - y
+
+    with ``y = q`` (``feedback='q'``, the paper) or the shaft angle
+    ``y = q + theta_1`` (``feedback='shaft'``). The state is the plant's
+    followed by ``int e dt``; the input is ``[q_ref]``.
+    """
+
+    def __init__(self, plant, *, kp, ki, kd, tau_ff=0.0, feedback="q", model=None):
+        self.plant = plant
+        self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
+        self.tau_ff = float(tau_ff)
+        self.n_state = plant.n_state + 1
+        self.n_in = 1
+        self.q_index = plant.q_index
+        self.table = plant.table
+        self.rotation = plant.rotation
+        n_half = plant.n_state // 2
+        self.cy = np.zeros(plant.n_state)
+        self.cy[plant.q_index] = 1.0
+        if feedback == "shaft":
+            mech = model.mech
+            theta = mech.dofmap[3 * mech.input_nodes[0] + 2]
+            self.cy[n_half + theta] = 1.0
+        elif feedback != "q":
+            raise ValueError(f"feedback must be 'q' or 'shaft', got {feedback!r}")
+        self.cyd = np.roll(self.cy, -n_half)            # the same DOFs, velocity part
+        self.feedback = feedback
+
+    @property
+    def grid_step(self):
+        return getattr(self.plant, "grid_step", None)
+
+    def torque(self, x, q_ref):
+        xp = x[:-1]
+        e = q_ref - self.cy @ xp
+        return self.tau_ff + self.kp * e + self.ki * x[-1] - self.kd * (self.cyd @ xp)
+
+    def rhs(self, x, v):
+        q_ref = v[0]
+        tau = self.torque(x, q_ref)
+        dx = self.plant.rhs(x[:-1], np.array([tau]))
+        return np.append(dx, q_ref - self.cy @ x[:-1])
+
+    def jacobian(self, q):
+        Fx, Fv = self.plant.jacobian(q)
+        n = self.n_state
+        J = np.zeros((n, n))
+        k = -self.kp * self.cy - self.kd * self.cyd
+        J[:-1, :-1] = Fx + np.outer(Fv[:, 0], k)
+        J[:-1, -1] = Fv[:, 0] * self.ki
+        J[-1, :-1] = -self.cy
+        Jv = np.zeros((n, 1))
+        Jv[:-1, 0] = Fv[:, 0] * self.kp
+        Jv[-1, 0] = 1.0
+        return J, Jv
+
+    def affine(self):
+        """Affine form ``(Fx, Fv, c)`` of the loop around a linear plant."""
+        _, Fv, c = self.plant.affine()
+        J, Jv = self.jacobian(0.0)
+        c_aug = np.append(c + Fv[:, 0] * self.tau_ff, 0.0)
+        return J, Jv, c_aug
