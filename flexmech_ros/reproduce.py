@@ -23,7 +23,7 @@ import numpy as np
 from .core.dynamics import FlexibleModel
 from .core.errors import FlexmechError
 from .core.experiments import EXPERIMENTS, R_AMPLITUDES, r_experiment, simulate
-from .core.integration import ClosedLoop, LinearSystem
+from .core.systems import ClosedLoop, LinearSystem
 from .core.linearization import linearize
 from .core.mechanism import load_mechanism
 from .core.metrics import normalised_difference, step_metrics

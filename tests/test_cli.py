@@ -86,3 +86,24 @@ def test_bench_json_keys():
         assert set(out[key]) >= {"dt", "step_us_p50", "step_us_p99", "rtf"}
         assert out[key]["rtf"] > 0
     assert [s["elements"] for s in out["scaling"]] == [[1, 1, 1], [2, 2, 2]]
+
+
+@pytest.mark.parametrize("old,new,key", [
+    ("elements: 1}", "elemnts: 1}", "elemnts"),
+    ("damping: {alpha: 0.0", "damping: {alpah: 0.0", "alpah"),
+    ("gravity: {enabled: false", "gravity: {enabeld: false", "enabeld"),
+], ids=["links", "damping", "gravity"])
+def test_unknown_yaml_key_is_named_with_exit_2(tmp_path, old, new, key):
+    from flexmech_ros.core.mechanism import default_config_path
+
+    with open(default_config_path(), encoding="utf-8") as fh:
+        text = fh.read()
+    assert old in text
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace(old, new, 1))
+    before = bad.read_text()
+    r = flexmech("modes", "--config", str(bad))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert f"unknown key '{key}'" in r.stderr and "allowed:" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert bad.read_text() == before

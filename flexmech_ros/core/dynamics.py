@@ -192,11 +192,7 @@ class FlexibleModel:
     def generalized_force(self, t, x, v):
         """Right-hand side of eq. (31) in reduced form, shape (n,)."""
         ud, qd, u, q = self.split(x)
-        f = t.g + t.B @ v - t.K @ u
-        if self.n_q == 1:
-            f -= t.c[:, 0] * (qd[0] * qd[0]) + 2.0 * qd[0] * (t.Gy @ ud)
-        else:
-            f -= t.c @ np.outer(qd, qd).ravel() + 2.0 * (t.Gy @ np.outer(qd, ud).ravel())
+        f = t.g + t.B @ v - t.K @ u - self.velocity_force(t, x)
         if self.mech.alpha or self.mech.beta:
             f -= t.D @ ud
         return f
@@ -221,6 +217,13 @@ class FlexibleModel:
         elastic = 0.5 * float(u @ (t.K[:nu] @ u))
         potential = -float((t.r + self.P @ u) @ t.Mg) if self.mech.gravity_on else 0.0
         return kinetic, elastic, potential
+
+    def velocity_force(self, t, x):
+        """Velocity-quadratic generalized force ``c qd^2 + 2 qd Gy ud`` of eq. (31), shape (n,)."""
+        ud, qd, _, _ = self.split(x)
+        if self.n_q == 1:
+            return t.c[:, 0] * (qd[0] * qd[0]) + 2.0 * qd[0] * (t.Gy @ ud)
+        return t.c @ np.outer(qd, qd).ravel() + 2.0 * (t.Gy @ np.outer(qd, ud).ravel())
 
     def rhs_from_terms(self, t, x, v):
         """``x_dot`` of eq. (36), ``A(x) x_dot = B(x) x + C(x) v``, given the terms at q."""

@@ -12,9 +12,10 @@ import numpy as np
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError
 from .integration import ExponentialIntegrator, reference_solution
-from .systems import ClosedLoop, LinearSystem, NonlinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import load_mechanism
+from .simulator import Simulator
+from .systems import ClosedLoop, LinearSystem, NonlinearSystem
 
 #: Torque pulse P of the spec: (start [s], end [s], torque [N m]).
 PULSE = ((0.0, 0.1, 0.05), (0.1, 0.2, -0.05))
@@ -201,33 +202,13 @@ def build(experiment, *, model_kind="nonlinear", feedback="q", elements=None, co
 
 
 def run_fixed_step(integrator, x0, schedule, t_end, on_sample, out_dt=OUTPUT_DT, progress=None):
-    """Step ``integrator`` to ``t_end``, splitting steps at input breakpoints.
+    """Step ``integrator`` to ``t_end`` with a :class:`Simulator` (steps split at input breakpoints).
 
     ``on_sample(t, x, v)`` is called at t = 0 and every ``out_dt``.
     """
-    dt = integrator.dt
-    ratio = out_dt / dt
-    every = int(round(ratio))
-    if every < 1 or abs(ratio - every) > 1e-9:
-        raise ConfigurationError(f"dt = {dt:g} s must divide the output period {out_dt:g} s")
-    n_steps = int(round(t_end / dt))
-    x = np.array(x0, dtype=float)
-    on_sample(0.0, x, schedule(0.0)[0])
-    eps = 1e-9 * dt
-    for k in range(n_steps):
-        t, t1 = k * dt, (k + 1) * dt
-        while t < t1 - eps:
-            v, nxt = schedule(t + eps)
-            h = t1 - t
-            if nxt < t1 - eps:
-                h = nxt - t
-            x = integrator.step(x, v, None if abs(h - dt) <= eps else h)
-            t += h
-        if (k + 1) % every == 0:
-            on_sample(t1, x, schedule(t1)[0])
-            if progress is not None:
-                progress(t1, t_end)
-    return x
+    sim = Simulator(integrator.system, x0, integrator.dt, integrator=integrator)
+    return sim.advance_to(t_end, schedule, on_sample=lambda s, v: on_sample(s.t, s.x, v),
+                          out_dt=out_dt, progress=progress)
 
 
 def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None, dt=1e-3,

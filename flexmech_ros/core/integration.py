@@ -61,8 +61,8 @@ class ExponentialIntegrator:
         if system.table is None:
             self.propagators = None
         else:
-            self.propagators = propagators or PropagatorTable(system.jacobian, system.table,
-                                                              system.rotation, self.dt)
+            self.propagators = propagators or PropagatorTable(
+                system.jacobian, system.table, system.rotation, self.dt)
 
     def prefill(self, q_min, q_max):
         """Compute the propagators (and terms) for ``q`` in ``[q_min, q_max]`` ahead of time."""
@@ -91,10 +91,10 @@ class ExponentialIntegrator:
         f = self.system.rhs(x, v)
         q = x[self.system.q_index]
         if h is None or h == self.dt:
-            x_new = x + self.propagators.apply(q, f)
+            a = x + self.propagators.apply(q, f)
         else:                                              # a split step (input breakpoint): exact P(q)
-            x_new = x + phi1_step(self.system.jacobian(q)[0], h) @ f
-        return self._checked(x_new, x)
+            a = x + phi1_step(self.system.jacobian(q)[0], h) @ f
+        return self._checked(a, x)
 
     def _discrete(self, h):
         """Exact ZOH matrices of an affine system: ``x+ = Ad x + Bd v + cd``."""

@@ -23,6 +23,51 @@ from .errors import ConfigurationError, require_nonnegative, require_positive
 
 COMPONENTS = {"x": 0, "y": 1, "theta": 2}
 
+_NODE = ("joint", "link", "end")
+#: Allowed keys of every mapping of a mechanism description (strict: anything else is an error).
+SCHEMA = {
+    "mechanism": ("name", "material", "joints", "links", "free_coordinates", "reference_q",
+                  "erls_zero", "point_masses", "rotary_inertias", "inputs", "gravity", "damping"),
+    "material": ("EJ", "EA", "mu"),
+    "joints.*": ("ground", "guess"),
+    "links[]": ("name", "from", "to", "length", "elements", "EJ", "EA", "mu"),
+    "free_coordinates[]": ("name", "link"),
+    "erls_zero[]": _NODE + ("component",),
+    "point_masses[]": _NODE + ("mass",),
+    "rotary_inertias[]": _NODE + ("inertia",),
+    "inputs[]": ("name",) + _NODE,
+    "gravity": ("enabled", "g"),
+    "damping": ("alpha", "beta"),
+}
+
+
+def _check_keys(where, value, allowed):
+    if not isinstance(value, dict):
+        raise ConfigurationError(f"{where} must be a mapping, got {type(value).__name__} {value!r}")
+    unknown = [k for k in value if k not in allowed]
+    if unknown:
+        raise ConfigurationError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(allowed)})")
+
+
+def validate_keys(desc):
+    """Reject unknown keys anywhere in a description, naming the key's path and the allowed names."""
+    _check_keys("mechanism", desc, SCHEMA["mechanism"])
+    for key in ("material", "gravity", "damping"):
+        if desc.get(key) is not None:
+            _check_keys(f"mechanism.{key}", desc[key], SCHEMA[key])
+    joints = desc.get("joints")
+    if isinstance(joints, dict):
+        for name, spec in joints.items():
+            _check_keys(f"mechanism.joints.{name}", spec or {}, SCHEMA["joints.*"])
+    for key in ("links", "free_coordinates", "erls_zero", "point_masses", "rotary_inertias", "inputs"):
+        items = desc.get(key)
+        if items is None:
+            continue
+        if not isinstance(items, list):
+            raise ConfigurationError(f"mechanism.{key} must be a list, got {type(items).__name__}")
+        for i, item in enumerate(items):
+            _check_keys(f"mechanism.{key}[{i}]", item, SCHEMA[f"{key}[]"])
+
 
 def config_dir():
     """The package's ``config/`` folder: the source tree's, or ``share/flexmech_ros/config``."""
@@ -57,6 +102,13 @@ def load_description(path=None):
         raise ConfigurationError(f"mechanism config {path} is not valid YAML: {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("mechanism"), dict):
         raise ConfigurationError(f"{path}: expected a top-level 'mechanism:' mapping")
+    extra = [k for k in data if k != "mechanism"]
+    if extra:
+        raise ConfigurationError(f"{path}: unknown top-level key {extra[0]!r} (allowed: mechanism)")
+    try:
+        validate_keys(data["mechanism"])
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"{path}: {exc}") from None
     return data["mechanism"]
 
 
@@ -158,6 +210,8 @@ class Mechanism:
         Independent elastic DOF index of each full DOF, -1 where it is zero.
     n_u : int
         Independent elastic DOFs.
+    independent_dofs : ndarray of int, shape (n_u,)
+        The full DOF that carries each independent one (``u = b_full[independent_dofs]``).
     n_q : int
         Free coordinates of the ERLS.
     elements : ndarray of int, shape (n_el, 2)
@@ -176,6 +230,7 @@ class Mechanism:
     def __init__(self, desc):
         if not isinstance(desc, dict):
             raise ConfigurationError("mechanism description must be a mapping")
+        validate_keys(desc)
         self.description = copy.deepcopy(desc)
         self.name = str(desc.get("name", "mechanism"))
         material = desc.get("material", {}) or {}
@@ -319,6 +374,7 @@ class Mechanism:
         self.P = np.zeros((self.n_full, self.n_u))
         valid = self.dofmap >= 0
         self.P[np.flatnonzero(valid), self.dofmap[valid]] = 1.0
+        self.independent_dofs = np.array(independent, dtype=np.int64)
         self.u_names = [self.dof_name(d) for d in independent]
 
     def dof_name(self, full_dof):

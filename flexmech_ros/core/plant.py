@@ -17,10 +17,11 @@ import numpy as np
 
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, require_positive
-from .integration import ExponentialIntegrator
 from .systems import LinearSystem, NonlinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import load_mechanism
+from .atlas import Atlas, build_atlas
+from .simulator import Simulator
 from .tables import TermTable
 
 
@@ -105,17 +106,30 @@ class Plant:
         q0 = np.array([self.initial_q])
         u_e, _ = static_equilibrium(self.model, q0)
         self.x0 = self.model.rest_state(q0, u_e if gravity else None)
+        self.atlas = None
         if model_kind == "linear":
-            self.system = LinearSystem(linearize(self.model, q0))
+            system = LinearSystem(linearize(self.model, q0))
             self.table = TermTable(self.model)
+        elif mech.n_q == 1:
+            # Charts over the whole configuration curve: the plant passes the singularities
+            # of the YAML chart (and the linkage's toggles) by changing chart.
+            self.atlas = Atlas(build_atlas(mech), self.dt)
+            if not self.atlas.charts[0].contains(self.initial_q):
+                c = self.atlas.charts[0]
+                raise ConfigurationError(
+                    f"initial_q = {self.initial_q} rad is outside the regular range "
+                    f"[{c.q_lo:.3f}, {c.q_hi:.3f}] rad of the mechanism's own ERLS chart")
+            self.model = self.atlas.charts[0].model
+            system = self.atlas
+            self.table = self.atlas.systems[0].table
         else:
-            self.system = NonlinearSystem(self.model)
-            self.table = self.system.table
-        self.integrator = ExponentialIntegrator(self.system, self.dt)
-        self.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
+            system = NonlinearSystem(self.model)
+            self.table = None
+        self.sim = Simulator(system, self.x0, self.dt)
+        self.sim.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
         n, nu = self.model.n, self.model.n_u
         self._n, self._nu = n, nu
-        self._theta1 = mech.dofmap[3 * mech.input_nodes[0] + 2]
+        self._q_angle_dof = 3 * mech.link_nodes[mech.q_links[0]][0] + 2
         names = {link.name: link.index for link in mech.links}
         self._joint_nodes = self._four_bar_nodes(names)
         self.t = 0.0
@@ -170,9 +184,14 @@ class Plant:
         return min(max(self.commanded, -self.torque_limit), self.torque_limit)
 
     # -- stepping ----------------------------------------------------------------------------
+    @property
+    def x(self):
+        """State of the current chart ``[ud, qd, u, q]``."""
+        return self.sim.x
+
     def reset(self):
         """Back to rest at ``initial_q`` with zero torque; clears a stopped integration."""
-        self.x = self.x0.copy()
+        self.sim.set_state(self.x0, chart=0)
         self.commanded = 0.0
         self.last_command_t = self.t
         self.watchdog_active = False
@@ -196,8 +215,7 @@ class Plant:
         self.tau = self._latched if torque is None else float(torque)
         self._latched = self.applied_torque()
         try:
-            self.x = self.integrator.step(self.x, np.array([self.tau]))
-            self.table.cell(int(self.q // self.table.dq))   # new q: still assembles, ERLS not singular
+            self.sim.step(np.array([self.tau]))
         except FlexmechError as exc:
             self.error = f"integration stopped at t = {self.t:.4f} s: {exc}"
             return False
@@ -208,13 +226,35 @@ class Plant:
     # -- measurements ------------------------------------------------------------------------
     @property
     def q(self):
-        """ERLS free coordinate [rad]."""
-        return float(self.x[self._n + self._nu])
+        """ERLS free coordinate of the mechanism's own chart [rad] (in another chart: the rigid
+        angle of the same link)."""
+        if self.atlas is None or self.sim.chart == 0:
+            return float(self.x[self._n + self._nu])
+        return float(self._nodal()[2][self._q_angle_dof])
 
     @property
     def qd(self):
         """Its rate [rad/s]."""
-        return float(self.x[self._nu])
+        if self.atlas is None or self.sim.chart == 0:
+            return float(self.x[self._nu])
+        chart = self.atlas.charts[self.sim.chart]
+        m = chart.model
+        S = self.atlas.systems[self.sim.chart].table.slope(self.x[m.n + m.n_u], "r")
+        return float(S[self._q_angle_dof] * self.x[m.n_u])
+
+    def _nodal(self):
+        """``(b, b_dot, r)``: deformed nodal positions and velocities, ERLS positions."""
+        if self.atlas is not None:
+            return self.atlas.nodal_state(self.sim.chart, self.x)
+        n, nu = self._n, self._nu
+        x = self.x
+        q = x[n + nu]
+        if self.table is None:
+            st = self.model.kin.solve(x[n + nu:])
+            r, S = st.r, st.S @ x[nu:n]
+        else:
+            r, S = self.table.field(q, "r"), self.table.slope(q, "r") * x[nu]
+        return r + self.model.P @ x[n:n + nu], S + self.model.P @ x[:nu], r
 
     def measurements(self):
         """Joint angles [rad], rates [rad/s], elastic displacements and rates, node positions.
@@ -226,14 +266,10 @@ class Plant:
         (shape (n_full,), world frame, node by node), ``r`` and ``b`` (ERLS and
         deformed nodal positions, shape (n_full,)).
         """
-        n, nu = self._n, self._nu
-        terms = self.table.at(self.q)
-        qd = self.x[nu]
-        U = self.model.P @ self.x[n:n + nu]
-        Ud = self.model.P @ self.x[:nu]
-        r = terms.r
-        b = r + U
-        rate = Ud + self.table.slope(self.q, "r") * qd
+        b, rate, r = self._nodal()
+        model = self.model if self.atlas is None else self.atlas.charts[self.sim.chart].model
+        n, nu = model.n, model.n_u
+        U, Ud = model.P @ self.x[n:n + nu], model.P @ self.x[:nu]
         j = self._joint_nodes
         shaft = b[3 * j["A"] + 2]
         pos = [shaft, b[3 * j["B_coupler"] + 2] - b[3 * j["B_crank"] + 2],

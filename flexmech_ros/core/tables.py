@@ -285,6 +285,7 @@ class CoRotation:
     """
 
     def __init__(self, pairs, n):
+        self.n = int(n)
         self.ix = np.concatenate([pairs[:, 0], n + pairs[:, 0]])
         self.iy = np.concatenate([pairs[:, 1], n + pairs[:, 1]])
         self.angle_dofs = pairs[:, 2]

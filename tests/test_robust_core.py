@@ -1,0 +1,133 @@
+"""The core off the paper's path: undamped refined meshes for a minute, chart changes."""
+
+import numpy as np
+import pytest
+
+from flexmech_ros.core.atlas import Atlas, build_atlas
+from flexmech_ros.core.dynamics import FlexibleModel
+from flexmech_ros.core.experiments import build, get_experiment
+from flexmech_ros.core.integration import ExponentialIntegrator
+from flexmech_ros.core.linearization import phi1_step
+from flexmech_ros.core.mechanism import load_mechanism
+from flexmech_ros.core.plant import Plant
+from flexmech_ros.core.simulator import Simulator
+from flexmech_ros.core.tables import CoRotation, frame_pairs
+
+
+def energy_history(elements, t_end, every=10):
+    """Undamped open-loop E1: (t, kinetic, elastic) every ``every`` steps."""
+    parts = build(get_experiment("E1"), elements=elements)
+    system, model = parts["system"], parts["model"]
+    sim = Simulator(system, parts["x0"], 1e-3)
+    rows = []
+
+    def sample(s, _v):
+        if s.steps % every == 0:
+            t = system.table.at(s.x[system.q_index])
+            rows.append((s.t,) + model.energy(t, s.x)[:2])
+
+    sim.advance_to(t_end, parts["schedule"], on_sample=sample)
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("elements", [[8, 8, 8], [16, 16, 16]], ids=["8,8,8", "16,16,16"])
+def test_undamped_refined_mesh_runs_a_minute_without_growth(elements):
+    # A conservative system after the pulse (t >= 0.2 s): kinetic + elastic energy constant.
+    r = energy_history(elements, 60.0)
+    t, total, elastic = r[:, 0], r[:, 1] + r[:, 2], r[:, 2]
+    after = t >= 0.2
+    drift = (total[after].max() - total[after].min()) / total[after].mean()
+    assert drift < 0.005, f"{elements}: total energy varies by {drift:.3%} after the pulse"
+    early = elastic[(t >= 1) & (t < 11)].max()
+    late = elastic[t >= 50].max()
+    assert late <= 1.5 * early, f"{elements}: elastic energy envelope grew {late / early:.2f}x"
+
+
+def test_corotated_propagators_keep_the_undamped_step_stable():
+    # Spectral radius of the linear part of one step at q inside a table cell, 4,4,4 mesh:
+    # linear interpolation of world-frame propagators grows (|lambda| ~ 1.0077 per step),
+    # the co-rotated Catmull-Rom cubic stays within 1e-6 of one.
+    model = FlexibleModel(load_mechanism(elements=[4, 4, 4]))
+    rot = CoRotation(frame_pairs(model.mech), model.n)
+    h, dq, k, w = 1e-3, 0.01, 50, 0.5
+    nodes = [(k + j) * dq for j in (-1, 0, 1, 2)]
+
+    def angles(q):
+        return model.kin.solve([q]).r[rot.angle_dofs]
+
+    P = [phi1_step(model.jacobian_at_rest([q])[0], h) for q in nodes]
+    Pt = [rot.conjugate(p, angles(q)) for p, q in zip(P, nodes)]
+    q = (k + w) * dq
+    J = model.jacobian_at_rest([q])[0]
+    eye = np.eye(J.shape[0])
+    linear = eye + ((1 - w) * P[1] + w * P[2]) @ J
+    c = [0.5 * (-w + 2 * w**2 - w**3), 0.5 * (2 - 5 * w**2 + 3 * w**3),
+         0.5 * (w + 4 * w**2 - 3 * w**3), 0.5 * (w**3 - w**2)]
+    Pq = sum(ci * p for ci, p in zip(c, Pt))
+    a = angles(q)
+    corotated = eye + rot.apply(rot.apply(Pq, a, inverse=True).T, a, inverse=True).T @ J
+    rho_lin = np.abs(np.linalg.eigvals(linear)).max()
+    rho_rot = np.abs(np.linalg.eigvals(corotated)).max()
+    assert rho_lin > 1.001, f"plain interpolation should be unstable here, got {rho_lin}"
+    assert rho_rot < 1 + 1e-6, f"co-rotated interpolation: spectral radius {rho_rot}"
+
+
+@pytest.fixture(scope="module")
+def atlas():
+    return Atlas(build_atlas(load_mechanism()), 1e-3)
+
+
+def test_atlas_covers_the_whole_configuration_curve(atlas):
+    labels = [c.label for c in atlas.charts]
+    assert labels[0] == "yaml" and atlas.charts[0].contains(0.0), atlas.charts[0].describe()
+    # The paper's chart is singular where S0 = dC_x/dq vanishes (-1.78 and 2.56 rad).
+    assert -1.8 < atlas.charts[0].q_lo < -1.6 and 2.45 < atlas.charts[0].q_hi < 2.56, \
+        atlas.charts[0].describe()
+    assert any(lab.startswith("hub:") for lab in labels), labels
+
+
+@pytest.mark.parametrize("q", [2.49, -1.65])
+def test_chart_change_keeps_nodal_state_and_energy(atlas, q):
+    src = 0
+    rng = np.random.default_rng(1)
+    model = atlas.charts[src].model
+    x = model.rest_state([q])
+    x[model.n_u] = 2.0                                          # the crank turning [rad/s]
+    x[model.n:model.n + model.n_u] = 1e-5 * rng.standard_normal(model.n_u)
+    x[:model.n_u] = 1e-3 * rng.standard_normal(model.n_u)
+    hits = [(k, atlas.convert(x, src, k)) for k in range(len(atlas)) if k != src]
+    hits = [(k, y) for k, y in hits if y is not None]
+    assert hits, f"no other chart holds q = {q}"
+    b0, bd0, _ = atlas.nodal_state(src, x)
+    e0 = model.energy(atlas.systems[src].table.at(q), x)
+    for k, y in hits:
+        b1, bd1, _ = atlas.nodal_state(k, y)
+        np.testing.assert_allclose(b1, b0, atol=1e-12, err_msg=f"positions, chart {src} -> {k}")
+        np.testing.assert_allclose(bd1, bd0, atol=1e-10, err_msg=f"velocities, chart {src} -> {k}")
+        m1 = atlas.charts[k].model
+        e1 = m1.energy(atlas.systems[k].table.at(y[m1.n + m1.n_u]), y)
+        assert abs(e1[0] - e0[0]) < 1e-5 * e0[0], f"kinetic energy {e0[0]} -> {e1[0]}"
+        assert abs(e1[1] - e0[1]) < 1e-3 * e0[1], f"elastic energy {e0[1]} -> {e1[1]}"
+
+
+@pytest.mark.parametrize("q0,torque,beyond", [(2.3, 0.02, 2.62), (-1.5, -0.02, -1.86)],
+                         ids=["through 2.56", "through -1.78"])
+def test_plant_passes_the_singularities_of_the_paper_erls(q0, torque, beyond):
+    plant = Plant(initial_q=q0)
+    inode = plant.mech.input_nodes[0]
+    work = 0.0                                   # the plant starts at rest: energy 0
+    for _ in range(20000):
+        plant.command([torque])
+        w0 = plant._nodal()[1][3 * inode + 2]
+        assert plant.step(), plant.error
+        w1 = plant._nodal()[1][3 * inode + 2]
+        work += plant.tau * 0.5 * (w0 + w1) * plant.dt
+        if (plant.q - beyond) * np.sign(torque) > 0:
+            break
+    else:
+        pytest.fail(f"q = {plant.q} did not pass {beyond} rad")
+    assert plant.atlas.switches >= 1
+    chart = plant.atlas.charts[plant.sim.chart]
+    system = plant.atlas.systems[plant.sim.chart]
+    energy = sum(chart.model.energy(system.table.at(plant.x[system.q_index]), plant.x))
+    assert abs(energy - work) < 0.01 * work, f"energy {energy:.6g} J vs work done {work:.6g} J"
