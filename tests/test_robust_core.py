@@ -6,7 +6,6 @@ import pytest
 from flexmech_ros.core.atlas import Atlas, build_atlas
 from flexmech_ros.core.dynamics import FlexibleModel
 from flexmech_ros.core.experiments import build, get_experiment
-from flexmech_ros.core.integration import ExponentialIntegrator
 from flexmech_ros.core.linearization import phi1_step
 from flexmech_ros.core.mechanism import load_mechanism
 from flexmech_ros.core.plant import Plant

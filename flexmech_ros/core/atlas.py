@@ -55,16 +55,6 @@ OVERLAP = 0.1
 TRACE_STEP = 0.01
 
 
-class Arc:
-    """An interval ``[q_lo, q_hi]`` of a chart's coordinate on one branch (or a periodic chart)."""
-
-    def __init__(self, chart_spec, q_lo, q_hi, z_mid, q_mid, periodic=False):
-        self.spec = chart_spec
-        self.q_lo, self.q_hi = float(q_lo), float(q_hi)
-        self.z_mid, self.q_mid = z_mid, float(q_mid)
-        self.periodic = periodic
-
-
 def _curve_tangent(kin, z):
     """Unit null vector of the loop Jacobian (without the drive rows), shape (3 n_links,)."""
     J = kin.jacobian(z)[:2 * kin.n_pairs]
@@ -396,21 +386,6 @@ class Atlas:
 
     def __len__(self):
         return len(self.charts)
-
-    def build(self, progress=None):
-        """Fill every table of every chart, then freeze them (nothing is computed while stepping)."""
-        tables = []
-        for system, integ in zip(self.systems, self.integrators):
-            tables += [system.table, integ.propagators]
-        total = sum(len(list(t.grid.nodes())) for t in tables)
-        done = 0
-        for table in tables:
-            def step(k, _n, base=done):
-                if progress is not None:
-                    progress(base + k, total)
-            table.build(step)
-            done += len(list(table.grid.nodes()))
-            table.freeze()
 
     # -- physical state ---------------------------------------------------------------------
     def nodal_state(self, chart, x):

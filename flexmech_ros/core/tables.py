@@ -24,10 +24,7 @@ over a uniform grid of nodes ``q_k = q_0 + k dq``:
 
 A table covers a range of nodes (:class:`Grid`), may be periodic (a crank
 that turns fully: the node index wraps, memory does not grow with
-revolutions), is filled lazily or all at once (:meth:`build`), can be
-*frozen* (then a node that is not there is an error, never computed: the
-plant's physics thread never builds a table cell), and can be saved to and
-loaded from a cache file.
+revolutions) and is filled lazily; a node outside its range is an error.
 """
 
 import math
@@ -70,16 +67,6 @@ class Grid:
         """A periodic grid whose spacing is the nearest divisor of ``2 pi`` to ``dq``."""
         return cls(dq, q0=q0, n_period=int(math.ceil(2.0 * math.pi / dq)))
 
-    @classmethod
-    def covering(cls, dq, q_min, q_max, q0=0.0, margin=2):
-        """Nodes covering ``[q_min, q_max]`` with ``margin`` extra nodes on each side."""
-        return cls(dq, int(math.floor((q_min - q0) / dq)) - margin,
-                   int(math.ceil((q_max - q0) / dq)) + margin, q0)
-
-    @property
-    def periodic_grid(self):
-        return self.n_period is not None
-
     def locate(self, q):
         """``(k, t)``: the cell ``[q_k, q_k+1]`` holding ``q`` and the position in it, ``0 <= t < 1``."""
         s = (q - self.q0) / self.dq
@@ -95,29 +82,14 @@ class Grid:
     def node_q(self, k):
         return self.q0 + k * self.dq
 
-    def nodes(self):
-        return range(self.k_lo, self.k_hi + 1)
-
-    def q_range(self, inner=0):
-        """``(q_min, q_max)`` of the cells whose ``inner`` neighbours on each side are in the grid."""
-        if self.n_period is not None:
-            return -math.inf, math.inf
-        return self.node_q(self.k_lo + inner), self.node_q(self.k_hi - inner)
-
-    def key(self):
-        return (round(self.dq, 15), round(self.q0, 15), self.k_lo, self.k_hi, self.n_period)
-
-
 class _NodeTable:
-    """Values per grid node, computed by ``compute(q)`` once, optionally frozen."""
+    """Values per grid node, each computed once by ``_compute(q)`` when first needed."""
 
     what = "table"
 
     def __init__(self, grid):
         self.grid = grid
         self._nodes = {}
-        self.frozen = False
-        self.computed = 0
 
     def _compute(self, q):
         raise NotImplementedError
@@ -126,43 +98,17 @@ class _NodeTable:
         k = self.grid.wrap(k)
         hit = self._nodes.get(k)
         if hit is None:
-            if self.frozen or not self.grid.contains(k):
+            if not self.grid.contains(k):
                 q = self.grid.node_q(k)
                 raise OutOfRangeError(
                     f"q = {q:.4f} rad is outside the {self.what} of this chart "
-                    f"(nodes {self.grid.k_lo}..{self.grid.k_hi}, dq = {self.grid.dq:.5g} rad)"
-                    + ("; the table is frozen" if self.frozen else ""))
+                    f"(nodes {self.grid.k_lo}..{self.grid.k_hi}, dq = {self.grid.dq:.5g} rad)")
             hit = self._compute(self.grid.node_q(k))
             self._nodes[k] = hit
-            self.computed += 1
         return hit
-
-    def build(self, progress=None):
-        """Compute every node of the grid; ``progress(done, total)`` after each."""
-        nodes = list(self.grid.nodes())
-        for j, k in enumerate(nodes):
-            self.node(k)
-            if progress is not None:
-                progress(j + 1, len(nodes))
-
-    def freeze(self):
-        """From now on a missing node raises :class:`OutOfRangeError` instead of being computed."""
-        self.frozen = True
 
     def __len__(self):
         return len(self._nodes)
-
-    def nbytes(self):
-        return sum(sum(a.nbytes for a in np.atleast_1d(v)) if isinstance(v, tuple) else v.nbytes
-                   for v in self._nodes.values())
-
-    def to_arrays(self):
-        keys = np.array(sorted(self._nodes), dtype=np.int64)
-        return keys, np.stack([np.asarray(self._nodes[k]) for k in keys]) if len(keys) else None
-
-    def from_arrays(self, keys, values):
-        for k, v in zip(keys.tolist(), values):
-            self._nodes[int(k)] = v
 
 
 class TermTable(_NodeTable):
