@@ -47,7 +47,7 @@ def test_corotated_propagators_keep_the_undamped_step_stable():
     # linear interpolation of world-frame propagators grows (|lambda| ~ 1.0077 per step),
     # the co-rotated Catmull-Rom cubic stays within 1e-6 of one.
     model = FlexibleModel(load_mechanism(elements=[4, 4, 4]))
-    rot = CoRotation(frame_pairs(model.mech), model.n)
+    rot = CoRotation(frame_pairs(model.mech), model.n, model.n_u)
     h, dq, k, w = 1e-3, 0.01, 50, 0.5
     nodes = [(k + j) * dq for j in (-1, 0, 1, 2)]
 
@@ -64,7 +64,7 @@ def test_corotated_propagators_keep_the_undamped_step_stable():
          0.5 * (w + 4 * w**2 - 3 * w**3), 0.5 * (w**3 - w**2)]
     Pq = sum(ci * p for ci, p in zip(c, Pt))
     a = angles(q)
-    corotated = eye + rot.apply(rot.apply(Pq, a, inverse=True).T, a, inverse=True).T @ J
+    corotated = eye + rot.conjugate(Pq, -a) @ J                    # R(q)^T Pt R(q)
     rho_lin = np.abs(np.linalg.eigvals(linear)).max()
     rho_rot = np.abs(np.linalg.eigvals(corotated)).max()
     assert rho_lin > 1.001, f"plain interpolation should be unstable here, got {rho_lin}"
@@ -79,13 +79,15 @@ def atlas():
 def test_atlas_covers_the_whole_configuration_curve(atlas):
     labels = [c.label for c in atlas.charts]
     assert labels[0] == "yaml" and atlas.charts[0].contains(0.0), atlas.charts[0].describe()
-    # The paper's chart is singular where S0 = dC_x/dq vanishes (-1.78 and 2.56 rad).
-    assert -1.8 < atlas.charts[0].q_lo < -1.6 and 2.45 < atlas.charts[0].q_hi < 2.56, \
-        atlas.charts[0].describe()
+    # The paper's chart is singular where S0 = dC_x/dq vanishes (-1.78 and 2.56 rad); it is kept
+    # where dC_x/dq is at least a quarter of the fastest node's rate, which holds E1-E6.
+    c0 = atlas.charts[0]
+    assert c0.q_lo < -1.0 and c0.q_hi > 2.4, c0.describe()
+    assert not c0.contains(-1.78) and not c0.contains(2.56), c0.describe()
     assert any(lab.startswith("hub:") for lab in labels), labels
 
 
-@pytest.mark.parametrize("q", [2.49, -1.65])
+@pytest.mark.parametrize("q", [2.45, -1.05])
 def test_chart_change_keeps_nodal_state_and_energy(atlas, q):
     src = 0
     rng = np.random.default_rng(1)
@@ -109,7 +111,7 @@ def test_chart_change_keeps_nodal_state_and_energy(atlas, q):
         assert abs(e1[1] - e0[1]) < 1e-3 * e0[1], f"elastic energy {e0[1]} -> {e1[1]}"
 
 
-@pytest.mark.parametrize("q0,torque,beyond", [(2.3, 0.02, 2.62), (-1.5, -0.02, -1.86)],
+@pytest.mark.parametrize("q0,torque,beyond", [(2.3, 0.02, 2.62), (-1.0, -0.03, -1.86)],
                          ids=["through 2.56", "through -1.78"])
 def test_plant_passes_the_singularities_of_the_paper_erls(q0, torque, beyond):
     plant = Plant(initial_q=q0)

@@ -48,7 +48,7 @@ from .mechanism import Mechanism
 #: Smallest rate of a chart's coordinate along the curve, relative to the fastest link angle.
 REGULAR = 0.25
 #: Smallest rate of a zeroed translation along the curve, relative to the fastest node.
-REGULAR_ZERO = 0.05
+REGULAR_ZERO = 0.25
 #: How far [rad of the chart's coordinate] an arc reaches past the gap it covers.
 OVERLAP = 0.1
 #: Continuation step along the curve [rad of the driving link angle].
@@ -410,10 +410,14 @@ class Atlas:
         mech = model.mech
         zeroed = np.array(mech.erls_zero_dofs)
         q = r_src[3 * mech.link_nodes[mech.q_links[0]][0] + 2]      # rigid angle of dst's link
+        if not chart.periodic:                                         # the turn of dst's interval
+            q += 2 * np.pi * np.round((0.5 * (chart.q_lo + chart.q_hi) - q) / (2 * np.pi))
+        rotation = zeroed % 3 == 2
         for _ in range(20):
             if not chart.contains(q):
                 return None
             g = table.field(q, "r")[zeroed] - b[zeroed]
+            g[rotation] = np.remainder(g[rotation] + np.pi, 2 * np.pi) - np.pi
             s0 = table.slope(q, "r")[zeroed]
             dq = -g[0] / s0[0]
             q += dq
@@ -423,8 +427,10 @@ class Atlas:
             return None
         r = table.field(q, "r")
         S = table.slope(q, "r")
-        u = (b - r)[mech.independent_dofs]
-        if np.max(np.abs(b - r - model.P @ u)) > 1e-9 * self._scale \
+        e = b - r
+        e[2::3] = np.remainder(e[2::3] + np.pi, 2 * np.pi) - np.pi   # charts may differ by 2 pi
+        u = e[mech.independent_dofs]
+        if np.max(np.abs(e - model.P @ u)) > 1e-9 * self._scale \
                 or np.max(np.abs(np.delete(r - r_src, np.s_[2::3]))) > 0.05 * self._scale:
             return None                                   # another branch or the wrong arc
         qd = bd[zeroed[0]] / S[zeroed[0]]
@@ -436,10 +442,15 @@ class Atlas:
         return out
 
     def select(self, chart, x, margin=0.02):
-        """``(chart, x)``: the same state, in another chart when ``q`` nears the end of this one."""
+        """``(chart, x)``: the same state, in another chart when ``q`` nears the end of this one.
+
+        "Near" is within ``margin`` [rad] plus two steps at the present rate, so that a fast
+        motion never steps past the end of the tables.
+        """
         c = self.charts[chart]
         model = c.model
         q = x[model.n + model.n_u]
+        margin = margin + 2.0 * abs(x[model.n_u]) * self.dt
         if c.contains(q, margin):
             return chart, x
         best = None

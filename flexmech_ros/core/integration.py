@@ -88,13 +88,28 @@ class ExponentialIntegrator:
             x_new += Bd @ v
             x_new += cd
             return self._checked(x_new, x)
-        f = self.system.rhs(x, v)
-        q = x[self.system.q_index]
+        system, rot, props = self.system, self.system.rotation, self.propagators
+        qi = system.q_index
+        f = system.rhs(x, v)
+        q = x[qi]
+        angles, d1, d2 = system.table.angle_jet(q)
+        xt, ft = rot.to_frame(x, f, angles, d1, d2)
         if h is None or h == self.dt:
-            a = x + self.propagators.apply(q, f)
-        else:                                              # a split step (input breakpoint): exact P(q)
-            a = x + phi1_step(self.system.jacobian(q)[0], h) @ f
-        return self._checked(a, x)
+            pf, ef = props.predict(q, ft)
+            correct = lambda d: props.correct(q, d)      # noqa: E731
+        else:                                              # a split step (input breakpoint): exact
+            E, P, Q = props.matrices(q, h)
+            pf, ef = P @ ft, E @ ft
+            correct = Q.__matmul__
+        at = self._checked(xt + pf, x)                     # stage 1: exponential Euler
+        angles, d1, d2 = system.table.angle_jet(at[qi])
+        a = rot.from_frame(at, angles, d1)
+        _, fta = rot.to_frame(a, system.rhs(a, v), angles, d1, d2)
+        # stage 2 (ETD2RK): the change of the non-linear remainder over the step, with h phi_2;
+        # N(a) - N(x) = f(a) - f(x) - J (a - x) = f(a) - e^{hJ} f(x) since a - x = P f(x).
+        xt_new = self._checked(at + correct(fta - ef), x)
+        angles, d1, _ = system.table.angle_jet(xt_new[qi])
+        return self._checked(rot.from_frame(xt_new, angles, d1), x)
 
     def _discrete(self, h):
         """Exact ZOH matrices of an affine system: ``x+ = Ad x + Bd v + cd``."""

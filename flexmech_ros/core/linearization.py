@@ -160,3 +160,22 @@ def phi1_step(J, h):
     aug[:n, :n] = J * h
     aug[:n, n:] = np.eye(n) * h
     return scipy.linalg.expm(aug)[:n, n:]
+
+
+def exponential_phis(J, h):
+    r"""``e^{hJ}``, ``h phi_1(hJ)`` and ``h phi_2(hJ)`` from one exponential of a block matrix.
+
+    .. math::
+        \varphi_1(z) = \frac{e^z - 1}{z},\qquad \varphi_2(z) = \frac{e^z - 1 - z}{z^2}
+
+    Returns
+    -------
+    E, P, Q : ndarray, shape (n, n) each
+    """
+    n = J.shape[0]
+    aug = np.zeros((3 * n, 3 * n))
+    aug[:n, :n] = J * h
+    aug[:n, n:2 * n] = np.eye(n)
+    aug[n:2 * n, 2 * n:] = np.eye(n)
+    E = scipy.linalg.expm(aug)
+    return E[:n, :n], h * E[:n, n:2 * n], h * E[:n, 2 * n:]

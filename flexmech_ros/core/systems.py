@@ -55,7 +55,7 @@ class NonlinearSystem:
             self.table = None
         else:
             self.table = table if isinstance(table, TermTable) else TermTable(model, table)
-        self.rotation = CoRotation(frame_pairs(model.mech), model.n)
+        self.rotation = CoRotation(frame_pairs(model.mech), model.n, model.n_u)
 
     @property
     def grid_step(self):

@@ -12,10 +12,10 @@ over a uniform grid of nodes ``q_k = q_0 + k dq``:
   need that accuracy: the world-frame stiffness rotates with the links, and
   an axial stiffness 1e4-1e5 times a bending one turns any interpolation
   error of the rotation into a large error of the soft modes.
-* :class:`PropagatorTable`: the propagators are interpolated in the
-  *co-rotated* frame, where each node's translations are expressed along its
-  link, ``P(q) = R(q)^T Pt(q) R(q)``, and ``Pt`` (which hardly changes with
-  ``q``) is a Catmull-Rom cubic of the four nearest nodes. A plain linear
+* :class:`PropagatorTable`: the matrix functions of the step are tabulated
+  in the *co-rotated* frame, where each node's translations are expressed
+  along its link, ``Pt(q) = R(q) P(q) R(q)^T`` (which hardly changes with
+  ``q``), and interpolated with a Catmull-Rom cubic of the four nearest nodes. A plain linear
   interpolation of the world-frame propagators mixes the stiff axial
   directions of neighbouring nodes into the soft ones and makes the
   undamped step grow (spectral radius 1.0077 per 1 ms step at 4,4,4 elements
@@ -33,7 +33,7 @@ import numpy as np
 
 from .dynamics import TERM_FIELDS, ConfigTerms
 from .errors import ConfigurationError, OutOfRangeError, SingularERLSError
-from .linearization import phi1_step
+from .linearization import exponential_phis
 
 
 class Grid:
@@ -83,32 +83,95 @@ class Grid:
         return self.q0 + k * self.dq
 
 class _NodeTable:
-    """Values per grid node, each computed once by ``_compute(q)`` when first needed."""
+    """Values per grid node, each computed once by ``_compute(q)`` when first needed.
+
+    ``_compute`` returns a tuple of arrays; each goes into a contiguous store
+    (one slot per node, allocated at the first node and committed to memory
+    page by page as nodes are filled), so that the nodes of a cell are one
+    array view. A periodic grid keeps ghost copies of its first and last nodes.
+    """
 
     what = "table"
+    #: Nodes needed before and after the cell ``[q_k, q_k+1]``.
+    before, after = 0, 1
 
     def __init__(self, grid):
         self.grid = grid
-        self._nodes = {}
+        g = grid
+        if g.n_period is not None:
+            self._n_slots = g.n_period + self.before + self.after + 1
+        else:
+            self._n_slots = g.k_hi - g.k_lo + 1
+        self._stores = None
+        self._filled = np.zeros(self._n_slots, dtype=bool)
 
     def _compute(self, q):
         raise NotImplementedError
 
+    def _slot(self, k):
+        g = self.grid
+        if g.n_period is not None:
+            return k % g.n_period + self.before
+        return k - g.k_lo
+
+    def _fill(self, k):
+        g = self.grid
+        if g.n_period is None and not g.k_lo <= k <= g.k_hi:
+            raise OutOfRangeError(
+                f"q = {g.node_q(k):.4f} rad is outside the {self.what} of this chart "
+                f"(nodes {g.k_lo}..{g.k_hi}, dq = {g.dq:.5g} rad)")
+        values = self._compute(g.node_q(k))
+        if self._stores is None:
+            self._stores = [np.empty((self._n_slots,) + v.shape, dtype=v.dtype) for v in values]
+        slots = [self._slot(k)]
+        if g.n_period is not None:             # ghosts: slot s + n_period holds the same node
+            s0 = self._slot(k)
+            slots += [s for s in (s0 + g.n_period, s0 - g.n_period) if 0 <= s < self._n_slots]
+        for s in slots:
+            for store, v in zip(self._stores, values):
+                store[s] = v
+            self._filled[s] = True
+
+    def block(self, k):
+        """Stores' views of the nodes ``k - before .. k + after`` (filled as needed)."""
+        s0 = self._slot(k) - self.before
+        n = self.before + self.after + 1
+        if s0 < 0 or s0 + n > self._n_slots:
+            g = self.grid
+            raise OutOfRangeError(
+                f"q = {g.node_q(k):.4f} rad is outside the {self.what} of this chart "
+                f"(nodes {g.k_lo}..{g.k_hi}, dq = {g.dq:.5g} rad)")
+        if not self._filled[s0:s0 + n].all():
+            for j in range(n):
+                if not self._filled[s0 + j]:
+                    self._fill(k - self.before + j)
+        return [store[s0:s0 + n] for store in self._stores]
+
     def node(self, k):
-        k = self.grid.wrap(k)
-        hit = self._nodes.get(k)
-        if hit is None:
-            if not self.grid.contains(k):
-                q = self.grid.node_q(k)
-                raise OutOfRangeError(
-                    f"q = {q:.4f} rad is outside the {self.what} of this chart "
-                    f"(nodes {self.grid.k_lo}..{self.grid.k_hi}, dq = {self.grid.dq:.5g} rad)")
-            hit = self._compute(self.grid.node_q(k))
-            self._nodes[k] = hit
-        return hit
+        """The stored arrays of node ``k``."""
+        s = self._slot(k)
+        if not 0 <= s < self._n_slots or not self._filled[s]:
+            self._fill(k)
+        return [store[self._slot(k)] for store in self._stores]
 
     def __len__(self):
-        return len(self._nodes)
+        return int(self._filled.sum())
+
+
+#: Cubic Hermite basis on [0, 1] for (value a, dq*slope a, value b, dq*slope b), by power of t.
+_HERMITE = np.array([[1.0, 0.0, -3.0, 2.0], [0.0, 1.0, -2.0, 1.0],
+                     [0.0, 0.0, 3.0, -2.0], [0.0, 0.0, -1.0, 1.0]])
+
+
+def _hermite_weights(t, derivative=0):
+    """Weights of (a, dq a', b, dq b') giving the value (or d^k/dt^k) at ``t``."""
+    if derivative == 0:
+        powers = np.array([1.0, t, t * t, t * t * t])
+    elif derivative == 1:
+        powers = np.array([0.0, 1.0, 2 * t, 3 * t * t])
+    else:
+        powers = np.array([0.0, 0.0, 2.0, 6 * t])
+    return _HERMITE @ powers
 
 
 class TermTable(_NodeTable):
@@ -118,7 +181,7 @@ class TermTable(_NodeTable):
     ----------
     model : FlexibleModel
     grid : Grid or float
-        Nodes, or a spacing [rad] for an unbounded lazily filled grid.
+        Nodes, or a spacing [rad] for a grid over ``reference_q +- (pi + 0.2)``.
     fd_step : float
         Step of the central differences giving the node derivatives [rad]
         (``r`` uses its exact derivative ``S``).
@@ -129,7 +192,12 @@ class TermTable(_NodeTable):
     def __init__(self, model, grid=0.01, fd_step=1e-5):
         if model.n_q != 1:
             raise ConfigurationError("the term table supports mechanisms with one free coordinate")
-        super().__init__(grid if isinstance(grid, Grid) else Grid(grid))
+        if not isinstance(grid, Grid):
+            q_ref = float(model.mech.reference_q[0])
+            span = int(math.ceil((math.pi + 0.2) / grid))
+            base = int(round(q_ref / grid))
+            grid = Grid(grid, base - span, base + span)
+        super().__init__(grid)
         self.model = model
         self.dq = self.grid.dq
         self.fd_step = float(fd_step)
@@ -143,6 +211,8 @@ class TermTable(_NodeTable):
         sl = self._slices["r"][0]
         self._zeroed = np.arange(sl.start, sl.stop)[model.mech.erls_zero_dofs]
         self._s0_sign = np.sign(probe.S[model.mech.erls_zero_dofs, 0])
+        #: Flat indices of the link angles of the co-rotation pairs (kept in a small store too).
+        self.angle_index = np.arange(sl.start, sl.stop)[frame_pairs(model.mech)[:, 2]]
 
     def _flatten(self, t):
         return np.concatenate([getattr(t, name).ravel() for name in TERM_FIELDS])
@@ -159,28 +229,32 @@ class TermTable(_NodeTable):
                 f"the ERLS chart is singular between its reference q = "
                 f"{float(self.model.mech.reference_q[0]):.4f} rad and q = {q:.4f} rad: S0 changes sign "
                 f"({self._s0_sign.tolist()} -> {np.sign(deriv[self._zeroed]).tolist()})")
-        return np.stack([self._flatten(t0), deriv * self.dq])     # (2, size): value, dq * slope
+        node = np.stack([self._flatten(t0), deriv * self.dq])     # (2, size): value, dq * slope
+        return node, node[:, self.angle_index].copy()
 
-    def _cell(self, q):
+    def _weights(self, q, derivative=0):
         k, t = self.grid.locate(q)
-        a, b = self.node(k), self.node(k + 1)
-        return a, b, t
+        return k, _hermite_weights(t, derivative)
 
     def flat(self, q, sl=slice(None)):
         """Interpolated flat term vector (or its slice ``sl``) at scalar ``q`` [rad]."""
-        a, b, t = self._cell(q)
-        t2, t3 = t * t, t * t * t
-        return ((2 * t3 - 3 * t2 + 1) * a[0, sl] + (t3 - 2 * t2 + t) * a[1, sl]
-                + (3 * t2 - 2 * t3) * b[0, sl] + (t3 - t2) * b[1, sl])
+        k, w = self._weights(q)
+        cell = self.block(k)[0]                               # (2, 2, size)
+        return w @ cell.reshape(4, -1) if sl == slice(None) else w @ cell[:, :, sl].reshape(4, -1)
 
     def slope(self, q, name):
         """``d/dq`` of the interpolated term ``name`` at scalar ``q`` (for ``r``: ``S``)."""
         sl, shape = self._slices[name]
-        a, b, t = self._cell(q)
-        t2 = t * t
-        d = ((6 * t2 - 6 * t) * a[0, sl] + (3 * t2 - 4 * t + 1) * a[1, sl]
-             + (6 * t - 6 * t2) * b[0, sl] + (3 * t2 - 2 * t) * b[1, sl]) / self.dq
-        return d.reshape(shape)
+        k, w = self._weights(q, 1)
+        cell = self.block(k)[0][:, :, sl].reshape(4, -1)
+        return (w @ cell / self.dq).reshape(shape)
+
+    def angle_jet(self, q):
+        """Link angles of the co-rotation pairs [rad] and their first two ``q``-derivatives."""
+        k, t = self.grid.locate(q)
+        cell = self.block(k)[1].reshape(4, -1)
+        W = np.array([_hermite_weights(t, d) for d in (0, 1, 2)]) @ cell
+        return W[0], W[1] / self.dq, W[2] / (self.dq * self.dq)
 
     def field(self, q, name):
         """One interpolated term ``name`` at ``q``."""
@@ -199,8 +273,8 @@ class TermTable(_NodeTable):
         """Compute every node covering ``[q_min, q_max]`` ahead of a run."""
         k0, _ = self.grid.locate(q_min)
         k1, _ = self.grid.locate(q_max)
-        for k in range(k0, k1 + 2):
-            self.node(k)
+        for k in range(k0, k1 + 1):
+            self.block(k)
 
 
 def frame_pairs(mech):
@@ -220,7 +294,19 @@ def frame_pairs(mech):
 
 
 class CoRotation:
-    """``R(q)``: rotates each node's translation pair of a state by its link angle.
+    r"""The co-rotated elastic coordinates of the integrator: node translations along their links.
+
+    For each rotation pair (a node's ``s_x, s_y`` as the complex number
+    :math:`u = s_x + i s_y`) with link angle :math:`\varphi(q)`,
+    :math:`\tilde u = e^{-i\varphi} u` and
+
+    .. math::
+        \dot{\tilde u} = e^{-i\varphi}\dot u - i\,\omega\,\tilde u,\qquad
+        \ddot{\tilde u} = e^{-i\varphi}\ddot u - i(2\omega e^{-i\varphi}\dot u + \kappa\tilde u)
+        - \omega^2\tilde u
+
+    with :math:`\omega = \varphi'\dot q` and :math:`\kappa = \varphi'\ddot q + \varphi''\dot q^2`.
+    Rotations, free coordinates and unpaired translations are unchanged.
 
     Parameters
     ----------
@@ -228,48 +314,83 @@ class CoRotation:
         From :func:`frame_pairs`.
     n : int
         Generalized coordinates; velocities at ``[0, n)``, positions at ``[n, 2n)``.
+    n_u : int
+        Elastic coordinates: ``q_dot`` is at ``n_u``.
     """
 
-    def __init__(self, pairs, n):
+    def __init__(self, pairs, n, n_u):
         self.n = int(n)
-        self.ix = np.concatenate([pairs[:, 0], n + pairs[:, 0]])
-        self.iy = np.concatenate([pairs[:, 1], n + pairs[:, 1]])
+        self.qd_index = int(n_u)
+        self.vel = np.ascontiguousarray(pairs[:, :2])
+        self.pos = self.vel + n
         self.angle_dofs = pairs[:, 2]
+        self.m = len(pairs)
 
-    def apply(self, v, angles, inverse=False):
-        """``R v`` (or ``R^T v``) for a state-shaped vector or the rows of a matrix."""
-        c = np.tile(np.cos(angles), 2)
-        s = np.tile(np.sin(angles), 2)
-        if inverse:
-            s = -s
-        if v.ndim == 2:
-            c, s = c[:, None], s[:, None]
-        out = v.copy()
-        vx, vy = v[self.ix], v[self.iy]
-        out[self.ix] = c * vx + s * vy
-        out[self.iy] = c * vy - s * vx
-        return out
+    @staticmethod
+    def _get(x, idx):
+        return x[idx].view(np.complex128)[:, 0]
+
+    def _put(self, x, idx, z):
+        x[idx] = np.ascontiguousarray(z).view(np.float64).reshape(self.m, 2)
 
     def conjugate(self, P, angles):
-        """``R P R^T`` of a square matrix."""
-        return self.apply(self.apply(P, angles).T, angles).T
+        """``R P R^T`` of a square matrix (``R``: the rotation of every pair)."""
+        R = np.eye(P.shape[0])
+        c, s = np.cos(angles), np.sin(angles)
+        for idx in (self.vel, self.pos):
+            ix, iy = idx[:, 0], idx[:, 1]
+            R[ix, ix], R[ix, iy], R[iy, ix], R[iy, iy] = c, s, -s, c
+        return R @ P @ R.T
+
+    def to_frame(self, x, f, angles, d1, d2):
+        """Co-rotated state and its rate: ``(x_tilde, f_tilde)`` from the world-frame ``x``, ``f``.
+
+        ``angles, d1, d2`` are the pair angles and their first two ``q``-derivatives.
+        """
+        e = np.exp(-1j * angles)
+        qd, qdd = x[self.qd_index], f[self.qd_index]
+        ut = e * self._get(x, self.pos)
+        wt = e * self._get(x, self.vel)
+        w = qd * d1
+        vt = wt - 1j * w * ut
+        at = e * self._get(f, self.vel) - 1j * (2 * w * wt + (qdd * d1 + qd * qd * d2) * ut) - w * w * ut
+        xt, ft = x.copy(), f.copy()
+        self._put(xt, self.pos, ut)
+        self._put(xt, self.vel, vt)
+        self._put(ft, self.pos, vt)
+        self._put(ft, self.vel, at)
+        return xt, ft
+
+    def from_frame(self, xt, angles, d1):
+        """World-frame state from the co-rotated one (angles and ``d1`` at its own ``q``)."""
+        e = np.exp(1j * angles)
+        w = xt[self.qd_index] * d1
+        ut = self._get(xt, self.pos)
+        x = xt.copy()
+        self._put(x, self.pos, e * ut)
+        self._put(x, self.vel, e * (self._get(xt, self.vel) + 1j * w * ut))
+        return x
 
 
 class PropagatorTable(_NodeTable):
-    """Co-rotated propagators ``R h phi_1(h J) R^T`` per node, Catmull-Rom in between.
+    """Co-rotated ``e^{hJ}``, ``h phi_1(hJ)``, ``h phi_2(hJ)`` per node, Catmull-Rom in between.
+
+    The integrator's two stages need ``P f`` and ``E f`` (stacked, one product)
+    and ``Q d`` for a small difference ``d`` (``Q`` is stored in float32).
 
     Parameters
     ----------
     jacobian : callable
         ``q -> (Fx, Fv)`` of the system whose step this is.
     terms : TermTable
-        Gives the grid and the link angles at ``q`` (from ``r``).
+        Gives the grid and the link angles at ``q``.
     rotation : CoRotation
     dt : float
         Step [s].
     """
 
     what = "propagator table"
+    before, after = 1, 2
 
     def __init__(self, jacobian, terms, rotation, dt):
         super().__init__(terms.grid)
@@ -277,30 +398,39 @@ class PropagatorTable(_NodeTable):
         self.terms = terms
         self.rotation = rotation
         self.dt = float(dt)
-        sl = terms._slices["r"][0]
-        self._angle_slice = np.arange(sl.start, sl.stop)[rotation.angle_dofs]
 
-    def angles(self, q):
-        return self.terms.flat(q, self._angle_slice)
+    def matrices(self, q, h):
+        """Co-rotated ``(E, P, Q)`` at ``q`` for a step ``h``, computed exactly."""
+        angles = self.terms.angle_jet(q)[0]
+        return tuple(self.rotation.conjugate(M, angles)
+                     for M in exponential_phis(self.jacobian(q)[0], h))
 
     def _compute(self, q):
-        P = phi1_step(self.jacobian(q)[0], self.dt)
-        return self.rotation.conjugate(P, self.angles(q))
+        E, P, Q = self.matrices(q, self.dt)
+        return np.vstack([P, E]), Q.astype(np.float32)
 
-    def apply(self, q, f):
-        """``P(q) f``: the step increment of the exponential integrator."""
+    def _weights(self, q):
         k, t = self.grid.locate(q)
-        angles = self.angles(q)
-        g = self.rotation.apply(f, angles)
         t2, t3 = t * t, t * t * t
-        y = (0.5 * (-t + 2 * t2 - t3) * (self.node(k - 1) @ g)
-             + 0.5 * (2 - 5 * t2 + 3 * t3) * (self.node(k) @ g)
-             + 0.5 * (t + 4 * t2 - 3 * t3) * (self.node(k + 1) @ g)
-             + 0.5 * (t3 - t2) * (self.node(k + 2) @ g))
-        return self.rotation.apply(y, angles, inverse=True)
+        return k, np.array([0.5 * (-t + 2 * t2 - t3), 0.5 * (2 - 5 * t2 + 3 * t3),
+                            0.5 * (t + 4 * t2 - 3 * t3), 0.5 * (t3 - t2)])
+
+    def predict(self, q, g):
+        """``(P g, E g)`` at ``q`` for ``g`` in the co-rotated frame."""
+        k, w = self._weights(q)
+        pe = self.block(k)[0]                                  # (4, 2 n, n)
+        y = w @ (pe.reshape(-1, pe.shape[2]) @ g).reshape(4, -1)
+        n = g.shape[0]
+        return y[:n], y[n:]
+
+    def correct(self, q, d):
+        """``Q d`` at ``q``."""
+        k, w = self._weights(q)
+        Q = self.block(k)[1]                                   # (4, n, n) float32
+        return w @ (Q.reshape(-1, Q.shape[2]) @ d.astype(np.float32)).reshape(4, -1)
 
     def prefill(self, q_min, q_max):
         k0, _ = self.grid.locate(q_min)
         k1, _ = self.grid.locate(q_max)
-        for k in range(k0 - 1, k1 + 3):
-            self.node(k)
+        for k in range(k0, k1 + 1):
+            self.block(k)
