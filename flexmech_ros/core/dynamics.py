@@ -34,7 +34,10 @@ from .beam import J_HAT, BeamElement
 from .errors import ConfigurationError, require_finite
 from .kinematics import ErlsKinematics
 
-TERM_FIELDS = ("Minv", "g", "B", "c", "Gy", "D", "K", "r", "Mg")
+TERM_FIELDS = ("Minv", "g", "B", "c", "K", "Gy", "D", "r", "Mg")
+#: The fields whose columns form the force matrix ``F`` of the tabulated step, in order:
+#: the generalized force is ``F @ [1, v, -qd^2, -u, -2 qd ud, -ud]`` (one free coordinate).
+FORCE_FIELDS = ("g", "B", "c", "K", "Gy", "D")
 
 
 class ConfigTerms:

@@ -55,6 +55,11 @@ class NonlinearSystem:
             self.table = None
         else:
             self.table = table if isinstance(table, TermTable) else TermTable(model, table)
+            cols = self.table._columns
+            self._z = np.zeros(self.table.force_width)
+            self._z[0] = 1.0
+            self._iv = cols["c"].start
+            self._ik, self._ig, self._id = cols["K"], cols["Gy"], cols["D"]
         self.rotation = CoRotation(frame_pairs(model.mech), model.n, model.n_u)
 
     @property
@@ -65,7 +70,22 @@ class NonlinearSystem:
         return self.model.terms(np.atleast_1d(q)) if self.exact else self.table.at(q)
 
     def rhs(self, x, v):
-        return self.model.rhs_from_terms(self.terms(x[self.q_index]), x, v)
+        if self.exact:
+            return self.model.rhs_from_terms(self.terms(x[self.q_index]), x, v)
+        # eq. (31) as one product with the tabulated force matrix (see FORCE_FIELDS)
+        n, nu = self.model.n, self.model.n_u
+        Minv, F = self.table.split(self.table.flat(x[self.q_index]))
+        z = self._z
+        z[1:self._iv] = v
+        qd = x[nu]
+        z[self._iv] = -qd * qd
+        np.negative(x[n:n + nu], out=z[self._ik])
+        np.multiply(x[:nu], -2.0 * qd, out=z[self._ig])
+        np.negative(x[:nu], out=z[self._id])
+        out = np.empty(2 * n)
+        out[:n] = Minv @ (F @ z)
+        out[n:] = x[:n]
+        return out
 
     def jacobian(self, q):
         return self.model.jacobian_at_rest(np.atleast_1d(q))

@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from .dynamics import TERM_FIELDS, ConfigTerms
+from .dynamics import FORCE_FIELDS, ConfigTerms
 from .errors import ConfigurationError, OutOfRangeError, SingularERLSError
 from .linearization import exponential_phis
 
@@ -103,7 +103,7 @@ class _NodeTable:
         else:
             self._n_slots = g.k_hi - g.k_lo + 1
         self._stores = None
-        self._filled = np.zeros(self._n_slots, dtype=bool)
+        self._filled = bytearray(self._n_slots)
 
     def _compute(self, q):
         raise NotImplementedError
@@ -130,10 +130,11 @@ class _NodeTable:
         for s in slots:
             for store, v in zip(self._stores, values):
                 store[s] = v
-            self._filled[s] = True
+            self._filled[s] = 1
 
-    def block(self, k):
-        """Stores' views of the nodes ``k - before .. k + after`` (filled as needed)."""
+    def block(self, k, store=None):
+        """Views of the nodes ``k - before .. k + after`` (filled as needed): of every store, or of
+        store number ``store``."""
         s0 = self._slot(k) - self.before
         n = self.before + self.after + 1
         if s0 < 0 or s0 + n > self._n_slots:
@@ -141,11 +142,13 @@ class _NodeTable:
             raise OutOfRangeError(
                 f"q = {g.node_q(k):.4f} rad is outside the {self.what} of this chart "
                 f"(nodes {g.k_lo}..{g.k_hi}, dq = {g.dq:.5g} rad)")
-        if not self._filled[s0:s0 + n].all():
-            for j in range(n):
-                if not self._filled[s0 + j]:
-                    self._fill(k - self.before + j)
-        return [store[s0:s0 + n] for store in self._stores]
+        filled = self._filled
+        for j in range(n):
+            if not filled[s0 + j]:
+                self._fill(k - self.before + j)
+        if store is not None:
+            return self._stores[store][s0:s0 + n]
+        return [st[s0:s0 + n] for st in self._stores]
 
     def node(self, k):
         """The stored arrays of node ``k``."""
@@ -155,7 +158,7 @@ class _NodeTable:
         return [store[self._slot(k)] for store in self._stores]
 
     def __len__(self):
-        return int(self._filled.sum())
+        return sum(self._filled)
 
 
 #: Cubic Hermite basis on [0, 1] for (value a, dq*slope a, value b, dq*slope b), by power of t.
@@ -202,11 +205,22 @@ class TermTable(_NodeTable):
         self.dq = self.grid.dq
         self.fd_step = float(fd_step)
         probe = model.terms(model.mech.reference_q)
-        self._slices, start = {}, 0
-        for name in TERM_FIELDS:
-            arr = getattr(probe, name)
-            self._slices[name] = (slice(start, start + arr.size), arr.shape)
-            start += arr.size
+        n = model.n
+        # Flat layout: Minv (n, n), the force matrix F = [g | B | c | K | Gy | D] (n, m) row-major,
+        # r, Mg; F makes the generalized force one product (see NonlinearSystem.rhs).
+        self._columns, col = {}, 0
+        for name in FORCE_FIELDS:
+            width = getattr(probe, name).reshape(n, -1).shape[1]
+            self._columns[name] = slice(col, col + width)
+            col += width
+        self.force_width = col
+        self._slices = {"Minv": (slice(0, n * n), (n, n)),
+                        "F": (slice(n * n, n * n + n * col), (n, col))}
+        start = n * n + n * col
+        for name in ("r", "Mg"):
+            size = getattr(probe, name).size
+            self._slices[name] = (slice(start, start + size), (size,))
+            start += size
         self.size = start
         sl = self._slices["r"][0]
         self._zeroed = np.arange(sl.start, sl.stop)[model.mech.erls_zero_dofs]
@@ -215,7 +229,9 @@ class TermTable(_NodeTable):
         self.angle_index = np.arange(sl.start, sl.stop)[frame_pairs(model.mech)[:, 2]]
 
     def _flatten(self, t):
-        return np.concatenate([getattr(t, name).ravel() for name in TERM_FIELDS])
+        n = self.model.n
+        F = np.hstack([getattr(t, name).reshape(n, -1) for name in FORCE_FIELDS])
+        return np.concatenate([t.Minv.ravel(), F.ravel(), t.r, t.Mg])
 
     def _compute(self, q):
         h = self.fd_step
@@ -239,34 +255,48 @@ class TermTable(_NodeTable):
     def flat(self, q, sl=slice(None)):
         """Interpolated flat term vector (or its slice ``sl``) at scalar ``q`` [rad]."""
         k, w = self._weights(q)
-        cell = self.block(k)[0]                               # (2, 2, size)
+        cell = self.block(k, store=0)                         # (2, 2, size)
         return w @ cell.reshape(4, -1) if sl == slice(None) else w @ cell[:, :, sl].reshape(4, -1)
 
     def slope(self, q, name):
         """``d/dq`` of the interpolated term ``name`` at scalar ``q`` (for ``r``: ``S``)."""
         sl, shape = self._slices[name]
         k, w = self._weights(q, 1)
-        cell = self.block(k)[0][:, :, sl].reshape(4, -1)
+        cell = self.block(k, store=0)[:, :, sl].reshape(4, -1)
         return (w @ cell / self.dq).reshape(shape)
 
     def angle_jet(self, q):
         """Link angles of the co-rotation pairs [rad] and their first two ``q``-derivatives."""
         k, t = self.grid.locate(q)
-        cell = self.block(k)[1].reshape(4, -1)
-        W = np.array([_hermite_weights(t, d) for d in (0, 1, 2)]) @ cell
-        return W[0], W[1] / self.dq, W[2] / (self.dq * self.dq)
+        cell = self.block(k, store=1).reshape(4, -1)
+        t2, t3 = t * t, t * t * t
+        dq, dq2 = self.dq, self.dq * self.dq
+        W = np.array([[2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, 3 * t2 - 2 * t3, t3 - t2],
+                      [(6 * t2 - 6 * t) / dq, (3 * t2 - 4 * t + 1) / dq, (6 * t - 6 * t2) / dq,
+                       (3 * t2 - 2 * t) / dq],
+                      [(12 * t - 6) / dq2, (6 * t - 4) / dq2, (6 - 12 * t) / dq2, (6 * t - 2) / dq2]])
+        return W @ cell
 
     def field(self, q, name):
         """One interpolated term ``name`` at ``q``."""
         sl, shape = self._slices[name]
         return self.flat(q, sl).reshape(shape)
 
+    def split(self, flat):
+        """``(Minv, F)`` views of a flat term vector."""
+        (a, sa), (b, sb) = self._slices["Minv"], self._slices["F"]
+        return flat[a].reshape(sa), flat[b].reshape(sb)
+
     def at(self, q):
         """Interpolated :class:`ConfigTerms` at scalar ``q`` [rad] (views into one array)."""
         flat = self.flat(q)
         t = ConfigTerms()
-        for name, (sl, shape) in self._slices.items():
-            setattr(t, name, flat[sl].reshape(shape))
+        t.Minv, F = self.split(flat)
+        for name, cols in self._columns.items():
+            setattr(t, name, F[:, cols])
+        t.g = t.g[:, 0]
+        for name in ("r", "Mg"):
+            setattr(t, name, flat[self._slices[name][0]])
         return t
 
     def prefill(self, q_min, q_max):
@@ -331,7 +361,7 @@ class CoRotation:
         return x[idx].view(np.complex128)[:, 0]
 
     def _put(self, x, idx, z):
-        x[idx] = np.ascontiguousarray(z).view(np.float64).reshape(self.m, 2)
+        x[idx] = z.view(np.float64).reshape(self.m, 2)
 
     def conjugate(self, P, angles):
         """``R P R^T`` of a square matrix (``R``: the rotation of every pair)."""
@@ -418,7 +448,7 @@ class PropagatorTable(_NodeTable):
     def predict(self, q, g):
         """``(P g, E g)`` at ``q`` for ``g`` in the co-rotated frame."""
         k, w = self._weights(q)
-        pe = self.block(k)[0]                                  # (4, 2 n, n)
+        pe = self.block(k, store=0)                            # (4, 2 n, n)
         y = w @ (pe.reshape(-1, pe.shape[2]) @ g).reshape(4, -1)
         n = g.shape[0]
         return y[:n], y[n:]
@@ -426,7 +456,7 @@ class PropagatorTable(_NodeTable):
     def correct(self, q, d):
         """``Q d`` at ``q``."""
         k, w = self._weights(q)
-        Q = self.block(k)[1]                                   # (4, n, n) float32
+        Q = self.block(k, store=1)                             # (4, n, n) float32
         return w @ (Q.reshape(-1, Q.shape[2]) @ d.astype(np.float32)).reshape(4, -1)
 
     def prefill(self, q_min, q_max):
