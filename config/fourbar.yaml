@@ -7,10 +7,10 @@ mechanism:
     EA: 6.714e6                  # axial stiffness [N] (spec convention: E = EJ / J)
     mu: 0.272                    # distributed mass [kg/m]
   joints:
-    A: {ground: [0.0, 0.0]}      # crank pivot
-    B: {guess: [0.360, 0.0]}     # position guesses at reference_q pick the assembly branch
+    A: {ground: [0.0, 0.0], state: crank_joint}     # crank pivot (the motor shaft)
+    B: {guess: [0.360, 0.0], state: coupler_joint}  # guesses at reference_q pick the branch
     C: {guess: [0.104832, 0.462248]}
-    D: {ground: [-0.332, 0.0]}   # rocker pivot
+    D: {ground: [-0.332, 0.0], state: rocker_joint} # rocker pivot
   links:                         # nodes are numbered link by link, start to end
     - {name: crank,   from: A, to: B, length: 0.360, elements: 1}
     - {name: coupler, from: B, to: C, length: 0.528, elements: 2}

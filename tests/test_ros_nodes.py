@@ -51,8 +51,9 @@ def test_closed_loop_three_processes_match_offline(env, tmp_path):
         rec = group.start("recorder_node", {"output": bag})
         group.start("plant_node")
         assert wait_for(lambda: os.path.exists(bag) and os.path.getsize(bag) > 20_000, 60), "no data recorded"
-        group.start("pid_controller_node", {"step_size": 0.02, "step_time": 1.0})
-        time.sleep(9.0)
+        pid = group.start("pid_controller_node", {"step_size": 0.02, "step_time": 1.0})
+        assert wait_for(lambda: "controlling" in pid.output(), 60), pid.output()
+        time.sleep(6.5)                                # the step 1 s after the first measurement
         group.stop_all()
         assert rec.proc.returncode == 0, rec.output()
     run = RecordedRun(bag)

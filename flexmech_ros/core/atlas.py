@@ -50,7 +50,7 @@ REGULAR = 0.25
 #: Smallest rate of a zeroed translation along the curve, relative to the fastest node.
 REGULAR_ZERO = 0.25
 #: How far [rad of the chart's coordinate] an arc reaches past the gap it covers.
-OVERLAP = 0.1
+OVERLAP = 0.15
 #: Continuation step along the curve [rad of the driving link angle].
 TRACE_STEP = 0.01
 
@@ -444,14 +444,15 @@ class Atlas:
     def select(self, chart, x, margin=0.02):
         """``(chart, x)``: the same state, in another chart when ``q`` nears the end of this one.
 
-        "Near" is within ``margin`` [rad] plus two steps at the present rate, so that a fast
-        motion never steps past the end of the tables.
+        "Near" is within ``margin`` [rad] plus two steps at the present rate; the chart then
+        taken is the one with the most room left, and only if it has more than this one.
         """
         c = self.charts[chart]
         model = c.model
         q = x[model.n + model.n_u]
         margin = margin + 2.0 * abs(x[model.n_u]) * self.dt
-        if c.contains(q, margin):
+        here = math.inf if c.periodic else min(q - c.q_lo, c.q_hi - q)
+        if here > margin:
             return chart, x
         best = None
         for k, other in enumerate(self.charts):
@@ -464,8 +465,8 @@ class Atlas:
             room = math.inf if other.periodic else min(qk - other.q_lo, other.q_hi - qk)
             if best is None or room > best[0]:
                 best = (room, k, y)
-        if best is None or best[0] <= margin:
-            if c.contains(q):
+        if best is None or best[0] <= here:
+            if here >= 0:
                 return chart, x                           # nothing better yet: stay while we can
             raise AssemblyError(
                 f"no chart holds the configuration at q = {q:.5f} rad of {c.describe()}")

@@ -29,13 +29,14 @@ SCHEMA = {
     "mechanism": ("name", "material", "joints", "links", "free_coordinates", "reference_q",
                   "erls_zero", "point_masses", "rotary_inertias", "inputs", "gravity", "damping"),
     "material": ("EJ", "EA", "mu"),
-    "joints.*": ("ground", "guess"),
+    "joints.*": ("ground", "guess", "state"),
     "links[]": ("name", "from", "to", "length", "elements", "EJ", "EA", "mu"),
     "free_coordinates[]": ("name", "link"),
     "erls_zero[]": _NODE + ("component",),
     "point_masses[]": _NODE + ("mass",),
     "rotary_inertias[]": _NODE + ("inertia",),
-    "inputs[]": ("name",) + _NODE,
+    "inputs[]": ("name",) + _NODE + ("reaction",),
+    "inputs[].reaction": ("link", "end", "joint"),
     "gravity": ("enabled", "g"),
     "damping": ("alpha", "beta"),
 }
@@ -67,6 +68,9 @@ def validate_keys(desc):
             raise ConfigurationError(f"mechanism.{key} must be a list, got {type(items).__name__}")
         for i, item in enumerate(items):
             _check_keys(f"mechanism.{key}[{i}]", item, SCHEMA[f"{key}[]"])
+            if key == "inputs" and item.get("reaction") is not None:
+                _check_keys(f"mechanism.inputs[{i}].reaction", item["reaction"],
+                            SCHEMA["inputs[].reaction"])
 
 
 def config_dir():
@@ -247,6 +251,7 @@ class Mechanism:
         self._number_dofs(desc.get("erls_zero", []))
         self._parse_lumped(desc)
         self._parse_inputs(desc.get("inputs", []))
+        self._parse_joint_states(desc.get("joints"))
         grav = desc.get("gravity", {}) or {}
         self.gravity_on = bool(grav.get("enabled", False))
         self.g = require_nonnegative("gravity g [m/s^2]", grav.get("g", 9.81))
@@ -393,6 +398,36 @@ class Mechanism:
             self.lumped_mass[3 * node + 2] += require_positive(
                 f"rotary inertia at {spec!r} [kg m^2]", spec.get("inertia"))
 
+    def _parse_joint_states(self, joints):
+        """The measured joints: ``(name, node_a, node_b, offset)`` per joint with a ``state`` name.
+
+        A ground pin measures the absolute angle of its link pointing away from the pin
+        (``node_b`` is None; ``offset`` pi where the pin is the link's end); a pin between
+        links measures the angle of the second link listed at it relative to the first.
+        Without any ``state`` key every ground pin and every pin between two links is
+        measured, named ``<joint>_joint``.
+        """
+        named = {j: spec.get("state") for j, spec in joints.items() if (spec or {}).get("state")}
+        self.joint_states = []
+        for j, nodes in self.joint_nodes.items():
+            ground = "ground" in self.joints[j]
+            if named and j not in named:
+                continue
+            if not named and not (ground or len(nodes) >= 2):
+                continue
+            name = str(named.get(j, f"{j}_joint"))
+            if ground:
+                node = nodes[0]
+                at_end = node == self.link_nodes[self.node_link[node]][-1]
+                self.joint_states.append((name, node, None, np.pi if at_end else 0.0))
+            elif len(nodes) >= 2:
+                self.joint_states.append((name, nodes[0], nodes[1], 0.0))
+            else:
+                raise ConfigurationError(f"joint {j}: 'state' needs a ground pin or a pin between links")
+        names = [s[0] for s in self.joint_states]
+        if len(set(names)) != len(names):
+            raise ConfigurationError(f"joint state names must be unique, got {names}")
+
     def _parse_inputs(self, inputs):
         if not isinstance(inputs, list) or not inputs:
             raise ConfigurationError("mechanism needs 'inputs': a list of torque inputs")
@@ -404,7 +439,17 @@ class Mechanism:
             self.input_names.append(str(spec.get("name", f"tau{k + 1}")))
             self.input_nodes.append(node)
             self.input_matrix[3 * node + 2, k] = 1.0
+            if spec.get("reaction") is not None:          # a motor between two links
+                other = self.node_of(spec["reaction"], f"input {spec!r} reaction")
+                if other == node or self.node_link[other] == self.node_link[node] \
+                        or self.dofmap[3 * other] != self.dofmap[3 * node]:
+                    raise ConfigurationError(
+                        f"input {spec.get('name', k)!r}: the reaction must act on another link "
+                        "at the same pin")
+                self.input_matrix[3 * other + 2, k] = -1.0
         self.n_in = len(inputs)
+        if len(set(self.input_names)) != self.n_in:
+            raise ConfigurationError(f"input names must be unique, got {self.input_names}")
 
     # -- convenience -------------------------------------------------------------------------
     @property

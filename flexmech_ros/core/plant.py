@@ -17,7 +17,7 @@ import numpy as np
 
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, require_positive
-from .systems import LinearSystem, NonlinearSystem
+from .systems import LinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import load_mechanism
 from .atlas import Atlas, build_atlas
@@ -65,7 +65,8 @@ class CommandRejected(FlexmechError, ValueError):
 
 
 class Plant:
-    """The flexible four-bar as a motor-driven plant, stepped at a fixed ``dt``.
+    """A flexible mechanism (the paper's four-bar by default) as a motor-driven plant, stepped at a
+    fixed ``dt``.
 
     Parameters
     ----------
@@ -83,7 +84,7 @@ class Plant:
         Crank angle at start and after a reset [rad]; with gravity the plant
         starts in the static deflection of that configuration.
     torque_limit : float
-        Saturation of the crank torque [N m].
+        Saturation of every input torque [N m].
     command_timeout : float
         Without a command for this long (simulated time) [s] the torque drops to zero.
     """
@@ -123,27 +124,28 @@ class Plant:
             system = self.atlas
             self.table = self.atlas.systems[0].table
         else:
-            system = NonlinearSystem(self.model)
-            self.table = None
+            raise ConfigurationError(
+                f"the plant steps mechanisms with one free coordinate; {mech.name} has {mech.n_q}")
         self.sim = Simulator(system, self.x0, self.dt)
         self.sim.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
         n, nu = self.model.n, self.model.n_u
         self._n, self._nu = n, nu
         self._q_angle_dof = 3 * mech.link_nodes[mech.q_links[0]][0] + 2
-        names = {link.name: link.index for link in mech.links}
-        self._joint_nodes = self._four_bar_nodes(names)
+        #: Names of the measured joints (YAML ``state``) and of the ERLS coordinates (virtual).
+        self.joint_names = [j[0] for j in mech.joint_states]
+        self.erls_names = [f"{mech.links[l].name}_erls" for l in mech.q_links]
+        js = mech.joint_states
+        self._ja = np.array([3 * a + 2 for _, a, _, _ in js], dtype=int)
+        self._jb = np.array([3 * b + 2 if b is not None else 3 * a + 2 for _, a, b, _ in js], dtype=int)
+        self._jrel = np.array([b is not None for _, _, b, _ in js])
+        self._joff = np.array([off for *_, off in js])
+        #: Input applied at each measured joint (the joint-state effort), shape (n_joints, n_in).
+        self.joint_inputs = np.array([[1.0 if mech.input_nodes[k] in (a, b) else 0.0
+                                       for k in range(mech.n_in)] for _, a, b, _ in js]).reshape(
+                                           len(js), mech.n_in)
         self.t = 0.0
         self.steps = 0
         self.reset()
-
-    def _four_bar_nodes(self, names):
-        mech = self.mech
-        for required in ("coupler", "rocker"):
-            if required not in names:
-                raise ConfigurationError(f"the plant's joint states need a link named {required!r}")
-        crank = mech.link_nodes[mech.q_links[0]]
-        coupler, rocker = mech.link_nodes[names["coupler"]], mech.link_nodes[names["rocker"]]
-        return {"A": crank[0], "B_crank": crank[-1], "B_coupler": coupler[0], "D": rocker[-1]}
 
     def set_limits(self, *, torque_limit, command_timeout):
         """Validate and set the drive limits (usable while running)."""
@@ -152,7 +154,7 @@ class Plant:
 
     # -- commands ----------------------------------------------------------------------------
     def command(self, values):
-        """Accept a torque command (a sequence of one value [N m]) at the current time.
+        """Accept a torque command (one value [N m] per input, in YAML order) at the current time.
 
         Raises
         ------
@@ -164,24 +166,25 @@ class Plant:
         except (TypeError, ValueError):
             raise CommandRejected(f"command must be a sequence of numbers, got {values!r}") from None
         if len(vals) != self.model.n_in:
-            raise CommandRejected(f"command must hold {self.model.n_in} value(s) (crank torque [N m]), "
-                                  f"got {len(vals)}")
+            raise CommandRejected(
+                f"command must hold {self.model.n_in} value(s), one torque [N m] per input "
+                f"({', '.join(self.mech.input_names)}), got {len(vals)}")
         if not all(math.isfinite(v) for v in vals):
             raise CommandRejected(f"command must be finite, got {vals}")
-        self.commanded = vals[0]
+        self.commanded = np.array(vals)
         self.last_command_t = self.t
         self.commands_accepted += 1
         if self.watchdog_active:
             self.watchdog_active = False
 
     def applied_torque(self):
-        """Torque the drive applies now: held command, watchdog, saturation [N m]."""
+        """Torques the drives apply now: held command, watchdog, saturation [N m], shape (n_in,)."""
         if self.t - self.last_command_t > self.command_timeout:
             if not self.watchdog_active:
                 self.watchdog_active = True
                 self.watchdog_trips += 1
-            return 0.0
-        return min(max(self.commanded, -self.torque_limit), self.torque_limit)
+            return np.zeros(self.model.n_in)
+        return np.clip(self.commanded, -self.torque_limit, self.torque_limit)
 
     # -- stepping ----------------------------------------------------------------------------
     @property
@@ -192,14 +195,16 @@ class Plant:
     def reset(self):
         """Back to rest at ``initial_q`` with zero torque; clears a stopped integration."""
         self.sim.set_state(self.x0, chart=0)
-        self.commanded = 0.0
+        n_in = self.model.n_in
+        self.commanded = np.zeros(n_in)
         self.last_command_t = self.t
         self.watchdog_active = False
         self.watchdog_trips = getattr(self, "watchdog_trips", 0)
         self.commands_accepted = getattr(self, "commands_accepted", 0)
         self.error = None
-        self.tau = 0.0
-        self._latched = 0.0
+        self.tau = np.zeros(n_in)
+        self._latched = np.zeros(n_in)
+        self._joint_prev = None
 
     def step(self, torque=None):
         """Advance one ``dt``. Returns False (and sets :attr:`error`) when integration stopped.
@@ -208,19 +213,20 @@ class Plant:
         on a drive with a fixed current-loop period: the step over
         ``[t, t + dt]`` applies the torque latched at ``t`` (the previous call),
         and latches the command known now for the next step. ``torque`` [N m]
-        overrides that for this step (to replay a recorded run).
+        overrides that for this step (to replay a recorded run): one value per input.
         """
         if self.error is not None:
             return False
-        self.tau = self._latched if torque is None else float(torque)
+        self.tau = self._latched if torque is None else np.array(torque, dtype=float).reshape(-1)
         self._latched = self.applied_torque()
         try:
-            self.sim.step(np.array([self.tau]))
+            self.sim.step(self.tau)
         except FlexmechError as exc:
             self.error = f"integration stopped at t = {self.t:.4f} s: {exc}"
             return False
         self.t = (self.steps + 1) * self.dt
         self.steps += 1
+        self._track_joints(self._nodal()[0])
         return True
 
     # -- measurements ------------------------------------------------------------------------
@@ -249,31 +255,41 @@ class Plant:
         n, nu = self._n, self._nu
         x = self.x
         q = x[n + nu]
-        if self.table is None:
-            st = self.model.kin.solve(x[n + nu:])
-            r, S = st.r, st.S @ x[nu:n]
-        else:
-            r, S = self.table.field(q, "r"), self.table.slope(q, "r") * x[nu]
+        r, S = self.table.field(q, "r"), self.table.slope(q, "r") * x[nu]
         return r + self.model.P @ x[n:n + nu], S + self.model.P @ x[:nu], r
+
+    def _track_joints(self, b):
+        """Joint angles from the nodal angles ``b``, continuous over turns (called every step)."""
+        raw = np.where(self._jrel, b[self._jb] - b[self._ja], b[self._ja] + self._joff)
+        if self._joint_prev is None:
+            pos = np.remainder(raw + np.pi, 2 * np.pi) - np.pi
+            shaft = ~self._jrel & (self._joff == 0)
+            pos[shaft] = raw[shaft]
+        else:                                             # the nearest turn to the last reading
+            prev = self._joint_prev
+            pos = prev + np.remainder(raw - prev + np.pi, 2 * np.pi) - np.pi
+        self._joint_prev = pos
+        return pos
 
     def measurements(self):
         """Joint angles [rad], rates [rad/s], elastic displacements and rates, node positions.
 
         Returns
         -------
-        dict with ``joint_position``, ``joint_velocity`` (crank shaft, coupler
-        relative to crank at B, rocker at D pointing to C), ``u``, ``ud``
-        (shape (n_full,), world frame, node by node), ``r`` and ``b`` (ERLS and
-        deformed nodal positions, shape (n_full,)).
+        dict with ``joint_position``, ``joint_velocity`` (the measured joints of
+        :attr:`joint_names`: a ground pin gives its link's absolute angle
+        pointing away from the pin, a pin between links the relative angle;
+        continuous over turns, like a multi-turn encoder), ``erls_position``,
+        ``erls_velocity`` (the ERLS coordinates, :attr:`erls_names`), ``u``,
+        ``ud`` (shape (n_full,), world frame, node by node), ``r`` and ``b``
+        (ERLS and deformed nodal positions, shape (n_full,)).
         """
         b, rate, r = self._nodal()
         model = self.model if self.atlas is None else self.atlas.charts[self.sim.chart].model
         n, nu = model.n, model.n_u
         U, Ud = model.P @ self.x[n:n + nu], model.P @ self.x[:nu]
-        j = self._joint_nodes
-        shaft = b[3 * j["A"] + 2]
-        pos = [shaft, b[3 * j["B_coupler"] + 2] - b[3 * j["B_crank"] + 2],
-               math.remainder(b[3 * j["D"] + 2] + math.pi, 2 * math.pi)]
-        vel = [rate[3 * j["A"] + 2], rate[3 * j["B_coupler"] + 2] - rate[3 * j["B_crank"] + 2],
-               rate[3 * j["D"] + 2]]
-        return {"joint_position": pos, "joint_velocity": vel, "u": U, "ud": Ud, "r": r, "b": b}
+        pos = self._track_joints(b)
+        vel = np.where(self._jrel, rate[self._jb] - rate[self._ja], rate[self._ja])
+        return {"joint_position": pos, "joint_velocity": vel,
+                "erls_position": np.array([self.q]), "erls_velocity": np.array([self.qd]),
+                "u": U, "ud": Ud, "r": r, "b": b}

@@ -120,17 +120,24 @@ class _NodeTable:
             raise OutOfRangeError(
                 f"q = {g.node_q(k):.4f} rad is outside the {self.what} of this chart "
                 f"(nodes {g.k_lo}..{g.k_hi}, dq = {g.dq:.5g} rad)")
+        if g.n_period is not None:
+            k = k % g.n_period                 # the node of the base turn
         values = self._compute(g.node_q(k))
         if self._stores is None:
             self._stores = [np.empty((self._n_slots,) + v.shape, dtype=v.dtype) for v in values]
-        slots = [self._slot(k)]
-        if g.n_period is not None:             # ghosts: slot s + n_period holds the same node
-            s0 = self._slot(k)
-            slots += [s for s in (s0 + g.n_period, s0 - g.n_period) if 0 <= s < self._n_slots]
-        for s in slots:
-            for store, v in zip(self._stores, values):
+        s0 = self._slot(k)
+        slots = [(s0, 0)]
+        if g.n_period is not None:             # ghosts: the same node one turn later / earlier
+            slots += [(s, turns) for s, turns in ((s0 + g.n_period, 1), (s0 - g.n_period, -1))
+                      if 0 <= s < self._n_slots]
+        for s, turns in slots:
+            for store, v in zip(self._stores, self._turned(values, turns)):
                 store[s] = v
             self._filled[s] = 1
+
+    def _turned(self, values, turns):
+        """Node values as seen ``turns`` periods later (angles that wind grow by 2 pi each)."""
+        return values
 
     def block(self, k, store=None):
         """Views of the nodes ``k - before .. k + after`` (filled as needed): of every store, or of
@@ -227,6 +234,15 @@ class TermTable(_NodeTable):
         self._s0_sign = np.sign(probe.S[model.mech.erls_zero_dofs, 0])
         #: Flat indices of the link angles of the co-rotation pairs (kept in a small store too).
         self.angle_index = np.arange(sl.start, sl.stop)[frame_pairs(model.mech)[:, 2]]
+        self._winding = np.zeros(self.size)
+        if self.grid.n_period is not None:    # angles of links that turn with q grow 2 pi a turn
+            q0 = self.grid.q0
+            r0 = model.kin.solve([q0]).r
+            r1 = model.kin.solve([q0 + 2 * math.pi]).r
+            model.kin.solve([q0])
+            turns = np.zeros_like(r0)
+            turns[2::3] = np.round((r1[2::3] - r0[2::3]) / (2 * math.pi))
+            self._winding[sl] = 2 * math.pi * turns
 
     def _flatten(self, t):
         n = self.model.n
@@ -247,6 +263,14 @@ class TermTable(_NodeTable):
                 f"({self._s0_sign.tolist()} -> {np.sign(deriv[self._zeroed]).tolist()})")
         node = np.stack([self._flatten(t0), deriv * self.dq])     # (2, size): value, dq * slope
         return node, node[:, self.angle_index].copy()
+
+    def _turned(self, values, turns):
+        if not turns:
+            return values
+        node, angles = values[0].copy(), values[1].copy()
+        node[0] += turns * self._winding
+        angles[0] += turns * self._winding[self.angle_index]
+        return node, angles
 
     def _weights(self, q, derivative=0):
         k, t = self.grid.locate(q)

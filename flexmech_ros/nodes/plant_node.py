@@ -1,7 +1,8 @@
 """``plant_node``: the flexible four-bar stepped in real time, over ros2_control-style topics.
 
 Subscribes ``/effort_controller/commands`` (``std_msgs/Float64MultiArray``, one
-crank torque [N m]); publishes ``/joint_states`` (crank shaft, coupler at B,
+torque [N m] per input of the mechanism, in YAML order); publishes ``/joint_states``
+(the measured joints named in the YAML, then ``<link>_erls``; four-bar: crank shaft, coupler at B,
 rocker at D), ``/elastic_displacements`` (``sensor_msgs/JointState``: every
 node's ``s_x, s_y, theta`` and their rates, named ``node<i>_s_x`` ...),
 ``/mechanism_markers`` (``visualization_msgs/MarkerArray``, scaled deflection),
@@ -34,9 +35,6 @@ from ..core.errors import FlexmechError
 from ..core.plant import CommandRejected, DeadlineClock, Plant
 from .common import Worker, coerce, declare_parameters, run_node, to_stamp
 
-#: Crank shaft (encoder), coupler relative to crank at B, rocker at D (tangent D -> C), and
-#: the ERLS free coordinate q of the paper (a virtual sensor: the paper's PID feeds it back).
-JOINT_NAMES = ["crank_joint", "coupler_joint", "rocker_joint", "crank_erls"]
 
 # name: (default, description, read_only)
 PARAMETERS = {
@@ -52,7 +50,7 @@ PARAMETERS = {
     "rayleigh_alpha": (0.0, "Rayleigh damping alpha [1/s]", True),
     "rayleigh_beta": (0.0, "Rayleigh damping beta [s]", True),
     "initial_q": (0.0, "crank angle at start and after reset [rad]", True),
-    "torque_limit": (2.0, "crank torque saturation [N m]", False),
+    "torque_limit": (2.0, "torque saturation of every input [N m]", False),
     "command_timeout": (0.1, "watchdog: zero torque after this long without a command [s]", False),
     "qos_depth": (1000, "history depth of publishers and the command subscription (a reliable writer "
                         "keeps this many samples for a slow reader such as the recorder)", True),
@@ -98,6 +96,10 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._elastic_names = [f"node{i + 1}_{c}" for i in range(self.plant.mech.n_nodes)
                                for c in ("s_x", "s_y", "theta")]
+        # The measured joints of the mechanism YAML (for the four-bar: crank_joint, coupler_joint,
+        # rocker_joint), then the ERLS coordinates (crank_erls: a virtual sensor, the paper's y = q).
+        self._joint_names = self.plant.joint_names + self.plant.erls_names
+        self._zero_erls = [0.0] * len(self.plant.erls_names)
         self._lock = threading.Lock()
         self._reset_requested = False
         self.commands_rejected = 0
@@ -219,10 +221,10 @@ class PlantNode(Node):
         stamp = to_stamp(self.epoch + plant.t)
         js = JointState()
         js.header.stamp = stamp
-        js.name = JOINT_NAMES
-        js.position = [float(v) for v in m["joint_position"]] + [plant.q]
-        js.velocity = [float(v) for v in m["joint_velocity"]] + [plant.qd]
-        js.effort = [float(plant.tau), 0.0, 0.0, 0.0]
+        js.name = self._joint_names
+        js.position = m["joint_position"].tolist() + m["erls_position"].tolist()
+        js.velocity = m["joint_velocity"].tolist() + m["erls_velocity"].tolist()
+        js.effort = (plant.joint_inputs @ plant.tau).tolist() + self._zero_erls
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=stamp))
         self.pub_joints.publish(js)
@@ -285,7 +287,7 @@ class PlantNode(Node):
             "commands_rejected": self.commands_rejected,
             "watchdog_trips": plant.watchdog_trips,
             "watchdog_active": plant.watchdog_active,
-            "applied_torque_nm": plant.tau,
+            "applied_torque_nm": float(np.abs(plant.tau).max()),
             "error": plant.error or "",
         }
 

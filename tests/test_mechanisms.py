@@ -1,0 +1,157 @@
+"""Mechanisms other than the paper's four-bar: the rotating flexible beam and a crank-rocker."""
+
+import os
+import resource
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+from flexmech_ros.core.dynamics import FlexibleModel
+from flexmech_ros.core.mechanism import config_dir, load_description, load_mechanism
+from flexmech_ros.core.modal import modal_analysis
+from flexmech_ros.core.plant import Plant
+
+SINGLE = os.path.join(config_dir(), "single_link.yaml")
+CRANK_ROCKER = os.path.join(config_dir(), "crank_rocker.yaml")
+
+
+def beam_frequencies(*, EJ, mu, L, hub_inertia, tip_mass, clamped, count):
+    r"""Euler-Bernoulli frequencies [Hz] of a beam on a hub with a tip mass (no tip inertia).
+
+    :math:`W = a\cos\beta x + b\sin\beta x + c\cosh\beta x + d\sinh\beta x`,
+    :math:`\omega^2 = \beta^4 EJ/\mu`. At the hub ``W(0) = 0`` and either
+    ``W'(0) = 0`` (clamped) or the hub's balance ``EJ W''(0) + J_h omega^2 W'(0) = 0``
+    (pinned, free to turn); at the tip ``W''(L) = 0`` and ``EJ W'''(L) + m omega^2 W(L) = 0``.
+    """
+    def det(beta):
+        w2 = beta**4 * EJ / mu
+        s, c, sh, ch = np.sin(beta * L), np.cos(beta * L), np.sinh(beta * L), np.cosh(beta * L)
+        W = np.array([c, s, ch, sh])
+        d2 = beta**2 * np.array([-c, -s, ch, sh])
+        d3 = beta**3 * np.array([s, -c, sh, ch])
+        rows = [[1.0, 0.0, 1.0, 0.0]]
+        slope0 = beta * np.array([0.0, 1.0, 0.0, 1.0])
+        if clamped:
+            rows.append(slope0)
+        else:
+            rows.append(EJ * beta**2 * np.array([-1.0, 0.0, 1.0, 0.0]) + hub_inertia * w2 * slope0)
+        rows += [d2, EJ * d3 + tip_mass * w2 * W]
+        M = np.array(rows)
+        return np.linalg.det(M / np.abs(M).max(axis=1, keepdims=True))
+
+    grid = np.linspace(0.05, 40.0, 8000) / L
+    vals = [det(b) for b in grid]
+    roots = [scipy.optimize.brentq(det, grid[i], grid[i + 1]) for i in range(len(grid) - 1)
+             if np.sign(vals[i]) != np.sign(vals[i + 1])]
+    return np.array([b**2 * np.sqrt(EJ / mu) / (2 * np.pi) for b in roots[:count]])
+
+
+def single_link_data():
+    d = load_description(SINGLE)
+    link = d["links"][0]
+    return dict(EJ=float(d["material"]["EJ"]), mu=float(d["material"]["mu"]), L=link["length"],
+                hub_inertia=d["rotary_inertias"][0]["inertia"], tip_mass=d["point_masses"][0]["mass"])
+
+
+def test_beam_theory_reference_is_right_in_its_limits():
+    # Cantilever (beta L = 1.8751, 4.6941) and pinned-free beam without hub inertia
+    # (tan beta L = tanh beta L: beta L = 3.9266, 7.0686).
+    EJ, mu, L = 20.0, 0.3, 0.5
+    to_bl = lambda f: np.sqrt(2 * np.pi * f / np.sqrt(EJ / mu)) * L   # noqa: E731
+    cl = beam_frequencies(EJ=EJ, mu=mu, L=L, hub_inertia=0, tip_mass=0, clamped=True, count=2)
+    np.testing.assert_allclose(to_bl(cl), [1.8751, 4.6941], rtol=1e-4, err_msg="cantilever")
+    pf = beam_frequencies(EJ=EJ, mu=mu, L=L, hub_inertia=0, tip_mass=0, clamped=False, count=2)
+    np.testing.assert_allclose(to_bl(pf), [3.9266, 7.0686], rtol=1e-4, err_msg="pinned-free")
+
+
+@pytest.mark.parametrize("clamped", [False, True], ids=["pinned hub", "clamped hub"])
+def test_single_link_frequencies_match_euler_bernoulli(clamped):
+    model = FlexibleModel(load_mechanism(SINGLE))
+    assert model.mech.links[0].n_elements == 8
+    modes = modal_analysis(model, [0.0], clamp_crank=clamped).frequencies_hz
+    bending = [f for f in modes if f < 2000.0][:3]            # the axial modes are far above
+    exact = beam_frequencies(**single_link_data(), clamped=clamped, count=3)
+    np.testing.assert_allclose(bending, exact, rtol=5e-3,
+                               err_msg=f"{'clamped' if clamped else 'pinned'} hub: model vs theory")
+
+
+def test_single_link_turns_rigidly_under_a_torque_step():
+    # Rigid body: J = J_hub + mu L^3 / 3 + m L^2, q = tau t^2 / (2 J). Stiff links make the
+    # flexible model that rigid body (the elastic lag at 1e3 x stiffness is ~1e-6 rad).
+    d = single_link_data()
+    J = d["hub_inertia"] + d["mu"] * d["L"] ** 3 / 3 + d["tip_mass"] * d["L"] ** 2
+    tau = 0.02
+    desc_scale = 1e3
+    plant = Plant(config=_scaled(SINGLE, desc_scale), torque_limit=1.0, command_timeout=10.0)
+    for _ in range(1000):
+        plant.command([tau])
+        assert plant.step(), plant.error
+    t = plant.t - plant.dt                       # the first step applies zero (latched command)
+    q_rigid = tau * t**2 / (2 * J)
+    assert abs(plant.q - q_rigid) < 1e-4 * q_rigid + 1e-7, f"q = {plant.q}, rigid {q_rigid}"
+
+
+def _scaled(path, scale):
+    """A copy of a mechanism YAML with EJ and EA times ``scale`` (in a temporary file)."""
+    import tempfile
+
+    import yaml
+
+    with open(path, encoding="utf-8") as fh:
+        data = yaml.safe_load(fh)
+    mat = data["mechanism"]["material"]
+    for key in ("EJ", "EA"):
+        mat[key] = float(mat[key]) * scale          # YAML 1.1 reads 6.714e6 as a string
+    fd, out = tempfile.mkstemp(suffix=".yaml")
+    with os.fdopen(fd, "w") as fh:
+        yaml.safe_dump(data, fh)
+    return out
+
+
+def _energy(plant):
+    chart = plant.atlas.charts[plant.sim.chart]
+    system = plant.atlas.systems[plant.sim.chart]
+    return sum(chart.model.energy(system.table.at(plant.x[system.q_index]), plant.x))
+
+
+def _spin_up(plant, torque=0.05, turns=1.0):
+    while plant.measurements()["joint_position"][0] < 2 * np.pi * turns:
+        plant.command([torque])
+        assert plant.step(), plant.error
+
+
+def test_crank_rocker_coasts_100_revolutions_with_flat_memory():
+    # Undamped and coasting after a spin-up (~10-12 rad/s): the energy changes only by the
+    # integrator's error and the paper's dropped terms; measured -3.3 % over the 100 turns.
+    plant = Plant(config=CRANK_ROCKER, torque_limit=1.0, command_timeout=1e3)
+    assert len(plant.atlas.charts) == 1 and plant.atlas.charts[0].periodic
+    _spin_up(plant)
+    e0, turn0 = _energy(plant), plant.measurements()["joint_position"][0] / (2 * np.pi)
+    rss, k = [], 0
+    while plant.measurements()["joint_position"][0] / (2 * np.pi) - turn0 < 100:
+        plant.command([0.0])
+        assert plant.step(), plant.error
+        k += 1
+        if k % 2000 == 0:
+            rss.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    drift = (_energy(plant) - e0) / e0
+    assert abs(drift) < 0.05, f"energy changed by {drift:.1%} over 100 turns"
+    half = len(rss) // 2
+    assert rss[-1] - rss[half] < 5_000, f"memory grew {rss[-1] - rss[half]} kB in the second half"
+
+
+def test_crank_rocker_in_the_papers_erls_changes_chart_at_the_rocker_toggles():
+    desc = load_description(CRANK_ROCKER)
+    desc["erls_zero"] = [{"joint": "C", "component": "x"}]
+    import tempfile
+
+    import yaml
+
+    fd, path = tempfile.mkstemp(suffix=".yaml")
+    with os.fdopen(fd, "w") as fh:
+        yaml.safe_dump({"mechanism": desc}, fh)
+    plant = Plant(config=path, torque_limit=1.0, command_timeout=1e3)
+    assert len(plant.atlas.charts) > 1
+    _spin_up(plant, turns=3.0)
+    assert plant.atlas.switches >= 6, plant.atlas.switches
