@@ -8,7 +8,7 @@ plant_node:
     diagnostics_rate: 1.0      # /diagnostics [Hz]
     model: nonlinear           # or linear (linearized about initial_q)
     mechanism_config: ""       # empty: the paper's four-bar (config/fourbar.yaml)
-    elements: [1, 2, 2]        # beam elements per link (the paper's mesh)
+    elements: [0]              # beam elements per link; [0]: the mesh of the mechanism YAML
     gravity: false
     rayleigh_alpha: 0.0        # [1/s]
     rayleigh_beta: 0.0         # [s]

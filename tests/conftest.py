@@ -4,8 +4,11 @@ Each test session gets its own ROS_DOMAIN_ID base (from the process id), and
 cross-process tests take their own domain from :func:`domain_id`.
 """
 
+import atexit
 import itertools
 import os
+import shutil
+import tempfile
 
 import pytest
 
@@ -15,6 +18,9 @@ REPO = os.path.dirname(HERE)
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", os.path.join(REPO, "config", "fastdds-loopback.xml"))
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
+# The plant's table cache: one per test session, never shared with another session or the user.
+os.environ["FLEXMECH_CACHE_DIR"] = tempfile.mkdtemp(prefix="flexmech_test_cache_")
+atexit.register(shutil.rmtree, os.environ["FLEXMECH_CACHE_DIR"], True)
 
 _domains = itertools.count((os.getpid() * 7) % 60)
 

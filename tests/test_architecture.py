@@ -1,10 +1,33 @@
-"""The physics core and the model CLI never import rclpy."""
+"""The physics core and the model CLI never import rclpy; the core exports its API flat."""
 
 import subprocess
 import sys
 
 
 def test_core_and_cli_do_not_import_rclpy():
-    code = ("import sys, flexmech_ros.core.experiments, flexmech_ros.core.modal, flexmech_ros.core.pid, "
-            "flexmech_ros.cli.commands; assert 'rclpy' not in sys.modules, 'rclpy imported'")
+    code = ("import sys, flexmech_ros.core, flexmech_ros.core.experiments, flexmech_ros.cli.commands; "
+            "assert 'rclpy' not in sys.modules, 'rclpy imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_core_exports_its_public_api():
+    import flexmech_ros.core as core
+
+    missing = [name for name in core.__all__ if not hasattr(core, name)]
+    assert not missing, f"__all__ names missing: {missing}"
+    assert isinstance(core.NonlinearSystem(core.FlexibleModel(core.load_mechanism())), core.System)
+
+
+def test_plant_from_a_mechanism_object():
+    from flexmech_ros.core import ConfigurationError, Plant, load_mechanism
+
+    mech = load_mechanism(elements=[2, 2, 2])
+    plant = Plant(mechanism=mech)
+    assert [link.n_elements for link in plant.mech.links] == [2, 2, 2]
+    assert plant.joint_names == ["crank_joint", "coupler_joint", "rocker_joint"]
+    try:
+        Plant(mechanism=mech, config="x.yaml")
+    except ConfigurationError as exc:
+        assert "not both" in str(exc)
+    else:
+        raise AssertionError("a mechanism and a config file were both accepted")

@@ -107,3 +107,40 @@ def test_unknown_yaml_key_is_named_with_exit_2(tmp_path, old, new, key):
     assert f"unknown key '{key}'" in r.stderr and "allowed:" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert bad.read_text() == before
+
+
+def test_simulate_any_mechanism_from_an_input_table(tmp_path):
+    from flexmech_ros.core.mechanism import config_dir
+
+    table = tmp_path / "in.csv"
+    table.write_text("t,tau\n0,0.02\n0.2505,-0.02\n0.5,0\n")      # 0.2505: inside a 1 ms step
+    out = tmp_path / "run.csv"
+    r = flexmech("simulate", "--inputs", str(table), "--config",
+                 f"{config_dir()}/single_link.yaml", "--t-end", "1.0", "--energy", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    d = np.genfromtxt(out, delimiter=",", names=True)
+    names = d.dtype.names
+    assert names[:5] == ("t", "hub_joint", "hub_joint_rate", "tau", "q_q"), names
+    assert {"node9_s_y", "kinetic", "elastic", "potential", "total"} <= set(names)
+    t, tau = d["t"], d["tau"]
+    assert np.all(tau[t < 0.2505] == 0.02) and np.all(tau[(t >= 0.251) & (t < 0.5)] == -0.02)
+    # After the table's last row (zero torque) the undamped link keeps its energy.
+    after = t >= 0.5
+    total = d["total"]
+    assert np.ptp(total[after]) < 1e-3 * total[after].mean(), "energy constant without input"
+    assert d["hub_joint"][-1] > 0.0
+
+
+@pytest.mark.parametrize("text,message", [
+    ("t,torque\n0,1\n", "expected exactly ['t', 'tau']"),
+    ("t,tau\n0.1,1\n", "must start at 0"),
+    ("t,tau\n0,1\n0,2\n", "increase strictly"),
+    ("t,tau\n0,abc\n", "row 2"),
+], ids=["column", "start", "order", "number"])
+def test_simulate_rejects_a_bad_input_table(tmp_path, text, message):
+    table = tmp_path / "in.csv"
+    table.write_text(text)
+    r = flexmech("simulate", "--inputs", str(table), "--t-end", "0.1", "--out", str(tmp_path / "o.csv"))
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "o.csv").exists()

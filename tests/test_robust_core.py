@@ -132,3 +132,20 @@ def test_plant_passes_the_singularities_of_the_paper_erls(q0, torque, beyond):
     system = plant.atlas.systems[plant.sim.chart]
     energy = sum(chart.model.energy(system.table.at(plant.x[system.q_index]), plant.x))
     assert abs(energy - work) < 0.01 * work, f"energy {energy:.6g} J vs work done {work:.6g} J"
+
+
+def test_plant_tabulates_everything_before_stepping_and_reuses_the_cache():
+    first = Plant()                                 # the session's cache starts empty or warm
+    second = Plant()
+    assert second.tables["cached"] == len(second.atlas), second.tables
+    for plant in (first, second):
+        tables = [t for s, i in zip(plant.atlas.systems, plant.atlas.integrators)
+                  for t in (s.table, i.propagators)]
+        assert all(t.frozen for t in tables)
+        counts = [len(t) for t in tables]
+        for _ in range(1500):                       # through q = 2.56 rad (a chart change)
+            plant.command([0.3])
+            assert plant.step(), plant.error
+        assert [len(t) for t in tables] == counts, "a table node was computed while stepping"
+    np.testing.assert_array_equal(first.x, second.x, err_msg="cached tables step differently")
+    assert first.atlas.switches >= 1

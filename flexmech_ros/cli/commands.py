@@ -6,7 +6,7 @@ import time
 import numpy as np
 
 from ..core.dynamics import FlexibleModel
-from ..core.experiments import get_experiment, simulate
+from ..core.experiments import get_experiment, simulate, write_csv
 from ..core.integration import ExponentialIntegrator
 from ..core.systems import LinearSystem, NonlinearSystem
 from ..core.linearization import linearize, static_equilibrium
@@ -67,12 +67,30 @@ def cmd_linearize(args):
 
 
 def cmd_simulate(args):
+    if args.inputs:
+        return _simulate_inputs(args)
     exp = get_experiment(args.experiment)
     res = simulate(exp, model_kind=args.model, feedback=args.feedback,
                    elements=parse_elements(args.elements), dt=args.dt, t_end=args.t_end,
-                   config=args.config, reference=args.reference)
+                   config=args.config, reference=args.reference, energy=args.energy)
     res.to_csv(args.out)
     print(f"{exp.id} ({exp.description}), {args.model} model: {len(res.data)} rows -> {args.out}")
+    return 0
+
+
+def _simulate_inputs(args):
+    from ..core.driven import InputTable, simulate_inputs
+
+    if args.t_end is None:
+        raise CliError("--inputs needs --t-end (the duration [s])")
+    if args.model != "nonlinear" or args.reference:
+        raise CliError("--inputs runs the non-linear model with the fixed step "
+                       "(no --model linear, no --reference)")
+    mech = load_mechanism(args.config, elements=parse_elements(args.elements))
+    table = InputTable.from_csv(args.inputs, mech.input_names)
+    columns, data = simulate_inputs(mech, table, t_end=args.t_end, dt=args.dt, energy=args.energy)
+    write_csv(args.out, columns, data)
+    print(f"{mech.name} driven by {args.inputs}: {len(data)} rows, {len(columns)} columns -> {args.out}")
     return 0
 
 

@@ -60,8 +60,14 @@ def build_parser():
     _add_model_args(p)
     p.set_defaults(func=commands.cmd_linearize)
 
-    p = sub.add_parser("simulate", help="run a named experiment E1..E6 and write a CSV")
-    p.add_argument("--experiment", required=True, help="E1..E6")
+    p = sub.add_parser("simulate", help="run an experiment E1..E6, or any mechanism driven by a "
+                                        "table of torques, and write a CSV")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--experiment", help="E1..E6 (the paper's four-bar)")
+    src.add_argument("--inputs", help="CSV: column t [s] and one column per input [N m], held "
+                                      "piecewise constant (needs --t-end)")
+    p.add_argument("--energy", action="store_true", help="add kinetic, elastic, potential and total "
+                                                          "energy columns [J]")
     p.add_argument("--model", default="nonlinear", choices=["nonlinear", "linear"])
     p.add_argument("--feedback", default="q", choices=["q", "shaft"],
                    help="what the PID measures: q (paper) or the crank shaft angle")

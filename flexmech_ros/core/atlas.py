@@ -252,16 +252,12 @@ class Chart:
                f"{zero} = 0, {span}"
 
 
-def build_atlas(mech, *, dq=0.01, single=False):
-    """The charts covering the configuration curve of ``mech`` (or just the YAML chart).
+def build_atlas(mech):
+    """The charts covering the configuration curve of ``mech``.
 
     Parameters
     ----------
     mech : Mechanism
-    dq : float
-        Table spacing [rad]: arcs are whole numbers of nodes.
-    single : bool
-        Only the YAML chart, over its regular arc around the reference (no switching).
 
     Returns
     -------
@@ -283,8 +279,6 @@ def build_atlas(mech, *, dq=0.01, single=False):
         for start, length in _arcs_of(mask):
             idx = [(start + k) % m for k in range(length)]
             if si == 0:
-                if single and 0 not in idx:
-                    continue
                 pieces = [idx]
             else:
                 pieces = _gap_pieces(idx, covered, owner, points, spec)
@@ -293,12 +287,12 @@ def build_atlas(mech, *, dq=0.01, single=False):
             for piece in pieces:
                 owner[piece] = np.where(covered[piece], owner[piece], spec.link)
                 covered[piece] = True
-        if single or covered.all():
+        if covered.all():
             break
-    if not covered.all() and not single:
+    if not covered.all():
         raise ConfigurationError("no chart of the atlas is regular on part of the configuration curve")
     chosen.sort(key=lambda c: 0 not in c[1])    # the chart of the reference configuration first
-    return [_make_chart(k, mech, specs[si], idx, points, dq) for k, (si, idx) in enumerate(chosen)]
+    return [_make_chart(k, mech, specs[si], idx, points) for k, (si, idx) in enumerate(chosen)]
 
 
 def _gap_pieces(idx, covered, owner, points, spec):
@@ -329,7 +323,7 @@ def _gap_pieces(idx, covered, owner, points, spec):
     return pieces
 
 
-def _make_chart(index, mech, spec, idx, points, dq):
+def _make_chart(index, mech, spec, idx, points):
     ang = np.unwrap(points[idx, 3 * spec.link + 2])
     full_turn = len(idx) == len(points) and abs(ang[-1] - ang[0]) > 2 * math.pi - 5 * TRACE_STEP
     mid = idx[len(idx) // 2]
@@ -355,18 +349,15 @@ class Atlas:
         Step of the integrators [s].
     dq : float
         Table spacing [rad].
-    system_factory : callable, optional
-        ``(model, table) -> system``; :class:`NonlinearSystem` by default.
     """
 
-    def __init__(self, charts, dt, dq=0.01, system_factory=None):
+    def __init__(self, charts, dt, dq=0.01):
         from .integration import ExponentialIntegrator
         from .systems import NonlinearSystem
         from .tables import Grid, TermTable
 
         self.charts = charts
         self.dt = float(dt)
-        factory = system_factory or (lambda model, table: NonlinearSystem(model, table))
         self.systems, self.integrators = [], []
         for c in charts:
             if c.periodic:
@@ -378,7 +369,7 @@ class Atlas:
                     raise ConfigurationError(f"{c.describe()}: shorter than 4 table nodes")
                 grid = Grid(dq, k_lo, k_hi)
                 c.q_lo, c.q_hi = grid.node_q(k_lo + 1), grid.node_q(k_hi - 2)   # Catmull-Rom needs k-1..k+2
-            system = factory(c.model, TermTable(c.model, grid))
+            system = NonlinearSystem(c.model, TermTable(c.model, grid))
             self.systems.append(system)
             self.integrators.append(ExponentialIntegrator(system, dt))
         self._scale = float(np.mean([link.length for link in charts[0].model.mech.links]))
@@ -386,6 +377,44 @@ class Atlas:
 
     def __len__(self):
         return len(self.charts)
+
+    def build(self, progress=None, cache=True):
+        """Tabulate every chart over its whole range, then freeze the tables.
+
+        With ``cache``, tables are read from (and written to) :mod:`flexmech_ros.core.cache`.
+        ``progress(done, total)`` is called after each chart.
+
+        Returns
+        -------
+        dict
+            ``{"seconds": wall time, "nodes": tabulated nodes, "cached": charts read from disk}``.
+        """
+        import time
+
+        from . import cache as disk
+
+        t0 = time.perf_counter()
+        cached, nodes = 0, 0
+        for i, (c, system, integ) in enumerate(zip(self.charts, self.systems, self.integrators)):
+            tables = (system.table, integ.propagators)
+            key = disk.cache_key("atlas-chart", c.model.mech.description, c.label, self.dt,
+                                 system.table.grid.key()) if cache else None
+            stored = disk.load(key) if cache else None
+            if stored is not None:
+                for j, table in enumerate(tables):
+                    table.restore({k[len(f"t{j}_"):]: v for k, v in stored.items()
+                                   if k.startswith(f"t{j}_")})
+                cached += 1
+            else:
+                for table in tables:
+                    table.build()
+                if cache:
+                    disk.save(key, {f"t{j}_{k}": v for j, table in enumerate(tables)
+                                    for k, v in table.arrays().items()})
+            nodes += len(system.table)
+            if progress is not None:
+                progress(i + 1, len(self.charts))
+        return {"seconds": time.perf_counter() - t0, "nodes": nodes, "cached": cached}
 
     # -- physical state ---------------------------------------------------------------------
     def nodal_state(self, chart, x):

@@ -133,22 +133,31 @@ class FourBarOutputs:
         return out
 
 
-class SimulationResult:
-    """Recorded run: ``data[:, k]`` is column ``COLUMNS[k]``, one row every 1 ms."""
+#: Energy columns [J] added by ``simulate(..., energy=True)`` (``flexmech simulate --energy``).
+ENERGY_COLUMNS = ("kinetic", "elastic", "potential", "total")
 
-    def __init__(self, experiment, model_kind, data, x_final, tau_e):
+
+class SimulationResult:
+    """Recorded run: ``data[:, k]`` is column ``columns[k]``, one row every 1 ms."""
+
+    def __init__(self, experiment, model_kind, data, x_final, tau_e, columns=COLUMNS):
         self.experiment = experiment
         self.model_kind = model_kind
         self.data = data
         self.x_final = x_final
         self.tau_e = tau_e
+        self.columns = tuple(columns)
 
     def __getitem__(self, name):
-        return self.data[:, COLUMNS.index(name)]
+        return self.data[:, self.columns.index(name)]
 
     def to_csv(self, path):
-        np.savetxt(path, self.data, delimiter=",", header=",".join(COLUMNS), comments="",
-                   fmt="%.10g")
+        write_csv(path, self.columns, self.data)
+
+
+def write_csv(path, columns, data):
+    """A run as CSV: one header line, then one row per sample."""
+    np.savetxt(path, data, delimiter=",", header=",".join(columns), comments="", fmt="%.10g")
 
 
 def build(experiment, *, model_kind="nonlinear", feedback="q", elements=None, config=None,
@@ -213,8 +222,8 @@ def run_fixed_step(integrator, x0, schedule, t_end, on_sample, out_dt=OUTPUT_DT,
 
 def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None, dt=1e-3,
              t_end=None, config=None, alpha=None, beta=None, reference=False, progress=None,
-             stiffness_scale=None, cache=None):
-    """Run an experiment and record the CSV columns every 1 ms.
+             stiffness_scale=None, cache=None, energy=False):
+    """Run an experiment and record the CSV columns every 1 ms (and :data:`ENERGY_COLUMNS`).
 
     Parameters
     ----------
@@ -250,7 +259,12 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
 
     def on_sample(t, x, v):
         tau = system.torque(x, v[0]) if experiment.loop == "closed" else v[0]
-        rows.append([t] + outputs.row(x[:n_plant], positions(x[model.n + model.n_u]), tau))
+        q = x[model.n + model.n_u]
+        row = [t] + outputs.row(x[:n_plant], positions(q), tau)
+        if energy:
+            e = model.energy(table.at(q) if table is not None else model.terms([q]), x[:n_plant])
+            row += list(e) + [sum(e)]
+        rows.append(row)
 
     if reference:
         t_out, X = reference_solution(system, parts["x0"], schedule, t_end)
@@ -260,4 +274,6 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
     else:
         integ = ExponentialIntegrator(system, dt)
         x_final = run_fixed_step(integ, parts["x0"], schedule, t_end, on_sample, progress=progress)
-    return SimulationResult(experiment, model_kind, np.array(rows), x_final, parts["tau_e"])
+    columns = COLUMNS + (ENERGY_COLUMNS if energy else ())
+    return SimulationResult(experiment, model_kind, np.array(rows), x_final, parts["tau_e"],
+                            columns)

@@ -5,24 +5,34 @@ Why an exponential integrator
 The elastic modes of the four-bar lie between ~35 Hz and several kHz (axial
 modes), so explicit Runge-Kutta needs steps far below 0.1 ms and second-order
 implicit schemes (Newmark, HHT) need ~0.05 ms to keep the phase of the
-100-300 Hz modes within 1 % over half a second. The exponential
-Rosenbrock-Euler step
+100-300 Hz modes within 1 % over half a second. An exponential step
 
 .. math::
-    \mathbf x_{k+1} = \mathbf x_k + h\,\varphi_1(h\mathbf J)\,\mathbf f(\mathbf x_k, \mathbf v_k),
+    \mathbf a = \mathbf x_k + h\,\varphi_1(h\mathbf J)\,\mathbf f(\mathbf x_k, \mathbf v_k),
     \qquad \varphi_1(z) = (e^z - 1)/z
 
 is exact for a linear system with a zero-order-hold input, so it integrates
-every elastic mode without phase error whatever its frequency; the
-non-linear remainder (velocity-quadratic and Coriolis terms, the drift of the
-configuration-dependent matrices within a step) is small and smooth. ``J`` is
-the rest-state Jacobian at ``q`` (:meth:`FlexibleModel.jacobian_at_rest`);
-``h phi_1(h J)`` is computed once per node of a grid in ``q`` and
-interpolated in the co-rotated frame (:class:`~flexmech_ros.core.tables.PropagatorTable`),
-which keeps the undamped step stable on the fast axial modes at any mesh.
-Inputs are held over a step; the runner splits steps at input breakpoints
-(with the exact propagator at ``q`` for the short step) so that a switching
-torque switches at its exact time.
+every elastic mode without phase error whatever its frequency. ``J`` is the
+rest-state Jacobian at ``q`` (:meth:`FlexibleModel.jacobian_at_rest`); what it
+misses (velocity-quadratic and Coriolis terms, the drift of the
+configuration-dependent matrices over the step) is the remainder
+``N = f - J x``. A second stage (exponential Heun) corrects for its change:
+
+.. math::
+    \mathbf x_{k+1} = \mathbf a + \tfrac12 h\varphi_1(h\mathbf J)\,
+    \big(\mathbf f(\mathbf a) - e^{h\mathbf J}\mathbf f(\mathbf x_k)\big)
+
+(``f(a) - e^{hJ} f(x)`` is ``N(a) - N(x)`` because ``a - x = h phi_1 f(x)``), which makes
+the rigid motion second order: a crank turning at 5 rad/s keeps its kinetic energy to 1e-4
+over 0.3 s, against 1.4e-3 for the one-stage step.
+
+Both stages run in the co-rotated elastic coordinates of
+:class:`~flexmech_ros.core.tables.CoRotation`, where the stiff axial directions do
+not turn with the mechanism; ``e^{hJ}`` and ``h phi_1(hJ)`` are tabulated per grid
+node in that frame and interpolated (:class:`~flexmech_ros.core.tables.PropagatorTable`),
+which keeps the undamped step stable at any mesh. Inputs are held over a step; the
+runner splits steps at input breakpoints (with the exact matrices at ``q`` for the
+short step) so that a switching torque switches at its exact time.
 
 The systems are in :mod:`flexmech_ros.core.systems`.
 """
@@ -96,18 +106,19 @@ class ExponentialIntegrator:
         xt, ft = rot.to_frame(x, f, angles, d1, d2)
         if h is None or h == self.dt:
             pf, ef = props.predict(q, ft)
-            correct = lambda d: props.correct(q, d)      # noqa: E731
+            propagate = lambda d: props.propagate(q, d)    # noqa: E731
         else:                                              # a split step (input breakpoint): exact
-            E, P, Q = props.matrices(q, h)
+            P, E = props.matrices(q, h)
             pf, ef = P @ ft, E @ ft
-            correct = Q.__matmul__
+            propagate = P.__matmul__
         at = self._checked(xt + pf, x)                     # stage 1: exponential Euler
         angles, d1, d2 = system.table.angle_jet(at[qi])
         a = rot.from_frame(at, angles, d1)
         _, fta = rot.to_frame(a, system.rhs(a, v), angles, d1, d2)
-        # stage 2 (ETD2RK): the change of the non-linear remainder over the step, with h phi_2;
-        # N(a) - N(x) = f(a) - f(x) - J (a - x) = f(a) - e^{hJ} f(x) since a - x = P f(x).
-        xt_new = self._checked(at + correct(fta - ef), x)
+        # stage 2 (exponential Heun): the change of the non-linear remainder over the step,
+        # N(a) - N(x) = f(a) - f(x) - J (a - x) = f(a) - e^{hJ} f(x) since a - x = P f(x),
+        # enters with h phi_2(hJ) ~ P / 2 (exact for the slow modes; both vanish on stiff ones).
+        xt_new = self._checked(at + 0.5 * propagate(fta - ef), x)
         angles, d1, _ = system.table.angle_jet(xt_new[qi])
         return self._checked(rot.from_frame(xt_new, angles, d1), x)
 

@@ -153,29 +153,40 @@ def discretize_zoh(F, G, dt):
     return E[:nx, :nx], E[:nx, nx:]
 
 
-def phi1_step(J, h):
-    """``h phi_1(h J)`` of a square matrix, via the exponential of an augmented matrix."""
-    n = J.shape[0]
-    aug = np.zeros((2 * n, 2 * n))
-    aug[:n, :n] = J * h
-    aug[:n, n:] = np.eye(n) * h
-    return scipy.linalg.expm(aug)[:n, n:]
+def exponential_phi1(J, h):
+    r"""``e^{hJ}`` and ``h phi_1(hJ)``, :math:`\varphi_1(z) = (e^z - 1)/z`, from one exponential.
 
-
-def exponential_phis(J, h):
-    r"""``e^{hJ}``, ``h phi_1(hJ)`` and ``h phi_2(hJ)`` from one exponential of a block matrix.
-
-    .. math::
-        \varphi_1(z) = \frac{e^z - 1}{z},\qquad \varphi_2(z) = \frac{e^z - 1 - z}{z^2}
+    ``expm`` of ``[[hJ, hI], [0, 0]]``. ``J`` is first balanced by a diagonal similarity: the
+    state mixes velocities and positions, so the elastic block ``M^-1 K`` makes ``|hJ|`` ~1e7
+    while its eigenvalues are ~1e2; scaling the positions by ``sqrt(|M^-1 K|)`` brings the norm
+    near the spectral radius (fewer squarings, smaller rounding). The phi functions commute
+    with the similarity.
 
     Returns
     -------
-    E, P, Q : ndarray, shape (n, n) each
+    E, P : ndarray, shape (n, n) each
     """
     n = J.shape[0]
-    aug = np.zeros((3 * n, 3 * n))
-    aug[:n, :n] = J * h
-    aug[:n, n:2 * n] = np.eye(n)
-    aug[n:2 * n, 2 * n:] = np.eye(n)
-    E = scipy.linalg.expm(aug)
-    return E[:n, :n], h * E[:n, n:2 * n], h * E[:n, 2 * n:]
+    d = _balance(J)
+    aug = np.zeros((2 * n, 2 * n))
+    aug[:n, :n] = J * (h * d[:, None] / d[None, :])
+    aug[:n, n:] = np.eye(n) * h
+    X = scipy.linalg.expm(aug)
+    back = d[None, :] / d[:, None]                      # D^-1 A D elementwise
+    return X[:n, :n] * back, X[:n, n:] * back
+
+
+def phi1_step(J, h):
+    """``h phi_1(h J)`` of a square matrix."""
+    return exponential_phi1(J, h)[1]
+
+
+def _balance(J):
+    """Diagonal ``d`` with ``D J D^-1`` balanced: 1 on the velocity half, ``s`` on the position half."""
+    n = J.shape[0]
+    half = n // 2
+    block = np.abs(J[:half, half:2 * half]).sum(axis=1).max() if half else 0.0
+    s = np.sqrt(block) if block > 1.0 else 1.0
+    d = np.ones(n)
+    d[half:2 * half] = s
+    return d

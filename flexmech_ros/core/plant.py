@@ -19,7 +19,7 @@ from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, require_positive
 from .systems import LinearSystem
 from .linearization import linearize, static_equilibrium
-from .mechanism import load_mechanism
+from .mechanism import Mechanism, load_mechanism, with_overrides
 from .atlas import Atlas, build_atlas
 from .simulator import Simulator
 from .tables import TermTable
@@ -60,6 +60,41 @@ class DeadlineClock:
         self.done += n
 
 
+class JointReadout:
+    """The measured joints of a mechanism from its nodal state, like encoders: continuous over turns.
+
+    A ground pin reads its link's absolute angle pointing away from the pin; a pin between
+    links the angle of the second link listed at it relative to the first (see
+    :meth:`Mechanism._parse_joint_states`). Call :meth:`read` often (every step): a reading
+    takes the turn nearest to the previous one.
+    """
+
+    def __init__(self, mech):
+        js = mech.joint_states
+        self.names = [j[0] for j in js]
+        self._a = np.array([3 * a + 2 for _, a, _, _ in js], dtype=int)
+        self._b = np.array([3 * b + 2 if b is not None else 3 * a + 2 for _, a, b, _ in js], dtype=int)
+        self._rel = np.array([b is not None for _, _, b, _ in js], dtype=bool)
+        self._off = np.array([off for *_, off in js])
+        self._shaft = ~self._rel & (self._off == 0)
+        self.reset()
+
+    def reset(self):
+        self._prev = None
+
+    def read(self, b, rate):
+        """Joint angles [rad] and rates [rad/s] from nodal positions ``b`` and velocities ``rate``."""
+        raw = np.where(self._rel, b[self._b] - b[self._a], b[self._a] + self._off)
+        if self._prev is None:
+            pos = np.remainder(raw + np.pi, 2 * np.pi) - np.pi
+            pos[self._shaft] = raw[self._shaft]         # a motor shaft starts at its own angle
+        else:
+            prev = self._prev
+            pos = prev + np.remainder(raw - prev + np.pi, 2 * np.pi) - np.pi
+        self._prev = pos
+        return pos, np.where(self._rel, rate[self._b] - rate[self._a], rate[self._a])
+
+
 class CommandRejected(FlexmechError, ValueError):
     """A torque command was malformed (wrong length, NaN or infinite)."""
 
@@ -74,6 +109,15 @@ class Plant:
         The linear model is linearized about ``initial_q``.
     config : str, optional
         Mechanism YAML (the paper's four-bar by default).
+    mechanism : Mechanism or dict, optional
+        The mechanism itself (or its description), instead of ``config``.
+    prebuild : bool
+        Tabulate every chart over the whole configuration space before the first step
+        (read from / written to the disk cache, :mod:`flexmech_ros.core.cache`) and freeze
+        the tables, so that stepping never computes a table node. Without it the tables
+        fill as the configuration visits new angles (slow steps there).
+    progress : callable, optional
+        ``progress(done, total)`` while the tables are built.
     elements : sequence of int, optional
     gravity : bool
     alpha, beta : float
@@ -89,8 +133,9 @@ class Plant:
         Without a command for this long (simulated time) [s] the torque drops to zero.
     """
 
-    def __init__(self, *, model_kind="nonlinear", config=None, elements=None, gravity=False,
-                 alpha=0.0, beta=0.0, dt=1e-3, initial_q=0.0, torque_limit=2.0, command_timeout=0.1):
+    def __init__(self, *, model_kind="nonlinear", config=None, mechanism=None, elements=None,
+                 gravity=False, alpha=0.0, beta=0.0, dt=1e-3, initial_q=0.0, torque_limit=2.0,
+                 command_timeout=0.1, prebuild=True, progress=None):
         if model_kind not in ("nonlinear", "linear"):
             raise ConfigurationError(f"model must be 'nonlinear' or 'linear', got {model_kind!r}")
         self.dt = require_positive("physics step dt [s]", dt)
@@ -99,7 +144,14 @@ class Plant:
         self.set_limits(torque_limit=torque_limit, command_timeout=command_timeout)
         if not math.isfinite(float(initial_q)):
             raise ConfigurationError(f"initial_q must be finite [rad], got {initial_q}")
-        mech = load_mechanism(config, elements=elements, gravity=gravity, alpha=alpha, beta=beta)
+        if mechanism is not None and config is not None:
+            raise ConfigurationError("give a mechanism or a config file, not both")
+        if mechanism is not None:
+            desc = mechanism.description if isinstance(mechanism, Mechanism) else mechanism
+            mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha,
+                                            beta=beta))
+        else:
+            mech = load_mechanism(config, elements=elements, gravity=gravity, alpha=alpha, beta=beta)
         self.model = FlexibleModel(mech)
         self.mech = mech
         self.model_kind = model_kind
@@ -127,18 +179,19 @@ class Plant:
             raise ConfigurationError(
                 f"the plant steps mechanisms with one free coordinate; {mech.name} has {mech.n_q}")
         self.sim = Simulator(system, self.x0, self.dt)
-        self.sim.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
+        self.tables = None
+        if self.atlas is not None and prebuild:
+            self.tables = self.atlas.build(progress)
+        else:
+            self.sim.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
         n, nu = self.model.n, self.model.n_u
         self._n, self._nu = n, nu
         self._q_angle_dof = 3 * mech.link_nodes[mech.q_links[0]][0] + 2
         #: Names of the measured joints (YAML ``state``) and of the ERLS coordinates (virtual).
-        self.joint_names = [j[0] for j in mech.joint_states]
+        self.readout = JointReadout(mech)
+        self.joint_names = self.readout.names
         self.erls_names = [f"{mech.links[l].name}_erls" for l in mech.q_links]
         js = mech.joint_states
-        self._ja = np.array([3 * a + 2 for _, a, _, _ in js], dtype=int)
-        self._jb = np.array([3 * b + 2 if b is not None else 3 * a + 2 for _, a, b, _ in js], dtype=int)
-        self._jrel = np.array([b is not None for _, _, b, _ in js])
-        self._joff = np.array([off for *_, off in js])
         #: Input applied at each measured joint (the joint-state effort), shape (n_joints, n_in).
         self.joint_inputs = np.array([[1.0 if mech.input_nodes[k] in (a, b) else 0.0
                                        for k in range(mech.n_in)] for _, a, b, _ in js]).reshape(
@@ -204,7 +257,7 @@ class Plant:
         self.error = None
         self.tau = np.zeros(n_in)
         self._latched = np.zeros(n_in)
-        self._joint_prev = None
+        self.readout.reset()
 
     def step(self, torque=None):
         """Advance one ``dt``. Returns False (and sets :attr:`error`) when integration stopped.
@@ -226,7 +279,7 @@ class Plant:
             return False
         self.t = (self.steps + 1) * self.dt
         self.steps += 1
-        self._track_joints(self._nodal()[0])
+        self.readout.read(*self._nodal()[:2])
         return True
 
     # -- measurements ------------------------------------------------------------------------
@@ -258,19 +311,6 @@ class Plant:
         r, S = self.table.field(q, "r"), self.table.slope(q, "r") * x[nu]
         return r + self.model.P @ x[n:n + nu], S + self.model.P @ x[:nu], r
 
-    def _track_joints(self, b):
-        """Joint angles from the nodal angles ``b``, continuous over turns (called every step)."""
-        raw = np.where(self._jrel, b[self._jb] - b[self._ja], b[self._ja] + self._joff)
-        if self._joint_prev is None:
-            pos = np.remainder(raw + np.pi, 2 * np.pi) - np.pi
-            shaft = ~self._jrel & (self._joff == 0)
-            pos[shaft] = raw[shaft]
-        else:                                             # the nearest turn to the last reading
-            prev = self._joint_prev
-            pos = prev + np.remainder(raw - prev + np.pi, 2 * np.pi) - np.pi
-        self._joint_prev = pos
-        return pos
-
     def measurements(self):
         """Joint angles [rad], rates [rad/s], elastic displacements and rates, node positions.
 
@@ -288,8 +328,7 @@ class Plant:
         model = self.model if self.atlas is None else self.atlas.charts[self.sim.chart].model
         n, nu = model.n, model.n_u
         U, Ud = model.P @ self.x[n:n + nu], model.P @ self.x[:nu]
-        pos = self._track_joints(b)
-        vel = np.where(self._jrel, rate[self._jb] - rate[self._ja], rate[self._ja])
+        pos, vel = self.readout.read(b, rate)
         return {"joint_position": pos, "joint_velocity": vel,
                 "erls_position": np.array([self.q]), "erls_velocity": np.array([self.qd]),
                 "u": U, "ud": Ud, "r": r, "b": b}

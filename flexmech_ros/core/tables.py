@@ -12,7 +12,8 @@ over a uniform grid of nodes ``q_k = q_0 + k dq``:
   need that accuracy: the world-frame stiffness rotates with the links, and
   an axial stiffness 1e4-1e5 times a bending one turns any interpolation
   error of the rotation into a large error of the soft modes.
-* :class:`PropagatorTable`: the matrix functions of the step are tabulated
+* :class:`PropagatorTable`: the matrix functions of the step (``h phi_1(hJ)``,
+  ``e^{hJ}``) are tabulated
   in the *co-rotated* frame, where each node's translations are expressed
   along its link, ``Pt(q) = R(q) P(q) R(q)^T`` (which hardly changes with
   ``q``), and interpolated with a Catmull-Rom cubic of the four nearest nodes. A plain linear
@@ -33,7 +34,7 @@ import numpy as np
 
 from .dynamics import FORCE_FIELDS, ConfigTerms
 from .errors import ConfigurationError, OutOfRangeError, SingularERLSError
-from .linearization import exponential_phis
+from .linearization import exponential_phi1
 
 
 class Grid:
@@ -70,8 +71,10 @@ class Grid:
     def locate(self, q):
         """``(k, t)``: the cell ``[q_k, q_k+1]`` holding ``q`` and the position in it, ``0 <= t < 1``."""
         s = (q - self.q0) / self.dq
-        k = math.floor(s)
-        return k, s - k
+        k = round(s)
+        if abs(s - k) > 1e-9:                  # on a node (to rounding) it is that node's cell
+            k = math.floor(s)
+        return k, max(0.0, s - k)
 
     def wrap(self, k):
         return k % self.n_period if self.n_period is not None else k
@@ -81,6 +84,10 @@ class Grid:
 
     def node_q(self, k):
         return self.q0 + k * self.dq
+
+    def key(self):
+        """What identifies the grid (for cache keys)."""
+        return [round(self.dq, 15), round(self.q0, 15), self.k_lo, self.k_hi, self.n_period]
 
 class _NodeTable:
     """Values per grid node, each computed once by ``_compute(q)`` when first needed.
@@ -104,6 +111,7 @@ class _NodeTable:
             self._n_slots = g.k_hi - g.k_lo + 1
         self._stores = None
         self._filled = bytearray(self._n_slots)
+        self.frozen = False
 
     def _compute(self, q):
         raise NotImplementedError
@@ -116,6 +124,10 @@ class _NodeTable:
 
     def _fill(self, k):
         g = self.grid
+        if self.frozen:
+            raise OutOfRangeError(
+                f"q = {g.node_q(k):.4f} rad is not tabulated in this chart's {self.what}, which is "
+                "frozen (nothing is computed while stepping)")
         if g.n_period is None and not g.k_lo <= k <= g.k_hi:
             raise OutOfRangeError(
                 f"q = {g.node_q(k):.4f} rad is outside the {self.what} of this chart "
@@ -166,6 +178,35 @@ class _NodeTable:
 
     def __len__(self):
         return sum(self._filled)
+
+    def nodes(self):
+        """Every node of the grid (one period of a periodic grid)."""
+        g = self.grid
+        return range(g.n_period) if g.n_period is not None else range(g.k_lo, g.k_hi + 1)
+
+    def build(self):
+        """Compute every node, then :meth:`freeze`."""
+        for k in self.nodes():
+            s = self._slot(k)
+            if not self._filled[s]:
+                self._fill(k)
+        self.freeze()
+
+    def freeze(self):
+        """From now on a node that is not there is an error, never computed."""
+        self.frozen = True
+
+    def arrays(self):
+        """The stores and the fill mask, for :mod:`flexmech_ros.core.cache`."""
+        out = {f"store{i}": st for i, st in enumerate(self._stores or [])}
+        out["filled"] = np.frombuffer(bytes(self._filled), dtype=np.uint8)
+        return out
+
+    def restore(self, arrays):
+        """Take the stores of :meth:`arrays` (same grid and shapes), then :meth:`freeze`."""
+        self._stores = [arrays[f"store{i}"] for i in range(len(arrays) - 1)]
+        self._filled = bytearray(arrays["filled"].tobytes())
+        self.freeze()
 
 
 #: Cubic Hermite basis on [0, 1] for (value a, dq*slope a, value b, dq*slope b), by power of t.
@@ -272,8 +313,15 @@ class TermTable(_NodeTable):
         angles[0] += turns * self._winding[self.angle_index]
         return node, angles
 
-    def _weights(self, q, derivative=0):
+    def _locate(self, q):
+        """The cell of ``q``; ``q`` on the last node of a bounded grid is the end of the cell before."""
         k, t = self.grid.locate(q)
+        if self.grid.n_period is None and k == self.grid.k_hi and t < 1e-9:
+            return k - 1, 1.0
+        return k, t
+
+    def _weights(self, q, derivative=0):
+        k, t = self._locate(q)
         return k, _hermite_weights(t, derivative)
 
     def flat(self, q, sl=slice(None)):
@@ -291,7 +339,7 @@ class TermTable(_NodeTable):
 
     def angle_jet(self, q):
         """Link angles of the co-rotation pairs [rad] and their first two ``q``-derivatives."""
-        k, t = self.grid.locate(q)
+        k, t = self._locate(q)
         cell = self.block(k, store=1).reshape(4, -1)
         t2, t3 = t * t, t * t * t
         dq, dq2 = self.dq, self.dq * self.dq
@@ -427,10 +475,7 @@ class CoRotation:
 
 
 class PropagatorTable(_NodeTable):
-    """Co-rotated ``e^{hJ}``, ``h phi_1(hJ)``, ``h phi_2(hJ)`` per node, Catmull-Rom in between.
-
-    The integrator's two stages need ``P f`` and ``E f`` (stacked, one product)
-    and ``Q d`` for a small difference ``d`` (``Q`` is stored in float32).
+    """Co-rotated ``h phi_1(hJ)`` and ``e^{hJ}`` per node, Catmull-Rom in between.
 
     Parameters
     ----------
@@ -454,14 +499,13 @@ class PropagatorTable(_NodeTable):
         self.dt = float(dt)
 
     def matrices(self, q, h):
-        """Co-rotated ``(E, P, Q)`` at ``q`` for a step ``h``, computed exactly."""
+        """Co-rotated ``(P, E)`` at ``q`` for a step ``h``, computed exactly."""
         angles = self.terms.angle_jet(q)[0]
-        return tuple(self.rotation.conjugate(M, angles)
-                     for M in exponential_phis(self.jacobian(q)[0], h))
+        E, P = exponential_phi1(self.jacobian(q)[0], h)
+        return self.rotation.conjugate(P, angles), self.rotation.conjugate(E, angles)
 
     def _compute(self, q):
-        E, P, Q = self.matrices(q, self.dt)
-        return np.vstack([P, E]), Q.astype(np.float32)
+        return self.matrices(q, self.dt)
 
     def _weights(self, q):
         k, t = self.grid.locate(q)
@@ -469,19 +513,19 @@ class PropagatorTable(_NodeTable):
         return k, np.array([0.5 * (-t + 2 * t2 - t3), 0.5 * (2 - 5 * t2 + 3 * t3),
                             0.5 * (t + 4 * t2 - 3 * t3), 0.5 * (t3 - t2)])
 
+    def _apply(self, k, w, store, g):
+        M = self.block(k, store=store)                          # (4, n, n)
+        return w @ (M.reshape(-1, M.shape[2]) @ g).reshape(4, -1)
+
     def predict(self, q, g):
         """``(P g, E g)`` at ``q`` for ``g`` in the co-rotated frame."""
         k, w = self._weights(q)
-        pe = self.block(k, store=0)                            # (4, 2 n, n)
-        y = w @ (pe.reshape(-1, pe.shape[2]) @ g).reshape(4, -1)
-        n = g.shape[0]
-        return y[:n], y[n:]
+        return self._apply(k, w, 0, g), self._apply(k, w, 1, g)
 
-    def correct(self, q, d):
-        """``Q d`` at ``q``."""
+    def propagate(self, q, d):
+        """``P d`` at ``q``."""
         k, w = self._weights(q)
-        Q = self.block(k, store=1)                             # (4, n, n) float32
-        return w @ (Q.reshape(-1, Q.shape[2]) @ d.astype(np.float32)).reshape(4, -1)
+        return self._apply(k, w, 0, d)
 
     def prefill(self, q_min, q_max):
         k0, _ = self.grid.locate(q_min)

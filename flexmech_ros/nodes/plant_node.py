@@ -45,7 +45,7 @@ PARAMETERS = {
     "diagnostics_rate": (1.0, "diagnostics rate [Hz]", True),
     "model": ("nonlinear", "'nonlinear' or 'linear' (linearized about initial_q)", True),
     "mechanism_config": ("", "mechanism YAML; empty: the paper's four-bar", True),
-    "elements": ([1, 2, 2], "beam elements per link", True),
+    "elements": ([0], "beam elements per link, in YAML order ([0]: the mesh of the YAML)", True),
     "gravity": (False, "gravity along -Y", True),
     "rayleigh_alpha": (0.0, "Rayleigh damping alpha [1/s]", True),
     "rayleigh_beta": (0.0, "Rayleigh damping beta [s]", True),
@@ -77,7 +77,8 @@ class PlantNode(Node):
         if not (rtf > 0 and math.isfinite(rtf)) or (rtf != 1.0 and not p["publish_clock"]):
             raise FlexmechError(f"real_time_factor must be > 0, and != 1 only with publish_clock, got {rtf}")
         self.plant = Plant(model_kind=p["model"], config=p["mechanism_config"] or None,
-                           elements=list(p["elements"]), gravity=p["gravity"], alpha=p["rayleigh_alpha"],
+                           elements=None if list(p["elements"]) == [0] else list(p["elements"]),
+                           gravity=p["gravity"], alpha=p["rayleigh_alpha"],
                            beta=p["rayleigh_beta"], dt=p["physics_dt"], initial_q=p["initial_q"],
                            torque_limit=p["torque_limit"], command_timeout=p["command_timeout"])
         self.params = p
@@ -115,9 +116,16 @@ class PlantNode(Node):
         self._t_start = time.perf_counter()
         self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate"], self._publish_diagnostics)
         self._worker = Worker(self, self._run, "physics")
+        mesh = [link.n_elements for link in self.plant.mech.links]
+        tables = self.plant.tables
+        if tables:
+            self.get_logger().info(
+                f"tables: {tables['nodes']} nodes over {len(self.plant.atlas)} charts in "
+                f"{tables['seconds']:.1f} s ({tables['cached']} charts from the cache)")
         self.get_logger().info(
-            f"plant running: {p['model']} model, elements {list(p['elements'])}, gravity {p['gravity']}, "
-            f"dt {p['physics_dt'] * 1e3:g} ms, publishing at {p['publish_rate']:g} Hz")
+            f"plant running: {self.plant.mech.name}, {p['model']} model, elements {mesh}, "
+            f"gravity {p['gravity']}, dt {p['physics_dt'] * 1e3:g} ms, publishing at "
+            f"{p['publish_rate']:g} Hz")
 
     # -- parameters --------------------------------------------------------------------------
     @staticmethod
