@@ -143,8 +143,8 @@ def test_plant_tabulates_everything_before_stepping_and_reuses_the_cache():
                   for t in (s.table, i.propagators)]
         assert all(t.frozen for t in tables)
         counts = [len(t) for t in tables]
-        for _ in range(1500):                       # through q = 2.56 rad (a chart change)
-            plant.command([0.3])
+        for _ in range(2100):                       # through q = 2.56 rad (a chart change)
+            plant.command([0.05])
             assert plant.step(), plant.error
         assert [len(t) for t in tables] == counts, "a table node was computed while stepping"
     np.testing.assert_array_equal(first.x, second.x, err_msg="cached tables step differently")

@@ -16,15 +16,18 @@ every elastic mode without phase error whatever its frequency. ``J`` is the
 rest-state Jacobian at ``q`` (:meth:`FlexibleModel.jacobian_at_rest`); what it
 misses (velocity-quadratic and Coriolis terms, the drift of the
 configuration-dependent matrices over the step) is the remainder
-``N = f - J x``. A second stage (exponential Heun) corrects for its change:
+``N = f - J x``. A second stage (ETD2RK, Cox and Matthews) corrects for its change:
 
 .. math::
-    \mathbf x_{k+1} = \mathbf a + \tfrac12 h\varphi_1(h\mathbf J)\,
-    \big(\mathbf f(\mathbf a) - e^{h\mathbf J}\mathbf f(\mathbf x_k)\big)
+    \mathbf x_{k+1} = \mathbf a + h\varphi_2(h\mathbf J)\,
+    \big(\mathbf f(\mathbf a) - e^{h\mathbf J}\mathbf f(\mathbf x_k)\big),\qquad
+    \varphi_2(z) = (e^z - 1 - z)/z^2
 
 (``f(a) - e^{hJ} f(x)`` is ``N(a) - N(x)`` because ``a - x = h phi_1 f(x)``), which makes
-the rigid motion second order: a crank turning at 5 rad/s keeps its kinetic energy to 1e-4
-over 0.3 s, against 1.4e-3 for the one-stage step.
+the rigid motion second order: a crank turning at 5 rad/s keeps its kinetic energy to 4e-5
+of the Radau solution's over 0.3 s, against 1.4e-3 for the one-stage step. ``phi_2`` matters
+on the stiff modes: the Heun weight ``phi_1 / 2`` in its place over-corrects them by
+``omega h / 2`` and diverged at 10 rad/s.
 
 Both stages run in the co-rotated elastic coordinates of
 :class:`~flexmech_ros.core.tables.CoRotation`, where the stiff axial directions do
@@ -106,19 +109,18 @@ class ExponentialIntegrator:
         xt, ft = rot.to_frame(x, f, angles, d1, d2)
         if h is None or h == self.dt:
             pf, ef = props.predict(q, ft)
-            propagate = lambda d: props.propagate(q, d)    # noqa: E731
+            correct = lambda d: props.correct(q, d)        # noqa: E731
         else:                                              # a split step (input breakpoint): exact
-            P, E = props.matrices(q, h)
+            P, E, Q = props.matrices(q, h)
             pf, ef = P @ ft, E @ ft
-            propagate = P.__matmul__
+            correct = Q.__matmul__
         at = self._checked(xt + pf, x)                     # stage 1: exponential Euler
         angles, d1, d2 = system.table.angle_jet(at[qi])
         a = rot.from_frame(at, angles, d1)
         _, fta = rot.to_frame(a, system.rhs(a, v), angles, d1, d2)
-        # stage 2 (exponential Heun): the change of the non-linear remainder over the step,
-        # N(a) - N(x) = f(a) - f(x) - J (a - x) = f(a) - e^{hJ} f(x) since a - x = P f(x),
-        # enters with h phi_2(hJ) ~ P / 2 (exact for the slow modes; both vanish on stiff ones).
-        xt_new = self._checked(at + 0.5 * propagate(fta - ef), x)
+        # stage 2 (ETD2RK): the change of the non-linear remainder over the step, with h phi_2;
+        # N(a) - N(x) = f(a) - f(x) - J (a - x) = f(a) - e^{hJ} f(x) since a - x = P f(x).
+        xt_new = self._checked(at + correct(fta - ef), x)
         angles, d1, _ = system.table.angle_jet(xt_new[qi])
         return self._checked(rot.from_frame(xt_new, angles, d1), x)
 

@@ -153,32 +153,39 @@ def discretize_zoh(F, G, dt):
     return E[:nx, :nx], E[:nx, nx:]
 
 
-def exponential_phi1(J, h):
-    r"""``e^{hJ}`` and ``h phi_1(hJ)``, :math:`\varphi_1(z) = (e^z - 1)/z`, from one exponential.
+def exponential_phis(J, h):
+    r"""``e^{hJ}``, ``h phi_1(hJ)`` and ``h phi_2(hJ)`` from one exponential of a block matrix.
 
-    ``expm`` of ``[[hJ, hI], [0, 0]]``. ``J`` is first balanced by a diagonal similarity: the
-    state mixes velocities and positions, so the elastic block ``M^-1 K`` makes ``|hJ|`` ~1e7
-    while its eigenvalues are ~1e2; scaling the positions by ``sqrt(|M^-1 K|)`` brings the norm
-    near the spectral radius (fewer squarings, smaller rounding). The phi functions commute
-    with the similarity.
+    .. math::
+        \varphi_1(z) = \frac{e^z - 1}{z},\qquad \varphi_2(z) = \frac{e^z - 1 - z}{z^2}
+
+    ``J`` is first balanced by a diagonal similarity: the state mixes velocities and
+    positions, so the elastic block ``M^-1 K`` makes ``|hJ|`` ~1e7 while its eigenvalues are
+    ~1e2; scaling the positions by ``sqrt(|M^-1 K|)`` brings the norm near the spectral radius
+    (fewer squarings, smaller rounding). The phi functions commute with the similarity.
 
     Returns
     -------
-    E, P : ndarray, shape (n, n) each
+    E, P, Q : ndarray, shape (n, n) each
     """
     n = J.shape[0]
     d = _balance(J)
-    aug = np.zeros((2 * n, 2 * n))
+    aug = np.zeros((3 * n, 3 * n))
     aug[:n, :n] = J * (h * d[:, None] / d[None, :])
-    aug[:n, n:] = np.eye(n) * h
+    aug[:n, n:2 * n] = np.eye(n)
+    aug[n:2 * n, 2 * n:] = np.eye(n)
     X = scipy.linalg.expm(aug)
     back = d[None, :] / d[:, None]                      # D^-1 A D elementwise
-    return X[:n, :n] * back, X[:n, n:] * back
+    return X[:n, :n] * back, h * X[:n, n:2 * n] * back, h * X[:n, 2 * n:] * back
 
 
 def phi1_step(J, h):
-    """``h phi_1(h J)`` of a square matrix."""
-    return exponential_phi1(J, h)[1]
+    """``h phi_1(h J)`` of a square matrix, via the exponential of an augmented matrix."""
+    n = J.shape[0]
+    aug = np.zeros((2 * n, 2 * n))
+    aug[:n, :n] = J * h
+    aug[:n, n:] = np.eye(n) * h
+    return scipy.linalg.expm(aug)[:n, n:]
 
 
 def _balance(J):

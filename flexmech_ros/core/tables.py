@@ -13,7 +13,7 @@ over a uniform grid of nodes ``q_k = q_0 + k dq``:
   an axial stiffness 1e4-1e5 times a bending one turns any interpolation
   error of the rotation into a large error of the soft modes.
 * :class:`PropagatorTable`: the matrix functions of the step (``h phi_1(hJ)``,
-  ``e^{hJ}``) are tabulated
+  ``e^{hJ}``, ``h phi_2(hJ)``) are tabulated
   in the *co-rotated* frame, where each node's translations are expressed
   along its link, ``Pt(q) = R(q) P(q) R(q)^T`` (which hardly changes with
   ``q``), and interpolated with a Catmull-Rom cubic of the four nearest nodes. A plain linear
@@ -34,7 +34,7 @@ import numpy as np
 
 from .dynamics import FORCE_FIELDS, ConfigTerms
 from .errors import ConfigurationError, OutOfRangeError, SingularERLSError
-from .linearization import exponential_phi1
+from .linearization import exponential_phis
 
 
 class Grid:
@@ -475,7 +475,10 @@ class CoRotation:
 
 
 class PropagatorTable(_NodeTable):
-    """Co-rotated ``h phi_1(hJ)`` and ``e^{hJ}`` per node, Catmull-Rom in between.
+    """Co-rotated ``h phi_1(hJ)``, ``e^{hJ}``, ``h phi_2(hJ)`` per node, Catmull-Rom in between.
+
+    The integrator's two stages need ``P f`` and ``E f``, then ``Q d`` for a small
+    difference ``d`` (``Q`` is stored in float32).
 
     Parameters
     ----------
@@ -499,13 +502,14 @@ class PropagatorTable(_NodeTable):
         self.dt = float(dt)
 
     def matrices(self, q, h):
-        """Co-rotated ``(P, E)`` at ``q`` for a step ``h``, computed exactly."""
+        """Co-rotated ``(P, E, Q)`` at ``q`` for a step ``h``, computed exactly."""
         angles = self.terms.angle_jet(q)[0]
-        E, P = exponential_phi1(self.jacobian(q)[0], h)
-        return self.rotation.conjugate(P, angles), self.rotation.conjugate(E, angles)
+        E, P, Q = exponential_phis(self.jacobian(q)[0], h)
+        return tuple(self.rotation.conjugate(M, angles) for M in (P, E, Q))
 
     def _compute(self, q):
-        return self.matrices(q, self.dt)
+        P, E, Q = self.matrices(q, self.dt)
+        return P, E, Q.astype(np.float32)
 
     def _weights(self, q):
         k, t = self.grid.locate(q)
@@ -515,17 +519,17 @@ class PropagatorTable(_NodeTable):
 
     def _apply(self, k, w, store, g):
         M = self.block(k, store=store)                          # (4, n, n)
-        return w @ (M.reshape(-1, M.shape[2]) @ g).reshape(4, -1)
+        return w @ (M.reshape(-1, M.shape[2]) @ g.astype(M.dtype, copy=False)).reshape(4, -1)
 
     def predict(self, q, g):
         """``(P g, E g)`` at ``q`` for ``g`` in the co-rotated frame."""
         k, w = self._weights(q)
         return self._apply(k, w, 0, g), self._apply(k, w, 1, g)
 
-    def propagate(self, q, d):
-        """``P d`` at ``q``."""
+    def correct(self, q, d):
+        """``Q d`` at ``q``."""
         k, w = self._weights(q)
-        return self._apply(k, w, 0, d)
+        return self._apply(k, w, 2, d).astype(float)
 
     def prefill(self, q_min, q_max):
         k0, _ = self.grid.locate(q_min)
