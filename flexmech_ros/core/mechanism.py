@@ -103,7 +103,8 @@ def load_description(path=None):
     except OSError as exc:
         raise ConfigurationError(f"cannot read mechanism config {path}: {exc}") from None
     except yaml.YAMLError as exc:
-        raise ConfigurationError(f"mechanism config {path} is not valid YAML: {exc}") from None
+        flat = " ".join(str(exc).split())
+        raise ConfigurationError(f"mechanism config {path} is not valid YAML: {flat}") from None
     if not isinstance(data, dict) or not isinstance(data.get("mechanism"), dict):
         raise ConfigurationError(f"{path}: expected a top-level 'mechanism:' mapping")
     extra = [k for k in data if k != "mechanism"]
@@ -133,9 +134,13 @@ def load_mechanism(path=None, *, elements=None, gravity=None, alpha=None, beta=N
     stiffness_scale : float, optional
         Multiply EJ and EA of every link (the rigid-link limit uses 1e6).
     """
+    path = path or default_config_path()
     desc = load_description(path)
-    return Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha,
-                                    beta=beta, stiffness_scale=stiffness_scale))
+    try:
+        return Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha,
+                                        beta=beta, stiffness_scale=stiffness_scale))
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"{path}: {exc}") from None
 
 
 def with_overrides(desc, *, elements=None, gravity=None, alpha=None, beta=None,
