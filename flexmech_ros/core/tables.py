@@ -52,9 +52,11 @@ class Grid:
         Periodic grid: ``dq = 2 pi / n_period`` and node ``k`` is node ``k mod n_period``.
     """
 
-    def __init__(self, dq, k_lo=-10**6, k_hi=10**6, q0=0.0, n_period=None):
+    def __init__(self, dq, k_lo=None, k_hi=None, q0=0.0, n_period=None):
         if not 1e-4 <= dq <= 0.1:
             raise ConfigurationError(f"table spacing dq must be in [1e-4, 0.1] rad, got {dq}")
+        if n_period is None and (k_lo is None or k_hi is None or k_hi < k_lo):
+            raise ConfigurationError(f"a non-periodic grid needs nodes k_lo <= k_hi, got {k_lo}, {k_hi}")
         self.dq = float(dq)
         self.q0 = float(q0)
         self.n_period = None if n_period is None else int(n_period)
@@ -168,13 +170,6 @@ class _NodeTable:
         if store is not None:
             return self._stores[store][s0:s0 + n]
         return [st[s0:s0 + n] for st in self._stores]
-
-    def node(self, k):
-        """The stored arrays of node ``k``."""
-        s = self._slot(k)
-        if not 0 <= s < self._n_slots or not self._filled[s]:
-            self._fill(k)
-        return [store[self._slot(k)] for store in self._stores]
 
     def __len__(self):
         return sum(self._filled)
@@ -421,7 +416,6 @@ class CoRotation:
     """
 
     def __init__(self, pairs, n, n_u):
-        self.n = int(n)
         self.qd_index = int(n_u)
         self.vel = np.ascontiguousarray(pairs[:, :2])
         self.pos = self.vel + n
