@@ -7,11 +7,12 @@ import numpy as np
 
 from .bags import read_topics
 
-JOINTS = "/joint_states"
-ELASTIC = "/elastic_displacements"
-CTRL_STATE = "/pid_controller_node/controller_state"
+JOINTS = "joint_states"
+ERLS = "ground_truth/erls"
+ELASTIC = "elastic_displacements"
+CTRL_STATE = "pid_controller_node/controller_state"
+CMD = "effort_controller/commands"
 DIAG = "/diagnostics"
-CMD = "/effort_controller/commands"
 
 
 def _stamp(msg):
@@ -19,46 +20,48 @@ def _stamp(msg):
 
 
 class RecordedRun:
-    """Arrays of a bag of the plant (and controller).
+    """Arrays of a bag (a rosbag2 directory) of the plant (and controller) in namespace ``ns``.
 
     Attributes
     ----------
     t : (m,) joint-state stamps [s] (simulation time)
-    q, shaft, tau : (m,) ERLS crank angle, shaft angle [rad], applied torque [N m]
+    q, shaft, tau : (m,) ERLS crank angle (from ``ground_truth/erls``), shaft angle [rad], applied
+        torque [N m]
     t_el : (k,) stamps of the elastic displacements; ``elastic[name]`` (k,) [m]
     ctrl_t, ctrl_setpoint, ctrl_command : controller state (stamp of the measurement used)
     diagnostics : dict of the last plant diagnostics
     counts : messages per topic
     """
 
-    def __init__(self, path):
+    def __init__(self, path, ns="/"):
         data = read_topics(path)
         self.counts = {topic: len(msgs) for topic, msgs in data.items()}
-        js = data.get(JOINTS, [])
+        name = {k: ns.rstrip("/") + "/" + k for k in (JOINTS, ERLS, ELASTIC, CTRL_STATE, CMD)}
+        js = data.get(name[JOINTS], [])
         if not js:
-            raise ValueError(f"{path}: no {JOINTS} messages recorded")
-        names = list(js[0][1].name)
-        iq = names.index("crank_erls") if "crank_erls" in names else 0
+            raise ValueError(f"{path}: no {name[JOINTS]} messages recorded")
         self.t = np.array([_stamp(m) for _, m in js])
         self.t_log = np.array([t for t, _ in js]) * 1e-9
-        self.cmd_log_t = np.array([t for t, _ in data.get(CMD, [])]) * 1e-9
+        self.cmd_log_t = np.array([t for t, _ in data.get(name[CMD], [])]) * 1e-9
         self.shaft = np.array([m.position[0] for _, m in js])
-        self.q = np.array([m.position[iq] for _, m in js])
         self.tau = np.array([m.effort[0] for _, m in js])
-        el = data.get(ELASTIC, [])
+        # q at the joint-state stamps (same stamps: one publication of both per step)
+        erls = {_stamp(m): m.position[0] for _, m in data.get(name[ERLS], [])}
+        self.q = np.array([erls.get(t, np.nan) for t in self.t])
+        el = data.get(name[ELASTIC], [])
         self.t_el = np.array([_stamp(m) for _, m in el])
         self.elastic = {}
         if el:
-            for k, name in enumerate(el[0][1].name):
-                self.elastic[name] = np.array([m.position[k] for _, m in el])
-        cs = data.get(CTRL_STATE, [])
+            for k, key in enumerate(el[0][1].name):
+                self.elastic[key] = np.array([m.position[k] for _, m in el])
+        cs = data.get(name[CTRL_STATE], [])
         self.ctrl_t = np.array([_stamp(m) for _, m in cs])
         self.ctrl_setpoint = np.array([m.position[0] for _, m in cs])
         self.ctrl_command = np.array([m.effort[0] for _, m in cs])
         self.diagnostics = {}
         for _, m in data.get(DIAG, []):
             for st in m.status:
-                if st.name.startswith("flexmech_ros: plant"):
+                if st.name == f"{ns.rstrip('/')}/plant_node: plant":
                     self.diagnostics = {kv.key: kv.value for kv in st.values}
 
 

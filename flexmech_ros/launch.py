@@ -48,10 +48,16 @@ class NodeProcess:
         Environment (see :func:`ros_env`).
     log : str, optional
         File receiving stdout and stderr.
+    params_file : str, optional
+        ``--params-file``.
+    ns : str, optional
+        Namespace (``-r __ns:=ns``).
     """
 
-    def __init__(self, name, params=None, env=None, log=None, params_file=None):
+    def __init__(self, name, params=None, env=None, log=None, params_file=None, ns=None):
         cmd = [sys.executable, "-m", f"flexmech_ros.nodes.{name}", "--ros-args"]
+        if ns:
+            cmd += ["-r", f"__ns:=/{ns.lstrip('/')}"]
         if params_file:
             cmd += ["--params-file", params_file]
         for key, value in (params or {}).items():
@@ -99,9 +105,10 @@ class NodeGroup:
         self.log_dir = log_dir
         self.procs = []
 
-    def start(self, name, params=None, params_file=None):
-        log = os.path.join(self.log_dir, f"{name}.log") if self.log_dir else None
-        p = NodeProcess(name, params, self.env, log, params_file)
+    def start(self, name, params=None, params_file=None, ns=None):
+        tag = f"{ns.strip('/').replace('/', '_')}_{name}" if ns else name
+        log = os.path.join(self.log_dir, f"{tag}.log") if self.log_dir else None
+        p = NodeProcess(name, params, self.env, log, params_file, ns)
         self.procs.append(p)
         return p
 

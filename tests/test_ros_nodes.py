@@ -36,22 +36,32 @@ def probe(domain_id):
     p.close()
 
 
-def diagnostics_values(msgs):
+def diagnostics_values(msgs, name="/plant_node: plant"):
     for m in reversed(msgs):
         for st in m.status:
-            if st.name.startswith("flexmech_ros: plant"):
+            if st.name == name:
                 return st, {kv.key: kv.value for kv in st.values}
     return None, {}
 
 
+def _t(msg):
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def _bag_bytes(bag):
+    files = [os.path.join(bag, f) for f in os.listdir(bag)] if os.path.isdir(bag) else []
+    return sum(os.path.getsize(f) for f in files if f.endswith(".mcap"))
+
+
 def test_closed_loop_three_processes_match_offline(env, tmp_path):
     """Plant, PID and recorder; a 0.02 rad set-point step from q = 0; judged from the bag."""
-    bag = str(tmp_path / "run.mcap")
+    bag = str(tmp_path / "run")
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
         rec = group.start("recorder_node", {"output": bag})
+        assert wait_for(lambda: "subscribed to" in rec.output(), 60), rec.output()
         group.start("plant_node")
-        assert wait_for(lambda: os.path.exists(bag) and os.path.getsize(bag) > 20_000, 60), "no data recorded"
-        pid = group.start("pid_controller_node", {"step_size": 0.02, "step_time": 1.0})
+        assert wait_for(lambda: _bag_bytes(bag) > 20_000, 60), "no data recorded"
+        pid = group.start("pid_controller_node", {"setpoint": 0.0, "step_size": 0.02, "step_time": 1.0})
         assert wait_for(lambda: "controlling" in pid.output(), 60), pid.output()
         time.sleep(6.5)                                # the step 1 s after the first measurement
         group.stop_all()
@@ -72,7 +82,9 @@ def test_closed_loop_three_processes_match_offline(env, tmp_path):
     # Each further ms of loop latency moves this lightly damped loop (phase margin ~9 deg) by
     # ~5 % of the step over 5 s (measured offline); the ROS loop runs at 1-3 ms (ros-bench), so
     # 15 % of the step over the first 2 s after the step is the tolerance.
-    plant, pid = Plant(), Pid(10.0, 0.0, 0.1)
+    from flexmech_ros.nodes.pid_controller_node import PARAMETERS as PID
+
+    plant, pid = Plant(damping_ratio=0.01), Pid(PID["kp"].default, 0.0, PID["kd"].default)
     q_off, tau_off = [], []
     for k in range(1, 5001):
         plant.step()                                   # state at t = k ms
@@ -94,9 +106,10 @@ def test_plant_integrates_exactly_the_model(env, probe):
     from std_msgs.msg import Float64MultiArray
 
     js = probe.subscribe(JointState, "/joint_states", depth=5000)
+    erls = probe.subscribe(JointState, "/ground_truth/erls", depth=5000)
     pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
     with NodeGroup(env) as group:
-        group.start("plant_node", {"publish_rate": 1000.0, "command_timeout": 10.0})
+        group.start("plant_node", {"publish_rate": 1000.0, "command_timeout": 10.0, "damping_ratio": 0.0})
         assert probe.wait_for(lambda: len(js) > 50 and pub.get_subscription_count() > 0, 60)
         rng = np.random.default_rng(3)
         for _ in range(20):
@@ -107,7 +120,10 @@ def test_plant_integrates_exactly_the_model(env, probe):
     idx = np.round(stamps / 1e-3).astype(int)
     assert np.all(np.diff(idx) == 1), "one joint state per physics step, no gaps"
     tau = np.array([m.effort[0] for m in js])
-    q = np.array([m.position[3] for m in js])
+    assert [m.header.stamp for m in erls[:len(js)]] == [m.header.stamp for m in js[:len(erls)]]
+    assert list(js[0].name) == ["crank_joint", "coupler_joint", "rocker_joint"] and list(erls[0].name) == ["crank_erls"]
+    n = min(len(js), len(erls))
+    tau, q = tau[:n], np.array([m.position[0] for m in erls[:n]])
     assert tau[0] == 0.0 and q[0] == 0.0, "recording starts at rest, before the first command"
     replay = Plant()                      # at rest: the same state whatever the plant's sim time
     err = 0.0
@@ -141,7 +157,7 @@ def test_bad_commands_rejected_and_plant_keeps_running(env, probe, tmp_path):
         assert all(math.isfinite(v) for m in js for v in m.position)
         assert plant.alive()
         _, d = diagnostics_values(diag)
-        assert int(d["commands_accepted"]) >= 1 and d["error"] == ""
+        assert int(d["commands_accepted"]) >= 1 and d["fault"] == ""
         plant.stop()
         log = plant.output()
         assert "command rejected: command must be finite" in log, log
@@ -174,6 +190,7 @@ def test_parameters_validated_with_reason_and_reset(env, probe):
     from std_srvs.srv import Trigger
 
     js = probe.subscribe(JointState, "/joint_states")
+    erls = probe.subscribe(JointState, "/ground_truth/erls")
     pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
     with NodeGroup(env) as group:
         group.start("plant_node", {"command_timeout": 5.0})
@@ -186,35 +203,49 @@ def test_parameters_validated_with_reason_and_reset(env, probe):
         assert ok.successful
         pub.publish(Float64MultiArray(data=[5.0]))          # saturates at the new 0.5 N m
         assert probe.wait_for(lambda: js[-1].effort[0] == 0.5, 5), "saturation at the torque limit"
-        assert probe.wait_for(lambda: js[-1].position[3] > 0.05, 10)
-        res = probe.call(Trigger, "/plant_node/reset", Trigger.Request())
-        assert res.success
+        assert probe.wait_for(lambda: erls[-1].position[0] > 0.05, 10)
         pub.publish(Float64MultiArray(data=[0.0]))
-        assert probe.wait_for(lambda: abs(js[-1].position[3]) < 1e-9 and abs(js[-1].velocity[3]) < 1e-9, 5)
+        res = probe.call(Trigger, "/plant_node/reset", Trigger.Request())
+        t_reply = time.time()
+        assert res.success
+        assert probe.wait_for(lambda: _t(erls[-1]) > t_reply + 0.1, 5)
+        after = [m for m in erls if _t(m) > t_reply]      # the reply comes after the reset is done
+        assert after and all(m.position[0] == 0.0 and m.velocity[0] == 0.0 for m in after)
 
 
-def test_divergence_stops_integration_safely(env, probe):
+def test_a_fault_latches_and_the_device_keeps_reporting(env, probe):
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from std_srvs.srv import Trigger
 
-    js = probe.subscribe(JointState, "/joint_states")
+    js = probe.subscribe(JointState, "/joint_states", depth=5000)
     diag = probe.subscribe(DiagnosticArray, "/diagnostics")
     pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
     with NodeGroup(env) as group:
         plant = group.start("plant_node", {"torque_limit": 1e4, "command_timeout": 10.0, "diagnostics_rate": 5.0})
         assert probe.wait_for(lambda: len(js) > 10 and pub.get_subscription_count() > 0, 60)
-        pub.publish(Float64MultiArray(data=[1e4]))           # drives q out of the assembly range
-        assert probe.wait_for(lambda: diagnostics_values(diag)[1].get("error", ""), 10)
+        pub.publish(Float64MultiArray(data=[1e4]))           # a controller gone mad
+        assert probe.wait_for(lambda: diagnostics_values(diag)[1].get("fault", ""), 10)
         st, d = diagnostics_values(diag)
-        assert st.level == st.ERROR and "integration stopped" in d["error"]
+        assert st.level == st.ERROR and "fault at t" in st.message and "~/reset" in st.message, st.message
+        assert d["status"] == "faulted"
+        n = len(js)
+        time.sleep(1.0)
+        held = js[n:]
+        assert len(held) > 300, f"only {len(held)} joint states in 1 s while faulted"
+        assert all(m.effort[0] == 0.0 and all(v == 0.0 for v in m.velocity) for m in held), "held, zero torque"
         assert all(math.isfinite(v) for m in js for v in m.position), "no garbage published"
         assert plant.alive()
         pub.publish(Float64MultiArray(data=[0.0]))
         assert probe.call(Trigger, "/plant_node/reset", Trigger.Request()).success
         n = len(js)
         assert probe.wait_for(lambda: len(js) > n + 50, 10), "running again after reset"
+        assert probe.wait_for(lambda: diagnostics_values(diag)[1].get("status") in ("running", "watchdog"), 5)
+    stamps = np.array([_t(m) for m in js])
+    steps = np.round(np.diff(stamps) / 2e-3)
+    assert np.all(steps >= 1), "stamps never stand still or go back (fault, reset)"
+    assert np.abs(np.diff(stamps) - 2e-3 * steps).max() < 1e-6, "stamps are dt multiples apart"
 
 
 def test_invalid_startup_parameter_is_one_line_exit_2(env):
@@ -227,21 +258,30 @@ def test_invalid_startup_parameter_is_one_line_exit_2(env):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=["SIGINT", "SIGTERM", "SIGKILL"])
 def test_recorder_keeps_what_it_has(env, tmp_path, sig):
-    bag = str(tmp_path / "rec.mcap")
+    bag = str(tmp_path / "rec")
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
         group.start("plant_node")
         rec = group.start("recorder_node", {"output": bag, "chunk_size_kb": 16})
-        assert wait_for(lambda: os.path.exists(bag) and os.path.getsize(bag) > 100_000, 60)
+        assert wait_for(lambda: _bag_bytes(bag) > 100_000, 60)
         time.sleep(1.0)
         rec.signal(sig)
         rec.proc.wait(timeout=20)
     if sig == signal.SIGKILL:
-        fixed = str(tmp_path / "fixed.mcap")
+        fixed = str(tmp_path / "fixed")
         n = recover(bag, fixed)
         assert n > 1000, f"recovered only {n} messages"
+        before = {f: (tmp_path / "rec" / f).read_bytes() for f in os.listdir(bag)}
+        r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "bag-recover", bag, "--out", bag],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and "error" in r.stderr, "recovering onto the input is refused"
+        assert {f: (tmp_path / "rec" / f).read_bytes() for f in os.listdir(bag)} == before, "input unchanged"
         r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "bag-recover", bag, "--out",
-                            str(tmp_path / "cli.mcap")], capture_output=True, text=True, timeout=120)
+                            str(tmp_path / "cli")], capture_output=True, text=True, timeout=120)
         assert r.returncode == 0 and f"recovered {n} messages" in r.stdout, r.stdout + r.stderr
+        from rosbags.rosbag2 import Reader
+
+        with Reader(tmp_path / "cli") as reader:          # a rosbag2 directory with its metadata
+            assert reader.message_count == n
         data = read_topics(fixed)
         st = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in data["/joint_states"]])
         assert missing_stamps(st) == 0, "recovered messages are complete, without holes"
@@ -261,10 +301,11 @@ def test_demo_command_writes_bag_plot_and_summary(env, tmp_path):
                         "--json"], env=env, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
-    assert (out / "run.mcap").exists() and (out / "run.png").exists() and (out / "summary.json").exists()
+    assert (out / "run" / "metadata.yaml").exists() and (out / "run.png").exists() and (out / "summary.json").exists()
     assert summary["messages"]["/joint_states"] > 1000 and summary["joint_states_missing"] == 0
+    assert summary["failures"] == [] and summary["recorder_lost"] == {} and summary["plant_faults"] == 0
     assert 0 < summary["overshoot_pct"] < 200
-    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "bag-plot", str(out / "run.mcap"), "--out",
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "bag-plot", str(out / "run"), "--out",
                         str(tmp_path / "p.png")], env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and (tmp_path / "p.png").stat().st_size > 10_000, r.stderr
 
@@ -287,17 +328,20 @@ def test_sim_clock_faster_than_real_time(env, probe, tmp_path):
 
 
 def test_recorder_splits_files_and_each_is_readable(env, tmp_path):
-    bag = str(tmp_path / "split.mcap")
+    bag = str(tmp_path / "split")
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
         group.start("plant_node")
         rec = group.start("recorder_node", {"output": bag, "split_size_mb": 0.3, "chunk_size_kb": 16})
-        assert wait_for(lambda: os.path.exists(str(tmp_path / "split_2.mcap")), 60), rec.output()
+        assert wait_for(lambda: os.path.exists(os.path.join(bag, "split_2.mcap")), 60), rec.output()
         group.stop_all()
-    files = sorted(tmp_path.glob("split*.mcap"))
-    stamps = []
-    for f in files:
-        stamps += [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in read_topics(str(f))["/joint_states"]]
+    files = sorted((tmp_path / "split").glob("split_*.mcap"))
+    stamps = [_t(m) for _, m in read_topics(bag)["/joint_states"]]
     assert len(files) >= 3 and missing_stamps(np.sort(stamps)) == 0, "splits hold the whole sequence"
+    import yaml
+
+    with open(os.path.join(bag, "metadata.yaml")) as fh:
+        meta = yaml.safe_load(fh)["rosbag2_bagfile_information"]
+    assert meta["relative_file_paths"] == [f.name for f in files], "metadata lists every split"
 
 
 def test_linear_model_plant_over_ros(env, probe):
@@ -305,13 +349,14 @@ def test_linear_model_plant_over_ros(env, probe):
     from std_msgs.msg import Float64MultiArray
 
     js = probe.subscribe(JointState, "/joint_states")
+    erls = probe.subscribe(JointState, "/ground_truth/erls")
     pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
     with NodeGroup(env) as group:
         group.start("plant_node", {"model": "linear", "initial_q": 0.78, "command_timeout": 5.0})
-        assert probe.wait_for(lambda: len(js) > 10 and pub.get_subscription_count() > 0, 60)
-        assert all(m.position[3] == 0.78 for m in js), "at rest at q_e without torque"
+        assert probe.wait_for(lambda: len(erls) > 10 and pub.get_subscription_count() > 0, 60)
+        assert all(m.position[0] == 0.78 for m in erls), "at rest at q_e without torque"
         pub.publish(Float64MultiArray(data=[0.02]))
-        assert probe.wait_for(lambda: js[-1].position[3] > 0.79, 10), "the linearized plant moves under torque"
+        assert probe.wait_for(lambda: erls[-1].position[0] > 0.79, 10), "the linearized plant moves under torque"
         assert js[-1].effort[0] == 0.02
 
 

@@ -6,7 +6,11 @@ EXIT_BAD_INPUT = 2
 
 
 class CliError(Exception):
-    """A user error to report as one line."""
+    """A user error to report as one line (exit code 2)."""
+
+
+class RunFailed(Exception):
+    """A run that completed but failed its checks (plant fault, lost messages): exit code 1."""
 
 
 def parse_elements(text):

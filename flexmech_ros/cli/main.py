@@ -9,7 +9,7 @@ import argparse
 import sys
 
 from ..core.errors import FlexmechError
-from .common import EXIT_BAD_INPUT, CliError
+from .common import EXIT_BAD_INPUT, CliError, RunFailed
 
 def _float(name):
     def conv(text):
@@ -38,7 +38,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
-    from . import commands, ros_commands
+    from . import commands, loop_commands, ros_commands, urdf_command
 
     parser = _Parser(
         prog="flexmech", description="Flexible four-bar (Gasparetto 2001): model, experiments E1-E6/R, ROS tools.")
@@ -92,6 +92,8 @@ def build_parser():
     p.set_defaults(func=commands.cmd_reproduce)
 
     ros_commands.add_parsers(sub)
+    urdf_command.add_parser(sub)
+    loop_commands.add_parser(sub)
     return parser
 
 
@@ -101,6 +103,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except RunFailed as exc:
+        print(f"flexmech: FAILED: {exc}", file=sys.stderr)
+        return 1
     except (CliError, FlexmechError, ValueError, OSError) as exc:
         print(f"flexmech: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

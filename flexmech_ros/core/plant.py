@@ -3,11 +3,12 @@
 :class:`Plant` wraps the model and the fixed-step integrator with what a real
 drive does: it holds the last torque command, saturates it at the torque
 limit, zeroes it when commands stop (watchdog), rejects malformed commands,
-and stops integrating (with an error) when the state diverges.
-:class:`DeadlineClock` gives absolute deadlines and says how many steps are
-due, so a stalled process catches up by integrating the missed steps at once
-and simulated time stays aligned with wall time. The ROS node only moves data
-between these and messages.
+and latches a fault (overspeed, overdeflection, divergence, a configuration no
+chart resolves) instead of stopping: time goes on, the state is held at rest
+with zero torque and the reason is kept until :meth:`Plant.reset`, as a real
+drive keeps reporting its encoders while faulted. :class:`DeadlineClock`
+gives absolute deadlines and says how many steps are due. The ROS node only
+moves data between these and messages.
 """
 
 import math
@@ -21,6 +22,7 @@ from .systems import LinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import Mechanism, load_mechanism, with_overrides
 from .atlas import Atlas, build_atlas
+from .modal import rayleigh_for_damping
 from .simulator import Simulator
 from .tables import TermTable
 
@@ -131,11 +133,21 @@ class Plant:
         Saturation of every input torque [N m].
     command_timeout : float
         Without a command for this long (simulated time) [s] the torque drops to zero.
+    damping_ratio : float
+        Structural damping as a modal damping ratio [-] of the first two elastic modes at
+        ``initial_q`` (Rayleigh alpha, beta fitted to it, see
+        :func:`~flexmech_ros.core.modal.rayleigh_for_damping`); 0 keeps ``alpha``, ``beta``.
+    fault_max_rate : float
+        Overspeed fault: a joint or ERLS rate beyond this [rad/s].
+    fault_max_deflection : float
+        Overdeflection fault: an elastic nodal displacement beyond this [m] (far outside the
+        small-deformation model).
     """
 
     def __init__(self, *, model_kind="nonlinear", config=None, mechanism=None, elements=None,
                  gravity=False, alpha=0.0, beta=0.0, dt=1e-3, initial_q=0.0, torque_limit=2.0,
-                 command_timeout=0.1, prebuild=True, progress=None):
+                 command_timeout=0.1, damping_ratio=0.0, fault_max_rate=200.0, fault_max_deflection=0.05,
+                 prebuild=True, progress=None):
         if model_kind not in ("nonlinear", "linear"):
             raise ConfigurationError(f"model must be 'nonlinear' or 'linear', got {model_kind!r}")
         self.dt = require_positive("physics step dt [s]", dt)
@@ -146,12 +158,21 @@ class Plant:
             raise ConfigurationError(f"initial_q must be finite [rad], got {initial_q}")
         if mechanism is not None and config is not None:
             raise ConfigurationError("give a mechanism or a config file, not both")
+        self.fault_max_rate = require_positive("fault_max_rate [rad/s]", fault_max_rate)
+        self.fault_max_deflection = require_positive("fault_max_deflection [m]", fault_max_deflection)
+        zeta = float(damping_ratio)
+        if not 0.0 <= zeta < 1.0:
+            raise ConfigurationError(f"damping_ratio must be in [0, 1), got {damping_ratio}")
+        if zeta > 0 and (alpha or beta):
+            raise ConfigurationError("give damping_ratio or Rayleigh alpha/beta, not both")
         if mechanism is not None:
             desc = mechanism.description if isinstance(mechanism, Mechanism) else mechanism
-            mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha,
-                                            beta=beta))
         else:
-            mech = load_mechanism(config, elements=elements, gravity=gravity, alpha=alpha, beta=beta)
+            desc = load_mechanism(config).description
+        if zeta > 0:
+            alpha, beta = rayleigh_for_damping(
+                Mechanism(with_overrides(desc, elements=elements, gravity=gravity)), float(initial_q), zeta)
+        mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha, beta=beta))
         self.model = FlexibleModel(mech)
         self.mech = mech
         self.model_kind = model_kind
@@ -245,8 +266,17 @@ class Plant:
         """State of the current chart ``[ud, qd, u, q]``."""
         return self.sim.x
 
+    @property
+    def status(self):
+        """``'faulted'``, ``'paused'``, ``'watchdog'`` (no command: zero torque) or ``'running'``."""
+        if self.error is not None:
+            return "faulted"
+        if self.paused:
+            return "paused"
+        return "watchdog" if self.watchdog_active else "running"
+
     def reset(self):
-        """Back to rest at ``initial_q`` with zero torque; clears a stopped integration."""
+        """Back to rest at ``initial_q`` with zero torque; clears a latched fault. Time goes on."""
         self.sim.set_state(self.x0, chart=0)
         n_in = self.model.n_in
         self.commanded = np.zeros(n_in)
@@ -254,33 +284,87 @@ class Plant:
         self.watchdog_active = False
         self.watchdog_trips = getattr(self, "watchdog_trips", 0)
         self.commands_accepted = getattr(self, "commands_accepted", 0)
+        self.faults = getattr(self, "faults", 0)
+        self.paused = getattr(self, "paused", False)
         self.error = None
         self.tau = np.zeros(n_in)
         self._latched = np.zeros(n_in)
         self.readout.reset()
+        self._read()
+
+    def pause(self):
+        """Hold the mechanism at rest where it is, torque zero; time goes on (see :meth:`resume`)."""
+        self.paused = True
+        self._hold()
+
+    def resume(self):
+        """Leave :meth:`pause`: the watchdog counts from now."""
+        self.paused = False
+        self.last_command_t = self.t
+
+    def _chart_model(self):
+        return self.model if self.atlas is None else self.atlas.charts[self.sim.chart].model
+
+    def _hold(self):
+        x = self.sim.x.copy()
+        x[:self._chart_model().n] = 0.0
+        self.sim.set_state(x, chart=self.sim.chart)
+        self.tau = np.zeros(self.model.n_in)
+        self._latched = np.zeros(self.model.n_in)
+        self._read()
+
+    def _fault(self, reason):
+        self.error = f"fault at t = {self.t:.4f} s: {reason}"
+        self.faults += 1
+        self._hold()
 
     def step(self, torque=None):
-        """Advance one ``dt``. Returns False (and sets :attr:`error`) when integration stopped.
+        """Advance one ``dt``; returns True when the mechanism was integrated.
 
         A command takes effect at the first step boundary after it arrived, as
         on a drive with a fixed current-loop period: the step over
         ``[t, t + dt]`` applies the torque latched at ``t`` (the previous call),
         and latches the command known now for the next step. ``torque`` [N m]
         overrides that for this step (to replay a recorded run): one value per input.
+        Faulted or paused, time advances with the state held at rest and zero torque
+        (returns False); a fault (:attr:`error`) stays latched until :meth:`reset`.
         """
-        if self.error is not None:
-            return False
-        self.tau = self._latched if torque is None else np.array(torque, dtype=float).reshape(-1)
-        self._latched = self.applied_torque()
-        try:
-            self.sim.step(self.tau)
-        except FlexmechError as exc:
-            self.error = f"integration stopped at t = {self.t:.4f} s: {exc}"
-            return False
-        self.t = (self.steps + 1) * self.dt
+        held = self.error is not None or self.paused
+        if not held:
+            self.tau = self._latched if torque is None else np.array(torque, dtype=float).reshape(-1)
+            self._latched = self.applied_torque()
+            x_before, chart_before = self.sim.x, self.sim.chart
+            try:
+                self.sim.step(self.tau)
+            except FlexmechError as exc:
+                self.sim.set_state(x_before, chart=chart_before)
+                self._fault(str(exc))
+                held = True
         self.steps += 1
-        self.readout.read(*self._nodal()[:2])
+        self.t = self.steps * self.dt
+        if held:
+            return False
+        self._read()
+        reason = self._limit_violation()
+        if reason:
+            self._fault(reason)
+            return False
         return True
+
+    def _read(self):
+        self._pos, self._vel = self.readout.read(*self._nodal()[:2])
+
+    def _limit_violation(self):
+        m, x = self._chart_model(), self.sim.x
+        rates = np.concatenate([self._vel, x[m.n_u:m.n]])
+        if not np.all(np.abs(rates) <= self.fault_max_rate):
+            return (f"overspeed: a joint rate reached {np.nanmax(np.abs(rates)):.4g} rad/s "
+                    f"(fault_max_rate {self.fault_max_rate:g} rad/s)")
+        u = np.abs(x[m.n:m.n + m.n_u])
+        if not np.all(u <= self.fault_max_deflection):
+            return (f"overdeflection: an elastic displacement reached {np.nanmax(u):.4g} m "
+                    f"(fault_max_deflection {self.fault_max_deflection:g} m)")
+        return None
 
     # -- measurements ------------------------------------------------------------------------
     @property
@@ -324,11 +408,10 @@ class Plant:
         ``ud`` (shape (n_full,), world frame, node by node), ``r`` and ``b``
         (ERLS and deformed nodal positions, shape (n_full,)).
         """
-        b, rate, r = self._nodal()
-        model = self.model if self.atlas is None else self.atlas.charts[self.sim.chart].model
+        b, _, r = self._nodal()
+        model = self._chart_model()
         n, nu = model.n, model.n_u
         U, Ud = model.P @ self.x[n:n + nu], model.P @ self.x[:nu]
-        pos, vel = self.readout.read(b, rate)
-        return {"joint_position": pos, "joint_velocity": vel,
+        return {"joint_position": self._pos.copy(), "joint_velocity": self._vel.copy(),
                 "erls_position": np.array([self.q]), "erls_velocity": np.array([self.qd]),
                 "u": U, "ud": Ud, "r": r, "b": b}

@@ -3,6 +3,7 @@
 import math
 import sys
 import threading
+import traceback
 
 import rclpy
 from builtin_interfaces.msg import Time
@@ -26,32 +27,124 @@ def from_stamp(stamp):
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-def coerce(default, value):
-    """``value`` in the type of ``default``: ``-p rate:=100`` (an integer) sets a float parameter."""
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if isinstance(default, list) and isinstance(value, (list, tuple)):
-        return list(value)
-    return value
+class Param:
+    """A typed node parameter: its default, description, mutability and rule.
 
-
-def declare_parameters(node, table):
-    """Declare ``{name: (default, description, read_only)}``; returns the values, type-checked.
-
-    Numbers accept integers for float parameters; any other type mismatch is
-    an error naming the parameter, the value and the expected type.
+    A float parameter takes floats and integers (converted: ``-p torque_limit:=2``), never
+    booleans or strings; other types take exactly their own. ``lo``/``hi`` bound numbers
+    (``open`` makes a bound exclusive), ``choices`` strings. The same :meth:`check` runs at
+    start-up and on every later set.
     """
-    from rcl_interfaces.msg import ParameterDescriptor
 
-    values = {}
-    for name, (default, desc, read_only) in table.items():
-        node.declare_parameter(name, default, ParameterDescriptor(
-            description=desc, read_only=read_only, dynamic_typing=isinstance(default, float)))
-        value = coerce(default, node.get_parameter(name).value)
-        if type(value) is not type(default) and not (isinstance(default, list) and isinstance(value, list)):
-            raise FlexmechError(f"parameter {name} must be a {type(default).__name__}, got {value!r}")
-        values[name] = value
-    return values
+    def __init__(self, default, description, *, read_only=True, lo=None, hi=None, lo_open=False,
+                 hi_open=False, choices=None, allow_nan=False):
+        self.default, self.description, self.read_only = default, description, read_only
+        self.lo, self.hi, self.lo_open, self.hi_open = lo, hi, lo_open, hi_open
+        self.choices, self.allow_nan = choices, allow_nan
+
+    def rule(self):
+        """The rule in words (for messages and the descriptor)."""
+        d = self.default
+        if isinstance(d, list):
+            kind = "a list of " + ("integers" if d and isinstance(d[0], int) else "strings")
+        else:
+            kind = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}[type(d)]
+        parts = [kind]
+        if self.lo is not None:
+            parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
+        if self.hi is not None:
+            parts.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
+        if self.choices:
+            parts.append("one of " + ", ".join(repr(c) for c in self.choices))
+        return " ".join(parts[:1]) + (", " + " and ".join(parts[1:]) if parts[1:] else "")
+
+    def descriptor(self, name):
+        from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+        d = ParameterDescriptor(name=name, description=self.description, read_only=self.read_only,
+                                additional_constraints=self.rule(),
+                                dynamic_typing=isinstance(self.default, float))
+        if self.lo is not None and self.hi is not None:
+            if isinstance(self.default, float):
+                d.floating_point_range = [FloatingPointRange(from_value=float(self.lo), to_value=float(self.hi))]
+            elif isinstance(self.default, int) and not isinstance(self.default, bool):
+                d.integer_range = [IntegerRange(from_value=int(self.lo), to_value=int(self.hi))]
+        return d
+
+    def check(self, name, value):
+        """``value`` converted to the parameter's type; raises FlexmechError naming name, value and rule."""
+        def bad():
+            return FlexmechError(f"parameter {name} = {value!r} rejected: it must be {self.rule()}")
+
+        d = self.default
+        if isinstance(d, bool):
+            if not isinstance(value, bool):
+                raise bad()
+        elif isinstance(d, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise bad()
+            value = float(value)
+            if math.isnan(value) and not self.allow_nan or math.isinf(value):
+                raise bad()
+        elif isinstance(d, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise bad()
+        elif isinstance(d, str):
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                raise bad()
+        else:
+            value = list(value) if isinstance(value, (list, tuple)) else value
+            item = int if d and isinstance(d[0], int) else str
+            if not isinstance(value, list) or not all(isinstance(v, item) and not isinstance(v, bool)
+                                                      for v in value):
+                raise bad()
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isnan(value):
+            if self.lo is not None and (value < self.lo or (self.lo_open and value == self.lo)):
+                raise bad()
+            if self.hi is not None and (value > self.hi or (self.hi_open and value == self.hi)):
+                raise bad()
+        return value
+
+
+class Parameters:
+    """The node's parameters declared from ``{name: Param}``, checked at start-up and on every set.
+
+    ``apply(new)`` (optional) is called with the full set of values a change would give; it
+    raises :class:`FlexmechError` to refuse the change (cross-parameter rules) and otherwise
+    puts it into effect. ``values`` holds the current, converted values.
+    """
+
+    def __init__(self, node, table, apply=None):
+        self.table, self.apply, self.values = table, apply, {}
+        self._declared = False
+        node.add_on_set_parameters_callback(self._on_set)
+        for name, spec in table.items():
+            node.declare_parameter(name, spec.default, spec.descriptor(name))
+            self.values[name] = spec.check(name, node.get_parameter(name).value)
+        self._declared = True
+
+    def _on_set(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+
+        new = dict(self.values)
+        try:
+            for prm in params:
+                spec = self.table.get(prm.name)
+                if spec is None:
+                    continue
+                if spec.read_only and self._declared:
+                    raise FlexmechError(f"parameter {prm.name} is read-only: restart the node to change it")
+                new[prm.name] = spec.check(prm.name, prm.value)
+            if self._declared and self.apply is not None:
+                self.apply(new)
+        except FlexmechError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if self._declared:
+            self.values = new
+        return SetParametersResult(successful=True)
+
+    def __getitem__(self, name):
+        return self.values[name]
 
 
 class Worker:
@@ -65,12 +158,17 @@ class Worker:
     def __init__(self, node, target, name):
         self.stopping = threading.Event()
 
+        self.failed = False
+
         def run():
             try:
                 target(self.stopping)
             except Exception:  # noqa: BLE001
                 if node.context.ok():
-                    raise
+                    # A dead worker in a live process would be a silent device: end the process.
+                    traceback.print_exc()
+                    self.failed = True
+                    node.context.try_shutdown()
 
         self.thread = threading.Thread(target=run, name=name, daemon=True)
         self.thread.start()
@@ -85,9 +183,14 @@ def run_node(factory, name, args=None):
     """``rclpy.init``, spin the node made by ``factory()``, clean up; returns the exit code.
 
     Bad parameters (the node's own validation or rclpy's type checks) end the
-    process with one ``<name>: error: ...`` line and exit code 2.
+    process with one ``<name>: error: ...`` line and exit code 2; a fatal fault of the
+    node's own (an error with an ``exit_code``) with that code.
     """
-    rclpy.init(args=args if args is not None else sys.argv)
+    try:
+        rclpy.init(args=args if args is not None else sys.argv)
+    except RuntimeError as exc:           # rcl's RCLError: bad --ros-args
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
     node = None
     code = 0
     try:
@@ -97,9 +200,11 @@ def run_node(factory, name, args=None):
         pass
     except (FlexmechError, ParameterException) as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
-        code = 2
+        code = getattr(exc, "exit_code", 2)
     finally:
         if node is not None:
+            if any(w.failed for w in vars(node).values() if isinstance(w, Worker)):
+                code = 1
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -1,8 +1,10 @@
 """``pid_controller_node``: PID on the crank over topics, as on real hardware.
 
-Subscribes ``/joint_states`` (the measured joint, ``crank_joint`` by default)
-and ``/crank_setpoint`` (``std_msgs/Float64`` [rad]); publishes
-``/effort_controller/commands`` (``std_msgs/Float64MultiArray``) and
+Subscribes the measured joint: ``ground_truth/erls`` for an ERLS coordinate
+(``crank_erls``, the paper's y = q: the default) or ``joint_states`` for a
+physical joint (``crank_joint``, the shaft encoder), and ``crank_setpoint``
+(``std_msgs/Float64`` [rad]); publishes ``effort_controller/commands``
+(``std_msgs/Float64MultiArray``) and
 ``~/controller_state`` (``sensor_msgs/JointState`` stamped with the
 measurement the command was computed from: position = set-point, velocity =
 error, effort = command). The law is :class:`flexmech_ros.core.pid.Pid`.
@@ -18,34 +20,41 @@ import math
 import threading
 import time
 
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from ..core.errors import ConfigurationError
 from ..core.pid import Pid
 from ..core.plant import DeadlineClock
-from .common import Worker, coerce, declare_parameters, from_stamp, run_node
+from .common import Param, Parameters, Worker, from_stamp, run_node
 
 PARAMETERS = {
-    "kp": (10.0, "proportional gain [N m/rad]", False),
-    "ki": (0.0, "integral gain [N m/(rad s)]", False),
-    "kd": (0.1, "derivative gain (on the measurement) [N m s/rad]", False),
-    "tau_ff": (0.0, "feed-forward torque, e.g. the static holding torque [N m]", False),
-    "u_min": (-2.0, "lower output limit [N m]", False),
-    "u_max": (2.0, "upper output limit [N m]", False),
-    "derivative_filter_tc": (0.0, "first-order filter time constant of the derivative [s]", False),
-    "rate": (1000.0, "update rate with trigger 'timer' [Hz]", True),
-    "trigger": ("measurement", "'measurement' (every joint state, at the plant's rate) or 'timer' (own rate)", True),
-    "feedback_joint": ("crank_erls", "joint of /joint_states that is measured: crank_erls (the paper's "
-                       "y = q) or crank_joint (the shaft encoder, y = q + theta_1)", True),
-    "setpoint": (float("nan"), "initial set-point [rad]; NaN: hold the first measurement", True),
-    "step_size": (0.0, "built-in profile: set-point step [rad] (0: none)", True),
-    "step_time": (1.0, "built-in profile: step time after the first measurement [s]", True),
-    "qos_depth": (100, "history depth", True),
-    "publish_state": (False, "publish ~/controller_state (the loop-latency benchmark needs it)", True),
+    # Defaults from the sampled-loop analysis (flexmech loop-analysis; README "Loop stability"):
+    # on q at 500 Hz with 2 ms delay and 1 % damping, phase margin 24 deg, gain margin 20; the
+    # paper's kp 10, kd 0.1 leave 6.6 deg (a 7 ms delay margin that CPU stalls exceed).
+    "kp": Param(5.0, "proportional gain [N m/rad] (the paper: 10)", read_only=False, lo=0.0, hi=1e6),
+    "ki": Param(0.0, "integral gain [N m/(rad s)]", read_only=False, lo=0.0, hi=1e6),
+    "kd": Param(0.2, "derivative gain (on the measurement) [N m s/rad] (the paper: 0.1)", read_only=False,
+                lo=0.0, hi=1e6),
+    "tau_ff": Param(0.0, "feed-forward torque, e.g. the static holding torque [N m]", read_only=False,
+                    lo=-1e6, hi=1e6),
+    "u_min": Param(-2.0, "lower output limit [N m]", read_only=False, lo=-1e6, hi=1e6),
+    "u_max": Param(2.0, "upper output limit [N m]", read_only=False, lo=-1e6, hi=1e6),
+    "derivative_filter_tc": Param(0.0, "first-order filter time constant of the derivative [s]",
+                                  read_only=False, lo=0.0, hi=10.0),
+    "rate": Param(1000.0, "update rate with trigger 'timer' [Hz]", lo=0.0, hi=10000.0, lo_open=True),
+    "trigger": Param("measurement", "'measurement' (every measurement, at the plant's rate) or 'timer' "
+                                    "(own rate)", choices=("measurement", "timer")),
+    "feedback_joint": Param("crank_erls", "measured joint: an ERLS coordinate '<link>_erls' from "
+                                          "ground_truth/erls (crank_erls: the paper's y = q), or a joint of "
+                                          "joint_states (crank_joint: the shaft encoder, y = q + theta_1)"),
+    "setpoint": Param(float("nan"), "set-point at start and after a restart [rad]; NaN: hold the first "
+                                    "measurement", allow_nan=True),
+    "step_size": Param(0.0, "built-in profile: set-point step [rad] (0: none)", lo=-1e3, hi=1e3),
+    "step_time": Param(1.0, "built-in profile: step time after the first measurement [s]", lo=0.0, hi=1e6),
+    "qos_depth": Param(100, "history depth", lo=1, hi=100000),
+    "publish_state": Param(False, "publish ~/controller_state (the loop-latency benchmark needs it)"),
 }
 
 GAINS = ("kp", "ki", "kd", "tau_ff", "u_min", "u_max", "derivative_filter_tc")
@@ -56,23 +65,16 @@ class PidControllerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("pid_controller_node", **kwargs)
-        p = declare_parameters(self, PARAMETERS)
-        if p["trigger"] not in ("timer", "measurement"):
-            raise ConfigurationError(f"trigger must be 'timer' or 'measurement', got {p['trigger']!r}")
-        if not (0 < p["rate"] <= 10000):
-            raise ConfigurationError(f"rate must be in (0, 10000] Hz, got {p['rate']}")
-        for key in ("step_size", "step_time"):
-            if not math.isfinite(p[key]) or (key == "step_time" and p[key] < 0):
-                raise ConfigurationError(f"{key} must be finite (step_time >= 0), got {p[key]}")
-        self.pid = Pid(**self._gains(p))
-        self.params = p
-        qos = QoSProfile(depth=p["qos_depth"])
-        self.pub_cmd = self.create_publisher(Float64MultiArray, "/effort_controller/commands", qos)
-        self.pub_state = self.create_publisher(JointState, "~/controller_state", qos)
-        self.create_subscription(JointState, "/joint_states", self._on_joint_state, qos)
-        self.create_subscription(Float64, "/crank_setpoint", self._on_setpoint, 10)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self._lock = threading.Lock()
+        self.params = Parameters(self, PARAMETERS, apply=self._apply)
+        p = self.params
+        self.pid = Pid(**self._gains(p.values))
+        qos = QoSProfile(depth=p["qos_depth"])
+        self.pub_cmd = self.create_publisher(Float64MultiArray, "effort_controller/commands", qos)
+        self.pub_state = self.create_publisher(JointState, "~/controller_state", qos)
+        topic = "ground_truth/erls" if p["feedback_joint"].endswith("_erls") else "joint_states"
+        self.create_subscription(JointState, topic, self._on_joint_state, qos)
+        self.create_subscription(Float64, "crank_setpoint", self._on_setpoint, 10)
         self._latest = None            # (stamp [s], measurement [rad], header stamp)
         self._used_stamp = None
         self._t_first = None
@@ -88,19 +90,9 @@ class PidControllerNode(Node):
         g["tf"] = g.pop("derivative_filter_tc")
         return g
 
-    def _on_set_parameters(self, params):
-        new = dict(self.params)
-        for prm in params:
-            if prm.name in PARAMETERS and PARAMETERS[prm.name][2]:
-                return SetParametersResult(successful=False, reason=f"{prm.name} is read-only")
-            new[prm.name] = coerce(PARAMETERS[prm.name][0], prm.value) if prm.name in PARAMETERS else prm.value
-        try:
-            with self._lock:
-                self.pid.set_gains(**self._gains(new))
-        except (ConfigurationError, TypeError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        self.params = new
-        return SetParametersResult(successful=True)
+    def _apply(self, new):
+        with self._lock:
+            self.pid.set_gains(**self._gains(new))
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_joint_state(self, msg):

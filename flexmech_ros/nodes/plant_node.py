@@ -1,20 +1,32 @@
-"""``plant_node``: the flexible four-bar stepped in real time, over ros2_control-style topics.
+"""``plant_node``: a flexible mechanism stepped in real time, as a ROS 2 device.
 
-Subscribes ``/effort_controller/commands`` (``std_msgs/Float64MultiArray``, one
-torque [N m] per input of the mechanism, in YAML order); publishes ``/joint_states``
-(the measured joints named in the YAML, then ``<link>_erls``; four-bar: crank shaft, coupler at B,
-rocker at D), ``/elastic_displacements`` (``sensor_msgs/JointState``: every
-node's ``s_x, s_y, theta`` and their rates, named ``node<i>_s_x`` ...),
-``/mechanism_markers`` (``visualization_msgs/MarkerArray``, scaled deflection),
-``/diagnostics``, and optionally ``/clock``. Service ``~/reset``
-(``std_srvs/Trigger``). All stamps are simulation time.
+Topics and services are relative (``-r __ns:=/r1`` moves them all):
 
-The physics runs in a dedicated thread on absolute deadlines; after a stall
-it integrates the missed steps at once (publishing each, so the message
-sequence has no gaps) and reports the overrun. The executor in the main
-thread serves commands, parameters and the service.
+- subscribes ``effort_controller/commands`` (``std_msgs/Float64MultiArray``, one torque
+  [N m] per input of the mechanism, in YAML order; best effort, keep last: reliable and
+  best-effort publishers both match);
+- publishes ``joint_states`` (the physical joints named in the YAML: four-bar
+  ``crank_joint``, ``coupler_joint``, ``rocker_joint``), ``ground_truth/erls``
+  (``sensor_msgs/JointState``: the ERLS coordinate q, a virtual sensor no rig has),
+  ``elastic_displacements`` (``sensor_msgs/JointState``: ``node<i>_s_x/_s_y/_theta`` and
+  rates), ``mechanism_markers``, ``robot_description`` (``std_msgs/String``, transient
+  local: the URDF of :mod:`flexmech_ros.urdf`), and the global ``/diagnostics``, optional
+  ``/clock`` and, where ``tf2_msgs`` is importable, ``/tf`` with the deformed node frames;
+- services ``~/reset`` and ``~/start`` (``std_srvs/Trigger``).
+
+The device never falls silent: running, watchdog, paused or faulted, the physics thread
+keeps simulated time going and publishes at the configured rates; a fault holds the
+state at rest with zero torque until ``~/reset``. Stamps are ROS time: epoch (wall time
+when stepping starts) + simulated time in real-time mode, simulated time with
+``publish_clock``. Under CPU starvation the ``overload_policy`` decides: ``stretch``
+(default) never integrates more than ``max_burst`` steps per wake-up (a controller meets
+no batch of stale steps; a short stall is caught up at up to ``max_burst`` times real
+time) and drops what lags beyond ``max_lag``: simulated time stretches, stamps stay
+``dt`` apart and fall behind ``now()`` (reported); ``catch_up`` integrates every missed
+step at once.
 """
 
+import collections
 import math
 import threading
 import time
@@ -22,44 +34,75 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
-from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ..core.errors import FlexmechError
+from ..core.errors import ConfigurationError, FlexmechError
 from ..core.plant import CommandRejected, DeadlineClock, Plant
-from .common import Worker, coerce, declare_parameters, run_node, to_stamp
+from .common import Param, Parameters, Worker, run_node, to_stamp
 
+COMMAND_TYPE = "std_msgs/msg/Float64MultiArray"
 
-# name: (default, description, read_only)
 PARAMETERS = {
-    "physics_dt": (0.001, "physics step [s]", True),
-    "publish_rate": (500.0, "/joint_states rate [Hz] (<= 1/physics_dt)", True),
-    "elastic_rate": (0.0, "/elastic_displacements rate [Hz], a divisor of publish_rate (0: publish_rate)", True),
-    "marker_rate": (30.0, "MarkerArray rate [Hz] (0: off)", False),
-    "diagnostics_rate": (1.0, "diagnostics rate [Hz]", True),
-    "model": ("nonlinear", "'nonlinear' or 'linear' (linearized about initial_q)", True),
-    "mechanism_config": ("", "mechanism YAML; empty: the paper's four-bar", True),
-    "elements": ([0], "beam elements per link, in YAML order ([0]: the mesh of the YAML)", True),
-    "gravity": (False, "gravity along -Y", True),
-    "rayleigh_alpha": (0.0, "Rayleigh damping alpha [1/s]", True),
-    "rayleigh_beta": (0.0, "Rayleigh damping beta [s]", True),
-    "initial_q": (0.0, "crank angle at start and after reset [rad]", True),
-    "torque_limit": (2.0, "torque saturation of every input [N m]", False),
-    "command_timeout": (0.1, "watchdog: zero torque after this long without a command [s]", False),
-    "qos_depth": (1000, "history depth of publishers and the command subscription (a reliable writer "
-                        "keeps this many samples for a slow reader such as the recorder)", True),
-    "qos_reliability": ("reliable", "'reliable' or 'best_effort'", True),
-    "publish_clock": (False, "publish /clock (run other nodes with use_sim_time)", True),
-    "real_time_factor": (1.0, "simulated seconds per wall second (with publish_clock, may be > 1)", True),
-    "deflection_scale": (100.0, "scale of the elastic deflection in the markers [-]", False),
-    "frame_id": ("world", "frame of the markers", True),
+    "physics_dt": Param(0.001, "physics step [s]", lo=1e-5, hi=0.01),
+    "publish_rate": Param(500.0, "joint_states and ground_truth/erls rate [Hz] (<= 1/physics_dt)",
+                          lo=0.0, hi=1e5, lo_open=True),
+    "elastic_rate": Param(0.0, "elastic_displacements rate [Hz], a divisor of publish_rate "
+                               "(0: publish_rate)", lo=0.0, hi=1e5),
+    "marker_rate": Param(30.0, "mechanism_markers and /tf rate [Hz] (0: off)", read_only=False,
+                         lo=0.0, hi=1000.0),
+    "diagnostics_rate": Param(1.0, "/diagnostics rate [Hz]", lo=0.0, hi=100.0, lo_open=True),
+    "model": Param("nonlinear", "'nonlinear' or 'linear' (linearized about initial_q)",
+                   choices=("nonlinear", "linear")),
+    "mechanism_config": Param("", "mechanism YAML; empty: the paper's four-bar"),
+    "elements": Param([0], "beam elements per link, in YAML order ([0]: the mesh of the YAML)"),
+    "gravity": Param(False, "gravity along -Y"),
+    "damping_ratio": Param(0.01, "structural damping: modal damping ratio of the first two elastic "
+                                 "modes [-] (Rayleigh fit); 0: rayleigh_alpha/beta (the paper: undamped)",
+                           lo=0.0, hi=1.0, hi_open=True),
+    "rayleigh_alpha": Param(0.0, "Rayleigh damping alpha [1/s] (with damping_ratio 0)", lo=0.0, hi=1e6),
+    "rayleigh_beta": Param(0.0, "Rayleigh damping beta [s] (with damping_ratio 0)", lo=0.0, hi=1.0),
+    "initial_q": Param(0.0, "ERLS coordinate at start and after reset [rad]", lo=-1e3, hi=1e3),
+    "torque_limit": Param(2.0, "torque saturation of every input [N m]", read_only=False,
+                          lo=0.0, hi=1e6, lo_open=True),
+    "command_timeout": Param(0.1, "watchdog: zero torque after this long without a command [s]",
+                             read_only=False, lo=0.0, hi=1e6, lo_open=True),
+    "fault_max_rate": Param(200.0, "fault: a joint rate beyond this [rad/s]", lo=0.0, hi=1e6, lo_open=True),
+    "fault_max_deflection": Param(0.05, "fault: an elastic displacement beyond this [m]",
+                                  lo=0.0, hi=10.0, lo_open=True),
+    "start_paused": Param(False, "hold the mechanism at rest (time running) until ~/start is called"),
+    "state_history": Param(3000, "history depth of the state publishers (reliable: a subscriber "
+                                 "stalled this many publications loses nothing)", lo=1, hi=100000),
+    "command_depth": Param(5, "history depth of the command subscription (best effort, keep last)",
+                           lo=1, hi=1000),
+    "publish_clock": Param(False, "publish /clock with simulated time (other nodes: use_sim_time)"),
+    "real_time_factor": Param(1.0, "simulated seconds per wall second (!= 1 only with publish_clock)",
+                              lo=0.0, hi=1000.0, lo_open=True),
+    "overload_policy": Param("stretch", "when the machine cannot keep up: 'stretch' (at most max_burst "
+                                        "steps per wake-up; simulated time drops what lags beyond max_lag) "
+                                        "or 'catch_up' (every missed step, at once)",
+                             choices=("stretch", "catch_up")),
+    "max_burst": Param(3, "stretch: most steps integrated back to back after a late wake-up", lo=1, hi=1000),
+    "max_lag": Param(0.05, "stretch: simulated time behind wall time beyond this [s] is dropped",
+                     lo=0.0, hi=10.0, lo_open=True),
+    "deflection_scale": Param(100.0, "scale of the elastic deflection in the markers [-]",
+                              read_only=False, lo=0.0, hi=1e6),
+    "frame_prefix": Param("<namespace>", "prefix of the TF, URDF and marker frames ('<namespace>': the "
+                                         "node's namespace, e.g. 'r1/' under /r1)"),
 }
+
+
+def _frame_prefix(value, namespace):
+    if value != "<namespace>":
+        return value
+    ns = namespace.strip("/")
+    return f"{ns}/" if ns else ""
 
 
 class PlantNode(Node):
@@ -67,54 +110,62 @@ class PlantNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("plant_node", **kwargs)
-        p = declare_parameters(self, PARAMETERS)
-        self._check_rates(p)
-        if p["qos_reliability"] not in ("reliable", "best_effort"):
-            raise FlexmechError(f"qos_reliability must be 'reliable' or 'best_effort', got {p['qos_reliability']!r}")
-        if p["qos_depth"] < 1:
-            raise FlexmechError(f"qos_depth must be >= 1, got {p['qos_depth']}")
-        rtf = p["real_time_factor"]
-        if not (rtf > 0 and math.isfinite(rtf)) or (rtf != 1.0 and not p["publish_clock"]):
-            raise FlexmechError(f"real_time_factor must be > 0, and != 1 only with publish_clock, got {rtf}")
+        self.params = Parameters(self, PARAMETERS, apply=self._apply)
+        p = dict(self.params.values)
+        self._check(p)
         self.plant = Plant(model_kind=p["model"], config=p["mechanism_config"] or None,
                            elements=None if list(p["elements"]) == [0] else list(p["elements"]),
-                           gravity=p["gravity"], alpha=p["rayleigh_alpha"],
-                           beta=p["rayleigh_beta"], dt=p["physics_dt"], initial_q=p["initial_q"],
-                           torque_limit=p["torque_limit"], command_timeout=p["command_timeout"])
-        self.params = p
+                           gravity=p["gravity"], damping_ratio=p["damping_ratio"],
+                           alpha=p["rayleigh_alpha"], beta=p["rayleigh_beta"], dt=p["physics_dt"],
+                           initial_q=p["initial_q"], torque_limit=p["torque_limit"],
+                           command_timeout=p["command_timeout"], fault_max_rate=p["fault_max_rate"],
+                           fault_max_deflection=p["fault_max_deflection"])
+        if p["start_paused"]:
+            self.plant.pause()
         self.sim_clock = p["publish_clock"]
-        # Real-time mode: stamps are wall-aligned simulation time (epoch + t_sim).
-        self.epoch = 0.0 if self.sim_clock else time.time()
-        qos = QoSProfile(depth=p["qos_depth"], reliability=(
-            ReliabilityPolicy.RELIABLE if p["qos_reliability"] == "reliable" else ReliabilityPolicy.BEST_EFFORT))
-        self.pub_joints = self.create_publisher(JointState, "/joint_states", qos)
-        self.pub_elastic = self.create_publisher(JointState, "/elastic_displacements", qos)
-        self.pub_markers = self.create_publisher(MarkerArray, "/mechanism_markers", 10)
+        self.frame_prefix = _frame_prefix(p["frame_prefix"], self.get_namespace())
+        state_qos = QoSProfile(depth=p["state_history"], reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_joints = self.create_publisher(JointState, "joint_states", state_qos)
+        self.pub_erls = self.create_publisher(JointState, "ground_truth/erls", state_qos)
+        self.pub_elastic = self.create_publisher(JointState, "elastic_displacements", state_qos)
+        self.pub_markers = self.create_publisher(MarkerArray, "mechanism_markers", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.sim_clock else None
-        self.create_subscription(Float64MultiArray, "/effort_controller/commands", self._on_command, qos)
+        self._publish_robot_description()
+        self._tf = self._tf_publisher()
+        self.create_subscription(Float64MultiArray, "effort_controller/commands", self._on_command,
+                                 QoSProfile(depth=p["command_depth"], reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.command_topic = self.resolve_topic_name("effort_controller/commands")
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_service(Trigger, "~/start", self._on_start)
         self._elastic_names = [f"node{i + 1}_{c}" for i in range(self.plant.mech.n_nodes)
                                for c in ("s_x", "s_y", "theta")]
-        # The measured joints of the mechanism YAML (for the four-bar: crank_joint, coupler_joint,
-        # rocker_joint), then the ERLS coordinates (crank_erls: a virtual sensor, the paper's y = q).
-        self._joint_names = self.plant.joint_names + self.plant.erls_names
         self._zero_erls = [0.0] * len(self.plant.erls_names)
         self._lock = threading.Lock()
-        self._reset_requested = False
+        self._requests = collections.deque()      # (action, threading.Event) for the physics thread
         self.commands_rejected = 0
         self.overruns = 0
         self.catch_up_steps = 0
+        self.stretched = 0.0
         self.max_lag = 0.0
+        self.wrong_type = []
+        self._last_rejection = ""
         self._step_us = np.zeros(10000)
+        self._stamp_lag_us = np.zeros(10000)
         self._pub_period_us = np.zeros(10000)
         self._n_pub = 0
         self._last_pub = None
         self._n_timed = 0
-        self._last_error_logged = None
+        self._window = collections.deque(maxlen=1000)   # (wall [s], simulated [s]) per diagnostics tick
+        self._logged_error = None
         self._t_start = time.perf_counter()
-        self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate"], self._publish_diagnostics)
+        self.epoch = 0.0
+        if self.get_parameter("use_sim_time").value and not self.sim_clock:
+            self.get_logger().warning("use_sim_time has no effect on the plant: it is the time source "
+                                      "(publish_clock:=true publishes simulated time on /clock)")
+        # Diagnostics on a steady clock: they go on whatever use_sim_time says.
+        self.create_timer(1.0 / p["diagnostics_rate"], self._publish_diagnostics,
+                          clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self._worker = Worker(self, self._run, "physics")
         mesh = [link.n_elements for link in self.plant.mech.links]
         tables = self.plant.tables
@@ -123,46 +174,30 @@ class PlantNode(Node):
                 f"tables: {tables['nodes']} nodes over {len(self.plant.atlas)} charts in "
                 f"{tables['seconds']:.1f} s ({tables['cached']} charts from the cache)")
         self.get_logger().info(
-            f"plant running: {self.plant.mech.name}, {p['model']} model, elements {mesh}, "
-            f"gravity {p['gravity']}, dt {p['physics_dt'] * 1e3:g} ms, publishing at "
-            f"{p['publish_rate']:g} Hz")
+            f"plant {'paused (call ~/start)' if p['start_paused'] else 'running'}: {self.plant.mech.name}, "
+            f"{p['model']} model, elements {mesh}, damping alpha {self.plant.mech.alpha:.4g} 1/s beta "
+            f"{self.plant.mech.beta:.4g} s, gravity {p['gravity']}, dt {p['physics_dt'] * 1e3:g} ms, "
+            f"publishing at {p['publish_rate']:g} Hz on {self.resolve_topic_name('joint_states')}")
 
     # -- parameters --------------------------------------------------------------------------
     @staticmethod
-    def _check_rates(p):
+    def _check(p):
+        """Rules between parameters (each parameter's own rule is in :data:`PARAMETERS`)."""
         dt = p["physics_dt"]
-        if not (dt > 0 and math.isfinite(dt)):
-            raise FlexmechError(f"physics_dt must be a positive step [s], got {dt}")
-        if not (0 < p["publish_rate"] <= 1.0 / dt + 1e-9):
-            raise FlexmechError(f"publish_rate must be in (0, 1/physics_dt = {1 / dt:g}] Hz, got {p['publish_rate']}")
-        if p["elastic_rate"] == 0.0:
-            p["elastic_rate"] = p["publish_rate"]
-        ratio = p["publish_rate"] / p["elastic_rate"] if p["elastic_rate"] > 0 else -1.0
+        if p["publish_rate"] > 1.0 / dt + 1e-9:
+            raise FlexmechError(f"parameter publish_rate = {p['publish_rate']:g} Hz rejected: it must be "
+                                f"<= 1/physics_dt = {1 / dt:g} Hz")
+        ratio = p["publish_rate"] / (p["elastic_rate"] or p["publish_rate"])
         if not (ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
-            raise FlexmechError(f"elastic_rate must divide publish_rate ({p['publish_rate']:g} Hz), got {p['elastic_rate']}")
-        if not (0 <= p["marker_rate"] <= 1000):
-            raise FlexmechError(f"marker_rate must be in [0, 1000] Hz, got {p['marker_rate']}")
-        if not (0 < p["diagnostics_rate"] <= 100):
-            raise FlexmechError(f"diagnostics_rate must be in (0, 100] Hz, got {p['diagnostics_rate']}")
-        if not (p["deflection_scale"] >= 0 and math.isfinite(p["deflection_scale"])):
-            raise FlexmechError(f"deflection_scale must be >= 0, got {p['deflection_scale']}")
+            raise FlexmechError(f"parameter elastic_rate = {p['elastic_rate']:g} Hz rejected: it must divide "
+                                f"publish_rate = {p['publish_rate']:g} Hz")
+        if p["real_time_factor"] != 1.0 and not p["publish_clock"]:
+            raise FlexmechError(f"parameter real_time_factor = {p['real_time_factor']:g} rejected: "
+                                "it can differ from 1 only with publish_clock:=true")
 
-    def _on_set_parameters(self, params):
-        new = dict(self.params)
-        for prm in params:
-            if prm.name in PARAMETERS and PARAMETERS[prm.name][2]:
-                return SetParametersResult(successful=False,
-                                           reason=f"{prm.name} is read-only: restart the plant to change it")
-            new[prm.name] = coerce(PARAMETERS[prm.name][0], prm.value) if prm.name in PARAMETERS else prm.value
-        try:
-            self._check_rates(new)
-            self.plant.set_limits(torque_limit=new["torque_limit"], command_timeout=new["command_timeout"])
-        except (FlexmechError, TypeError) as exc:
-            self.plant.set_limits(torque_limit=self.params["torque_limit"],
-                                  command_timeout=self.params["command_timeout"])
-            return SetParametersResult(successful=False, reason=str(exc))
-        self.params = new
-        return SetParametersResult(successful=True)
+    def _apply(self, new):
+        self._check(new)
+        self.plant.set_limits(torque_limit=new["torque_limit"], command_timeout=new["command_timeout"])
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_command(self, msg):
@@ -171,21 +206,39 @@ class PlantNode(Node):
                 self.plant.command(msg.data)
         except CommandRejected as exc:
             self.commands_rejected += 1
+            self._last_rejection = str(exc)
             self.get_logger().warning(f"command rejected: {exc}", throttle_duration_sec=1.0)
 
+    def _request(self, action):
+        """Have the physics thread do ``action`` between two steps; wait until it is done."""
+        done = threading.Event()
+        self._requests.append((action, done))
+        return done.wait(timeout=5.0)
+
     def _on_reset(self, request, response):
-        with self._lock:
-            self._reset_requested = True
-        response.success = True
-        response.message = f"plant reset to rest at q = {self.plant.initial_q} rad"
+        response.success = self._request(self.plant.reset)
+        response.message = (f"plant reset to rest at q = {self.plant.initial_q} rad, t = {self.plant.t:.3f} s"
+                            if response.success else "reset not done within 5 s")
+        if response.success:
+            self.get_logger().info(response.message)
+        return response
+
+    def _on_start(self, request, response):
+        was_paused = self.plant.paused
+        response.success = self._request(self.plant.resume)
+        response.message = ("started" if was_paused else "already running") if response.success else \
+            "start not done within 5 s"
         return response
 
     # -- physics thread ----------------------------------------------------------------------
     def _run(self, stopping):
-        plant = self.plant
-        clock = DeadlineClock(plant.dt / self.params["real_time_factor"])
-        pub_every = max(1, int(round(1.0 / (self.params["publish_rate"] * plant.dt))))
-        el_every = max(1, int(round(1.0 / (self.params["elastic_rate"] * plant.dt))))
+        plant, p = self.plant, self.params
+        clock = DeadlineClock(plant.dt / p["real_time_factor"])
+        self.epoch = 0.0 if self.sim_clock else time.time() - clock.lag()
+        pub_every = max(1, int(round(1.0 / (p["publish_rate"] * plant.dt))))
+        el_every = max(1, int(round(1.0 / ((p["elastic_rate"] or p["publish_rate"]) * plant.dt))))
+        stretch = p["overload_policy"] == "stretch"
+        max_burst, max_lag_steps = p["max_burst"], int(p["max_lag"] / clock.period)
         last_marker = -1.0
         self._publish_state()
         while not stopping.is_set():
@@ -197,45 +250,60 @@ class PlantNode(Node):
                 continue
             if due > 1:
                 self.overruns += 1
-                self.catch_up_steps += due - 1
                 self.max_lag = max(self.max_lag, clock.lag())
+                if stretch and due > max_lag_steps:
+                    # Simulated time stretches: steps this late are never integrated (they would
+                    # meet stale commands); stamps stay dt apart and fall behind now().
+                    skipped = due - max_lag_steps
+                    clock.start += skipped * clock.period
+                    self.stretched += skipped * plant.dt
+                if stretch:
+                    due = min(due, max_burst)
+                self.catch_up_steps += due - 1
             for _ in range(due):
                 t0 = time.perf_counter()
                 with self._lock:
-                    if self._reset_requested:
-                        plant.reset()
-                        self._reset_requested = False
-                        self.get_logger().info("plant reset")
-                    ok = plant.step()
+                    while self._requests:
+                        action, done = self._requests.popleft()
+                        action()
+                        done.set()
+                    plant.step()
                 clock.advance()
-                if not ok:
-                    if self._last_error_logged != plant.error:
-                        self.get_logger().error(plant.error)
-                        self._last_error_logged = plant.error
-                    continue
-                self._last_error_logged = None
                 self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
                 self._n_timed += 1
+                if plant.error != self._logged_error:
+                    if plant.error:
+                        self.get_logger().error(f"{plant.error}; state held, torque zero until ~/reset")
+                    self._logged_error = plant.error
                 if plant.steps % pub_every == 0:
                     self._publish_state(elastic=plant.steps % el_every == 0)
-                mr = self.params["marker_rate"]
+                mr = p["marker_rate"]
                 if mr > 0 and plant.t - last_marker >= 1.0 / mr - 1e-9:
                     last_marker = plant.t
                     self._publish_markers()
 
+    def _stamp(self):
+        return to_stamp(self.epoch + self.plant.t)
+
     def _publish_state(self, elastic=True):
         plant = self.plant
         m = plant.measurements()
-        stamp = to_stamp(self.epoch + plant.t)
+        stamp = self._stamp()
         js = JointState()
         js.header.stamp = stamp
-        js.name = self._joint_names
-        js.position = m["joint_position"].tolist() + m["erls_position"].tolist()
-        js.velocity = m["joint_velocity"].tolist() + m["erls_velocity"].tolist()
-        js.effort = (plant.joint_inputs @ plant.tau).tolist() + self._zero_erls
+        js.name = plant.joint_names
+        js.position = m["joint_position"].tolist()
+        js.velocity = m["joint_velocity"].tolist()
+        js.effort = (plant.joint_inputs @ plant.tau).tolist()
+        gt = JointState()
+        gt.header.stamp = stamp
+        gt.name = plant.erls_names
+        gt.position = m["erls_position"].tolist()
+        gt.velocity = m["erls_velocity"].tolist()
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=stamp))
         self.pub_joints.publish(js)
+        self.pub_erls.publish(gt)
         if elastic:
             el = JointState()
             el.header.stamp = stamp
@@ -244,9 +312,12 @@ class PlantNode(Node):
             el.velocity = m["ud"].tolist()
             self.pub_elastic.publish(el)
         now = time.perf_counter()
+        if not self.sim_clock:
+            self._stamp_lag_us[self._n_pub % self._stamp_lag_us.size] = (
+                time.time() - self.epoch - plant.t) * 1e6
         if self._last_pub is not None:
             self._pub_period_us[self._n_pub % self._pub_period_us.size] = (now - self._last_pub) * 1e6
-            self._n_pub += 1
+        self._n_pub += 1
         self._last_pub = now
 
     def _publish_markers(self):
@@ -255,10 +326,10 @@ class PlantNode(Node):
         scale = self.params["deflection_scale"]
         pos = m["r"] + scale * m["u"]
         arr = MarkerArray()
-        stamp = to_stamp(self.epoch + plant.t)
+        stamp = self._stamp()
         for k, (nodes, link) in enumerate(zip(plant.mech.link_nodes, plant.mech.links)):
             mk = Marker()
-            mk.header.frame_id = self.params["frame_id"]
+            mk.header.frame_id = self.frame_prefix + "world"
             mk.header.stamp = stamp
             mk.ns = "deformed_links"
             mk.id = k
@@ -271,48 +342,125 @@ class PlantNode(Node):
             mk.text = link.name
             arr.markers.append(mk)
         self.pub_markers.publish(arr)
+        if self._tf is not None:
+            self._tf(m, stamp)
+
+    # -- description and frames --------------------------------------------------------------
+    def _publish_robot_description(self):
+        from ..urdf import mechanism_urdf
+
+        try:
+            urdf = mechanism_urdf(self.plant.mech, frame_prefix=self.frame_prefix)
+        except ConfigurationError as exc:
+            self.get_logger().warning(f"no robot_description: {exc}")
+            return
+        qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self._pub_description = self.create_publisher(String, "robot_description", qos)
+        self._pub_description.publish(String(data=urdf))
+
+    def _tf_publisher(self):
+        """``/tf`` with the deformed node frames, where tf2_msgs exists (a full ROS install)."""
+        try:
+            from geometry_msgs.msg import TransformStamped
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            return None
+        from ..urdf import node_transforms
+
+        pub = self.create_publisher(TFMessage, "/tf", 100)
+        mech, prefix = self.plant.mech, self.frame_prefix
+
+        def publish(m, stamp):
+            msg = TFMessage()
+            for parent, child, x, y, yaw in node_transforms(mech, m["b"], m["joint_position"],
+                                                            frame_prefix=prefix):
+                tf = TransformStamped()
+                tf.header.stamp, tf.header.frame_id, tf.child_frame_id = stamp, parent, child
+                tf.transform.translation.x, tf.transform.translation.y = float(x), float(y)
+                tf.transform.rotation.z, tf.transform.rotation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+                msg.transforms.append(tf)
+            pub.publish(msg)
+        return publish
 
     # -- health ------------------------------------------------------------------------------
+    def _check_graph(self):
+        """Publishers of another type on the command topic (they match nothing: name them)."""
+        wrong = [f"{i.node_namespace.rstrip('/')}/{i.node_name} ({i.topic_type})"
+                 for i in self.get_publishers_info_by_topic(self.command_topic) if i.topic_type != COMMAND_TYPE]
+        if wrong and wrong != self.wrong_type:
+            self.get_logger().error(f"{self.command_topic} expects {COMMAND_TYPE}; ignored publishers of "
+                                    f"another type: {', '.join(wrong)}")
+        self.wrong_type = wrong
+
     def diagnostics(self):
         """Health figures as a dict (also published on /diagnostics)."""
-        n = min(self._n_timed, self._step_us.size)
-        steps = self._step_us[:n] if n else np.zeros(1)
         plant = self.plant
-        wall = max(1e-9, time.perf_counter() - self._t_start)
-        n_pub = min(self._n_pub, self._pub_period_us.size)
+        now = time.perf_counter()
+        self._window.append((now, plant.t))
+        w0 = next((s for s in self._window if now - s[0] <= 1.0 + 1e-3), self._window[0])
+        window_rtf = (plant.t - w0[1]) / (now - w0[0]) if now - w0[0] > 0.2 else float("nan")
+
+        def pct(buf, count, q):
+            n = min(count, buf.size)
+            return float(np.percentile(buf[:n], q)) if n else float("nan")
+
         nominal = 1e6 / self.params["publish_rate"]
-        jitter = np.abs(self._pub_period_us[:n_pub] - nominal) if n_pub else np.zeros(1)
+        n_per = min(max(self._n_pub - 1, 0), self._pub_period_us.size)
+        jitter = np.abs(self._pub_period_us[:n_per] - nominal) if n_per else np.zeros(1)
         return {
+            "status": plant.status,
             "sim_time_s": plant.t,
-            "real_time_factor": plant.t / wall,
-            "step_us_p50": float(np.percentile(steps, 50)),
-            "step_us_p99": float(np.percentile(steps, 99)),
+            "real_time_factor": window_rtf,
+            "real_time_factor_total": plant.t / max(1e-9, now - self._t_start),
+            "stamp_lag_us_p50": pct(self._stamp_lag_us, self._n_pub, 50),
+            "stamp_lag_us_p99": pct(self._stamp_lag_us, self._n_pub, 99),
+            "step_us_p50": pct(self._step_us, self._n_timed, 50),
+            "step_us_p99": pct(self._step_us, self._n_timed, 99),
             "publish_period_jitter_us_p99": float(np.percentile(jitter, 99)),
+            "overload_policy": self.params["overload_policy"],
             "deadline_overruns": self.overruns,
             "catch_up_steps": self.catch_up_steps,
+            "stretched_s": self.stretched,
             "max_lag_ms": self.max_lag * 1e3,
             "commands_accepted": plant.commands_accepted,
             "commands_rejected": self.commands_rejected,
+            "last_rejection": self._last_rejection,
+            "wrong_type_publishers": ", ".join(self.wrong_type),
             "watchdog_trips": plant.watchdog_trips,
             "watchdog_active": plant.watchdog_active,
             "applied_torque_nm": float(np.abs(plant.tau).max()),
-            "error": plant.error or "",
+            "faults": plant.faults,
+            "fault": plant.error or "",
         }
 
     def _publish_diagnostics(self):
+        self._check_graph()
         d = self.diagnostics()
         st = DiagnosticStatus()
-        st.name = "flexmech_ros: plant"
-        st.hardware_id = "flexible_fourbar"
-        if d["error"]:
-            st.level, st.message = DiagnosticStatus.ERROR, d["error"]
-        elif d["watchdog_active"]:
-            st.level, st.message = DiagnosticStatus.WARN, "no torque command: watchdog holds zero torque"
+        st.name = f"{self.get_fully_qualified_name()}: plant"
+        st.hardware_id = self.plant.mech.name
+        warn = []
+        if d["watchdog_active"]:
+            warn.append("no torque command: watchdog holds zero torque")
+        if d["real_time_factor"] < 0.95 and self.params["real_time_factor"] == 1.0:
+            warn.append(f"overloaded: real-time factor {d['real_time_factor']:.2f} over the last second "
+                        f"({self.params['overload_policy']})")
+        if self.wrong_type:
+            warn.append(f"publishers of the wrong type on {self.command_topic}: {d['wrong_type_publishers']}")
+        if self._last_rejection:
+            warn.append(f"{self.commands_rejected} command(s) rejected, last: {self._last_rejection}")
+            self._last_rejection = ""
+        if d["fault"]:
+            st.level, st.message = DiagnosticStatus.ERROR, d["fault"] + " (call ~/reset)"
+        elif warn:
+            st.level, st.message = DiagnosticStatus.WARN, "; ".join(warn)
         else:
-            st.level, st.message = DiagnosticStatus.OK, "running"
+            st.level, st.message = DiagnosticStatus.OK, "paused (call ~/start)" if d["status"] == "paused" \
+                else "running"
         st.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in d.items()]
         arr = DiagnosticArray()
-        arr.header.stamp = to_stamp(self.epoch + self.plant.t)
+        arr.header.stamp = self._stamp()
         arr.status = [st]
         self.pub_diag.publish(arr)
 

@@ -1,43 +1,66 @@
-"""``recorder_node``: records topics into an MCAP bag (rosbag2 layout) without rosbag2.
+"""``recorder_node``: records topics into a rosbag2 directory (MCAP storage) without rosbag2.
 
-Subscribes raw (CDR bytes, no deserialization) to each topic of ``topics`` as
-soon as it appears in the graph, and appends every message to a
-:class:`flexmech_ros.bags.BagWriter`. Complete chunks are flushed to the OS
-every ``flush_period``, so a SIGKILL loses at most the open chunk
-(``flexmech bag-recover`` rewrites such a file); SIGINT/SIGTERM close the
-file cleanly. At exit it logs and prints the message count per topic.
+Subscribes raw (CDR bytes, no deserialization) to each topic of ``topics`` (names are
+resolved in the recorder's namespace; give absolute names to record other namespaces),
+the project's own topics at once (their types are known), others as soon as they appear
+in the graph, with a QoS every publisher matches. Each message goes to a
+:class:`flexmech_ros.bags.BagWriter`: ``<output>/metadata.yaml`` and
+``<output>/<output>_0.mcap`` (split files numbered), the channel's offered QoS profiles
+and type hash, ``publish_time`` from the message's own stamp where it has one.
+
+Nothing is lost silently: gaps in the publishers' sequence numbers (from the message
+info) are counted per topic, logged, published on ``/diagnostics`` and printed in the
+summary at exit. A full disk ends the recorder with one error line and exit code 1, the
+bag closed and readable up to its last complete chunk, with its metadata.
 """
 
-from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 import importlib
+import os
+import struct
+import time
 
-from ..bags import BagWriter
-from ..core.errors import ConfigurationError
-from .common import declare_parameters, run_node
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock as RosClock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-#: Types of the project's topics: subscribed at start-up, before discovery sees them.
+from ..bags import BagError, BagFullError, BagWriter, message_definition
+from ..core.errors import ConfigurationError, FlexmechError
+from .common import Param, Parameters, run_node
+
+#: Types of the project's topics (relative names): subscribed at start-up, before discovery.
 KNOWN_TYPES = {
-    "/joint_states": "sensor_msgs/msg/JointState",
-    "/elastic_displacements": "sensor_msgs/msg/JointState",
-    "/effort_controller/commands": "std_msgs/msg/Float64MultiArray",
-    "/pid_controller_node/controller_state": "sensor_msgs/msg/JointState",
-    "/crank_setpoint": "std_msgs/msg/Float64",
+    "joint_states": "sensor_msgs/msg/JointState",
+    "ground_truth/erls": "sensor_msgs/msg/JointState",
+    "elastic_displacements": "sensor_msgs/msg/JointState",
+    "effort_controller/commands": "std_msgs/msg/Float64MultiArray",
+    "pid_controller_node/controller_state": "sensor_msgs/msg/JointState",
+    "crank_setpoint": "std_msgs/msg/Float64",
+    "robot_description": "std_msgs/msg/String",
+    "mechanism_markers": "visualization_msgs/msg/MarkerArray",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-    "/mechanism_markers": "visualization_msgs/msg/MarkerArray",
 }
-DEFAULT_TOPICS = ["/joint_states", "/elastic_displacements", "/effort_controller/commands",
-                  "/pid_controller_node/controller_state", "/crank_setpoint", "/diagnostics"]
+DEFAULT_TOPICS = ["joint_states", "ground_truth/erls", "elastic_displacements", "effort_controller/commands",
+                  "pid_controller_node/controller_state", "crank_setpoint", "robot_description",
+                  "/diagnostics"]
+LATCHED = {"robot_description"}
 
 PARAMETERS = {
-    "output": ("run.mcap", "bag file (.mcap); splits get _1, _2, ... suffixes", True),
-    "topics": (DEFAULT_TOPICS, "topics to record", True),
-    "split_size_mb": (0.0, "start a new file past this size [MB] (0: never)", True),
-    "chunk_size_kb": (64, "zstd chunk size [kB]; smaller loses less on SIGKILL", True),
-    "flush_period": (0.2, "how often complete chunks are flushed to the OS [s]", True),
-    "qos_depth": (1000, "subscription history depth", True),
-    "qos_reliability": ("reliable", "'reliable' or 'best_effort'", True),
+    "output": Param("run", "bag directory (must not exist, or be empty)"),
+    "topics": Param(DEFAULT_TOPICS, "topics to record (relative names resolve in the recorder's namespace)"),
+    "split_size_mb": Param(0.0, "start a new file of the bag past this size [MB] (0: never)", lo=0.0, hi=1e6),
+    "chunk_size_kb": Param(64, "zstd chunk size [kB]; smaller loses less on SIGKILL", lo=1, hi=65536),
+    "flush_period": Param(0.2, "how often complete chunks are flushed to the OS [s]", lo=0.0, hi=60.0,
+                          lo_open=True),
+    "qos_depth": Param(5000, "subscription history depth (a backlog after a stall must fit: 10 s at 500 Hz)",
+                       lo=1, hi=100000),
 }
+
+
+class RecorderFull(FlexmechError):
+    """The disk filled: the bag is closed, the recorder ends (exit code 1)."""
+
+    exit_code = 1
 
 
 def get_message(type_name):
@@ -46,55 +69,187 @@ def get_message(type_name):
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
+def _stamp_offset(type_name):
+    """Whether a message of this type starts with a stamp (std_msgs/Header or builtin Time)."""
+    for line in message_definition(type_name).splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line and "=" not in line.split()[0]:
+            return line.split()[0] in ("std_msgs/Header", "Header", "builtin_interfaces/Time")
+    return False
+
+
+def _cdr_stamp_ns(data):
+    """The leading ``sec, nanosec`` of a CDR message [ns]."""
+    fmt = "<iI" if data[1] == 1 else ">iI"
+    sec, nsec = struct.unpack_from(fmt, data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def _duration(d):
+    return {"sec": int(d.nanoseconds // 1_000_000_000), "nsec": int(d.nanoseconds % 1_000_000_000)}
+
+
+def qos_dict(q):
+    """An ``rclpy`` QoS profile in rosbag2's ``offered_qos_profiles`` fields."""
+    return {"history": int(q.history), "depth": int(q.depth), "reliability": int(q.reliability),
+            "durability": int(q.durability), "deadline": _duration(q.deadline),
+            "lifespan": _duration(q.lifespan), "liveliness": int(q.liveliness),
+            "liveliness_lease_duration": _duration(q.liveliness_lease_duration),
+            "avoid_ros_namespace_conventions": bool(q.avoid_ros_namespace_conventions)}
+
+
+class Gaps:
+    """Messages missing from a topic, from the publishers' sequence numbers.
+
+    Sequence numbers count per publisher and the message info does not say which
+    publisher sent a message: each message continues the stream whose last number is
+    the nearest below it (exact with one publisher per topic, as for the plant's topics).
+    """
+
+    def __init__(self):
+        self.last = []
+        self.missing = 0
+
+    def see(self, seq):
+        """Record sequence number ``seq``; returns how many messages it shows missing."""
+        if not seq:
+            return 0
+        below = [k for k, s in enumerate(self.last) if s < seq]
+        if not below:
+            self.last.append(seq)
+            return 0
+        k = max(below, key=lambda k: self.last[k])
+        gap = seq - self.last[k] - 1
+        self.last[k] = seq
+        self.missing += gap
+        return gap
+
+
 class RecorderNode(Node):
-    """Raw subscriptions -> MCAP."""
+    """Raw subscriptions -> rosbag2 directory."""
 
     def __init__(self, **kwargs):
         super().__init__("recorder_node", **kwargs)
-        p = declare_parameters(self, PARAMETERS)
-        if not str(p["output"]).endswith(".mcap"):
-            raise ConfigurationError(f"output must end in .mcap, got {p['output']!r}")
-        if p["qos_reliability"] not in ("reliable", "best_effort"):
-            raise ConfigurationError(f"qos_reliability must be 'reliable' or 'best_effort', got {p['qos_reliability']!r}")
-        if p["split_size_mb"] < 0 or p["chunk_size_kb"] < 1 or p["flush_period"] <= 0 or p["qos_depth"] < 1:
-            raise ConfigurationError("split_size_mb >= 0, chunk_size_kb >= 1, flush_period > 0 and qos_depth >= 1 "
-                                     f"are required, got {p}")
+        p = Parameters(self, PARAMETERS)
         self.params = p
-        self.qos = QoSProfile(depth=p["qos_depth"], reliability=(
-            ReliabilityPolicy.RELIABLE if p["qos_reliability"] == "reliable" else ReliabilityPolicy.BEST_EFFORT))
-        self.writer = BagWriter(p["output"], split_size=int(p["split_size_mb"] * 1e6),
-                                chunk_size=int(p["chunk_size_kb"] * 1024))
-        self.wanted = list(p["topics"])
+        out = str(p["output"])
+        if not out or out.endswith(".mcap"):
+            raise ConfigurationError(f"parameter output = {out!r} rejected: it must name a bag directory "
+                                     f"(e.g. 'run'), not a file")
+        try:
+            self.writer = BagWriter(out, split_size=int(p["split_size_mb"] * 1e6),
+                                    chunk_size=int(p["chunk_size_kb"] * 1024))
+        except BagError as exc:
+            raise ConfigurationError(f"parameter output = {out!r} rejected: {exc}") from None
+        self.wanted = {self.resolve_topic_name(t): t for t in p["topics"]}
         self.subs = {}
+        self.types = {}
+        self.gaps = {}
+        self._stamped = {}
+        self.full = None
         self.create_timer(0.2, self._discover)
-        self.create_timer(p["flush_period"], self.writer.flush)
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(p["flush_period"], self._flush, clock=steady)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._discover()
-        self.get_logger().info(f"recording {self.wanted} to {p['output']}")
+        self.get_logger().info(f"recording to {out}: subscribed to {sorted(self.subs)}")
 
     def _discover(self):
-        known = [(t, KNOWN_TYPES[t]) for t in self.wanted if t in KNOWN_TYPES]
-        for topic, type_name in known + [(t, types[0]) for t, types in self.get_topic_names_and_types() if types]:
+        known = [(full, KNOWN_TYPES[rel]) for full, rel in self.wanted.items()
+                 if rel in KNOWN_TYPES or rel.lstrip("/") in KNOWN_TYPES]
+        graph = [(t, types[0]) for t, types in self.get_topic_names_and_types() if types]
+        for topic, type_name in known + graph:
             if topic in self.wanted and topic not in self.subs:
                 self._subscribe(topic, type_name)
 
     def _subscribe(self, topic, type_name):
         try:
-            self.writer.add_topic(topic, type_name)
             msg_class = get_message(type_name)
+            self._stamped[topic] = _stamp_offset(type_name)
         except (OSError, ImportError, AttributeError, ValueError) as exc:
             self.get_logger().error(f"cannot record {topic} ({type_name}): {exc}")
             self.subs[topic] = None
             return
+        pubs = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
+        latched = self.wanted[topic] in LATCHED or (
+            pubs and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in pubs))
+        best_effort = any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in pubs)
+        qos = QoSProfile(depth=self.params["qos_depth"],
+                         reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        self.types[topic] = type_name
+        self.gaps[topic] = Gaps()
         self.subs[topic] = self.create_subscription(
-            msg_class, topic, lambda data, topic=topic: self._on_message(topic, data), self.qos, raw=True)
+            msg_class, topic, lambda data, info, topic=topic: self._on_message(topic, data, info), qos, raw=True)
 
-    def _on_message(self, topic, data):
-        self.writer.write(topic, data, self.get_clock().now().nanoseconds)
+    def _on_message(self, topic, data, info):
+        if self.full is not None:
+            return
+        now = time.time_ns()
+        if topic not in self.writer.counts:
+            # Registered at the first message, when the graph knows the publishers' QoS.
+            try:
+                self.writer.add_topic(topic, self.types[topic], offered_qos=[
+                    qos_dict(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)])
+            except BagFullError as exc:
+                self._stop_full(exc)
+            except BagError as exc:
+                self.get_logger().error(f"cannot record {topic}: {exc}")
+                self.destroy_subscription(self.subs[topic])
+                self.subs[topic] = None
+                return
+        gap = self.gaps[topic].see(info.get("publication_sequence_number"))
+        if gap:
+            self.get_logger().warning(f"{topic}: {gap} message(s) lost before sequence number "
+                                      f"{info['publication_sequence_number']} ({self.gaps[topic].missing} in all)")
+        publish = _cdr_stamp_ns(data) if self._stamped[topic] and len(data) >= 12 else None
+        try:
+            self.writer.write(topic, data, now, publish if publish and publish > 0 else info.get("source_timestamp"))
+        except BagFullError as exc:
+            self._stop_full(exc)
+
+    def _flush(self):
+        if self.full is None:
+            try:
+                self.writer.flush()
+            except BagFullError as exc:
+                self._stop_full(exc)
+
+    def _stop_full(self, exc):
+        self.full = str(exc)
+        self.get_logger().error(f"recording stopped: {exc}")
+        raise RecorderFull(f"recording stopped, the disk is full: {exc}; {self.summary()}")
+
+    def summary(self):
+        counts = ", ".join(f"{k}: {v}" for k, v in self.writer.counts.items()) or "nothing"
+        lost = {k: g.missing for k, g in self.gaps.items() if g.missing}
+        text = f"recorded to {self.writer.path}: {counts}"
+        return text + (f"; LOST (sequence gaps): {lost}" if lost else "; no gaps")
+
+    def _publish_diagnostics(self):
+        st = DiagnosticStatus()
+        st.name = f"{self.get_fully_qualified_name()}: recorder"
+        st.hardware_id = os.path.abspath(self.writer.path)
+        lost = sum(g.missing for g in self.gaps.values())
+        if self.full:
+            st.level, st.message = DiagnosticStatus.ERROR, f"recording stopped: {self.full}"
+        elif lost:
+            st.level, st.message = DiagnosticStatus.WARN, f"{lost} message(s) lost (sequence gaps)"
+        else:
+            st.level, st.message = DiagnosticStatus.OK, "recording"
+        st.values = [KeyValue(key=f"count {k}", value=str(v)) for k, v in self.writer.counts.items()] + [
+            KeyValue(key=f"lost {k}", value=str(g.missing)) for k, g in self.gaps.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
 
     def destroy_node(self):
-        self.writer.close()
-        counts = ", ".join(f"{k}: {v}" for k, v in self.writer.counts.items()) or "nothing"
-        msg = f"recorded to {', '.join(self.writer.files)}: {counts}"
+        try:
+            self.writer.close()
+        except BagFullError as exc:
+            self.full = str(exc)
+        msg = self.summary()
         self.get_logger().info(msg)
         print(f"recorder_node: {msg}", flush=True)
         return super().destroy_node()

@@ -1,0 +1,209 @@
+"""The plant as a ROS 2 device, tried from outside with plain rclpy (one domain per test)."""
+
+import io
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from flexmech_ros.analysis import missing_stamps
+from flexmech_ros.bags import read_topics
+from flexmech_ros.launch import NodeGroup, ros_env, wait_for
+
+pytestmark = pytest.mark.ros
+
+from rosprobe import RosProbe  # noqa: E402  (after the conftest set the DDS environment)
+
+JOINTS = ["crank_joint", "coupler_joint", "rocker_joint"]
+
+
+@pytest.fixture
+def env(domain_id):
+    return ros_env(domain_id)
+
+
+@pytest.fixture
+def probe(domain_id):
+    p = RosProbe(domain_id)
+    yield p
+    p.close()
+
+
+def _t(msg):
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def _status(msgs, name):
+    for m in reversed(msgs):
+        for st in m.status:
+            if st.name == name:
+                return st, {kv.key: kv.value for kv in st.values}
+    return None, {}
+
+
+def test_ros_time_stamps_any_qos_and_a_wrong_type_publisher_named(env, probe, domain_id, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    lag = []
+    js = []
+
+    def on_js(msg):
+        lag.append(time.time() - _t(msg))
+        js.append(msg)
+
+    probe.node.create_subscription(JointState, "/joint_states", on_js, qos_profile_sensor_data)
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
+    best_effort = probe.node.create_publisher(Float64MultiArray, "/effort_controller/commands",
+                                              QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        plant = group.start("plant_node", {"diagnostics_rate": 5.0, "command_timeout": 5.0})
+        assert probe.wait_for(lambda: len(js) > 500, 60), "a sensor-data (best effort) subscriber is served"
+        assert list(js[-1].name) == JOINTS, "joint_states holds the physical joints only"
+        for _ in range(5):
+            best_effort.publish(Float64MultiArray(data=[0.01]))
+            time.sleep(0.05)
+        assert probe.wait_for(lambda: int(_status(diag, "/plant_node: plant")[1].get("commands_accepted", 0)) >= 1, 10), \
+            "a best-effort controller is heard"
+        other = RosProbe(domain_id, name="wrong_typed")  # one participant holds one type per topic
+        try:
+            wrong = other.node.create_publisher(Float64, "/effort_controller/commands", 10)
+            wrong.publish(Float64(data=1.0))
+            assert probe.wait_for(lambda: "std_msgs/msg/Float64)" in _status(diag, "/plant_node: plant")[1].get(
+                "wrong_type_publishers", ""), 10), "the wrong-type publisher is named"
+            st, d = _status(diag, "/plant_node: plant")
+            assert st.level == st.WARN and "/wrong_typed" in st.message and "std_msgs/msg/Float64" in st.message
+            time.sleep(1.0)
+        finally:
+            other.close()
+    assert "ignored publishers of another type" in plant.output()
+    lag = np.array(lag[100:])
+    assert np.percentile(lag, 50) < 0.005, f"stamps track now(): p50 {np.percentile(lag, 50) * 1e3:.2f} ms"
+    assert np.percentile(lag, 99) < 0.05, f"p99 {np.percentile(lag, 99) * 1e3:.2f} ms"
+    assert float(d["stamp_lag_us_p50"]) < 5000 and math.isfinite(float(d["real_time_factor"]))
+
+
+def test_typed_parameters_with_ranges_at_runtime_and_startup(env, probe):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
+    with NodeGroup(env) as group:
+        group.start("plant_node", {"diagnostics_rate": 5.0})
+        assert probe.wait_for(lambda: _status(diag, "/plant_node: plant")[0] is not None, 60)
+        for value, words in ((True, "must be a number"), ("abc", "must be a number"), (-1.0, "-1.0"),
+                             (0, "> 0"), (0.0, "> 0")):
+            res = probe.set_parameters("plant_node", torque_limit=value)[0]
+            assert not res.successful and "torque_limit" in res.reason and words in res.reason, (value, res.reason)
+        assert probe.set_parameters("plant_node", torque_limit=3)[0].successful, "an integer sets a float"
+        res = probe.set_parameters("plant_node", marker_rate=5000.0)[0]
+        assert not res.successful and "marker_rate" in res.reason
+        res = probe.set_parameters("plant_node", physics_dt=0.002)[0]
+        assert not res.successful and "read-only" in res.reason.lower()
+        assert probe.set_parameters("plant_node", use_sim_time=True)[0].successful
+        n = len(diag)
+        assert probe.wait_for(lambda: len(diag) > n + 5, 5), "diagnostics go on with use_sim_time"
+    from rcl_interfaces.srv import DescribeParameters  # noqa: F401  (descriptor ranges: checked offline below)
+    for arg, words in (("torque_limit:=true", "torque_limit = True rejected"),
+                       ("overload_policy:=fast", "overload_policy = 'fast' rejected"),
+                       ("physics_dt:=0", "physics_dt")):
+        r = subprocess.run([sys.executable, "-m", "flexmech_ros.nodes.plant_node", "--ros-args", "-p", arg],
+                           env=env, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, (arg, r.stderr)
+
+
+def test_parameter_descriptors_carry_the_ranges():
+    from flexmech_ros.nodes.plant_node import PARAMETERS
+
+    d = PARAMETERS["torque_limit"].descriptor("torque_limit")
+    assert d.floating_point_range[0].from_value == 0.0 and "> 0" in d.additional_constraints
+    d = PARAMETERS["state_history"].descriptor("state_history")
+    assert d.integer_range[0].from_value == 1
+
+
+def test_start_paused_robot_description_and_urdf_joints(env, probe):
+    import yourdfpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, String
+    from std_srvs.srv import Trigger
+
+    js = probe.subscribe(JointState, "/joint_states")
+    erls = probe.subscribe(JointState, "/ground_truth/erls")
+    pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
+    with NodeGroup(env) as group:
+        group.start("plant_node", {"start_paused": True, "command_timeout": 5.0})
+        assert probe.wait_for(lambda: len(js) > 50 and pub.get_subscription_count() > 0, 60)
+        desc = []                        # subscribed late: transient local delivers the URDF anyway
+        probe.node.create_subscription(String, "/robot_description", desc.append,
+                                       QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        pub.publish(Float64MultiArray(data=[0.5]))
+        time.sleep(0.3)
+        assert all(m.position[0] == 0.0 for m in erls), "paused: held at rest"
+        res = probe.call(Trigger, "/plant_node/start", Trigger.Request())
+        assert res.success and res.message == "started"
+        pub.publish(Float64MultiArray(data=[0.5]))
+        assert probe.wait_for(lambda: erls[-1].position[0] > 0.01, 5), "moves once started"
+        assert probe.wait_for(lambda: desc, 10), "robot_description received"
+    urdf = yourdfpy.URDF.load(io.StringIO(desc[0].data), build_scene_graph=True, load_meshes=False)
+    movable = [j.name for j in urdf.robot.joints if j.type != "fixed"]
+    assert movable == list(js[0].name) == JOINTS
+
+
+def test_two_namespaced_plants_and_one_recorder(env, probe, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from std_msgs.msg import String
+
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
+    desc = {}
+    for ns in ("r1", "r2"):
+        probe.node.create_subscription(String, f"/{ns}/robot_description", lambda m, ns=ns: desc.setdefault(ns, m.data),
+                                       QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    bag = str(tmp_path / "both")
+    topics = [f"/{ns}/{t}" for ns in ("r1", "r2") for t in ("joint_states", "ground_truth/erls",
+                                                           "effort_controller/commands")]
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        rec = group.start("recorder_node", {"output": bag, "topics": topics})
+        assert wait_for(lambda: "subscribed to" in rec.output(), 60), rec.output()
+        for ns, step in (("r1", 0.02), ("r2", -0.03)):
+            group.start("plant_node", {"publish_rate": 100.0}, ns=ns)     # light enough for 2 cores
+            group.start("pid_controller_node", {"setpoint": 0.0, "step_size": step, "step_time": 0.5}, ns=ns)
+        assert probe.wait_for(lambda: all(_status(diag, f"/{ns}/plant_node: plant")[0] for ns in ("r1", "r2")), 90)
+        time.sleep(5.0)
+        t_stop = time.time()
+        group.stop_all()
+    data = read_topics(bag)
+    for ns, step in (("r1", 0.02), ("r2", -0.03)):
+        erls = data[f"/{ns}/ground_truth/erls"]
+        q = np.array([m.position[0] for _, m in erls if t_stop - 1.5 < _t(m) < t_stop - 0.5])
+        assert q.size > 50 and abs(q.mean() - step) < 0.1 * abs(step), f"{ns} holds its own set-point: {q.mean()}"
+        assert missing_stamps(np.array([_t(m) for _, m in data[f"/{ns}/joint_states"]])) == 0
+        assert f'link name="{ns}/crank"' in desc[ns] and f'link name="{ns}/world"' in desc[ns], "frames apart"
+
+
+def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
+    bag = str(tmp_path / "stall")
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        rec = group.start("recorder_node", {"output": bag})
+        assert wait_for(lambda: "subscribed to" in rec.output(), 60), rec.output()
+        group.start("plant_node")
+        assert wait_for(lambda: os.path.exists(bag) and sum(
+            os.path.getsize(os.path.join(bag, f)) for f in os.listdir(bag)) > 20_000, 60)
+        rec.signal(signal.SIGSTOP)
+        time.sleep(5.0)
+        rec.signal(signal.SIGCONT)
+        time.sleep(3.0)
+        group.stop_all()
+        assert rec.proc.returncode == 0, rec.output()
+    assert "no gaps" in rec.output(), rec.output()[-1500:]
+    data = read_topics(bag)
+    for topic in ("/joint_states", "/ground_truth/erls", "/elastic_displacements"):
+        st = np.array([_t(m) for _, m in data[topic]])
+        assert st[-1] - st[0] > 7.0 and missing_stamps(st) == 0, f"{topic}: {missing_stamps(st)} lost in the stall"
