@@ -76,8 +76,8 @@ def test_ros_time_stamps_any_qos_and_a_wrong_type_publisher_named(env, probe, do
         try:
             wrong = other.node.create_publisher(Float64, "/effort_controller/commands", 10)
             wrong.publish(Float64(data=1.0))
-            assert probe.wait_for(lambda: "std_msgs/msg/Float64)" in _status(diag, "/plant_node: plant")[1].get(
-                "wrong_type_publishers", ""), 10), "the wrong-type publisher is named"
+            assert probe.wait_for(lambda: "/wrong_typed (std_msgs/msg/Float64)" in _status(
+                diag, "/plant_node: plant")[1].get("wrong_type_publishers", ""), 10), "the wrong-type publisher is named"
             st, d = _status(diag, "/plant_node: plant")
             assert st.level == st.WARN and "/wrong_typed" in st.message and "std_msgs/msg/Float64" in st.message
             time.sleep(1.0)

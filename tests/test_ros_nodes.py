@@ -97,7 +97,7 @@ def test_closed_loop_three_processes_match_offline(env, tmp_path):
     sel = (run.t >= t_step) & (run.t <= t_step + 2.0)
     q_interp = np.interp(run.t[sel] - t_step + t_off_step, t_off, q_off)
     err = np.abs(run.q[sel] - q_interp).max() / 0.02
-    assert err < 0.15, f"ROS closed loop vs offline: max difference {err:.1%} of the step"
+    assert err < 0.15, f"ROS closed loop vs offline: max difference {err:.1%} of the step; plant {run.diagnostics}"
 
 
 def test_plant_integrates_exactly_the_model(env, probe):

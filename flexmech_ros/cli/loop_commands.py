@@ -10,6 +10,8 @@ import math
 import numpy as np
 
 from ..core.errors import ConfigurationError
+from ..core.pid import DEFAULT_GAINS
+from ..core.plant import DEFAULT_DAMPING_RATIO
 from .common import CliError, parse_elements, print_json
 
 
@@ -20,9 +22,11 @@ def add_parser(sub):
     p = sub.add_parser("loop-analysis", help="stability and margins of the sampled, delayed PID loop "
                                              "on the linear model")
     p.add_argument("--controller", default="pid", choices=["pid"], help="the control law (core/pid.py)")
-    p.add_argument("--kp", type=_float("--kp"), default=10.0, help="proportional gain [N m/rad]")
+    p.add_argument("--kp", type=_float("--kp"), default=DEFAULT_GAINS["kp"],
+                   help="proportional gain [N m/rad] (default: the controller node's)")
     p.add_argument("--ki", type=_float("--ki"), default=0.0, help="integral gain [N m/(rad s)]")
-    p.add_argument("--kd", type=_float("--kd"), default=0.1, help="derivative gain, on the measurement [N m s/rad]")
+    p.add_argument("--kd", type=_float("--kd"), default=DEFAULT_GAINS["kd"],
+                   help="derivative gain, on the measurement [N m s/rad] (default: the controller node's)")
     p.add_argument("--derivative-filter-tc", type=_float("--derivative-filter-tc"), default=0.0,
                    help="derivative filter time constant [s] (0: raw backward difference)")
     p.add_argument("--rate", type=_float("--rate"), default=500.0,
@@ -37,7 +41,8 @@ def add_parser(sub):
     p.add_argument("--alpha", type=_float("--alpha"), default=None, help="Rayleigh alpha [1/s]")
     p.add_argument("--beta", type=_float("--beta"), default=None, help="Rayleigh beta [s]")
     p.add_argument("--damping-ratio", type=_float("--damping-ratio"), default=None,
-                   help="modal damping ratio of the first two elastic modes (Rayleigh alpha, beta fitted)")
+                   help="modal damping ratio of the first two elastic modes (Rayleigh alpha, beta fitted; "
+                        f"default without --alpha/--beta: the plant node's {DEFAULT_DAMPING_RATIO:g})")
     p.add_argument("--map", default=None, help="write a stability map over (kp, kd) to this PNG")
     p.add_argument("--kp-range", default=None, help="map: kp range a,b (default kp/10,10 kp)")
     p.add_argument("--kd-range", default=None, help="map: kd range a,b (default kd/10,10 kd)")
@@ -101,11 +106,13 @@ def loop_analysis(args):
 
     _check(args)
     elements = parse_elements(args.elements)
-    alpha, beta = args.alpha, args.beta
+    alpha, beta, zeta = args.alpha, args.beta, args.damping_ratio
+    if zeta is None and alpha is None and beta is None:
+        zeta = DEFAULT_DAMPING_RATIO
     try:
-        if args.damping_ratio is not None:
+        if zeta is not None:
             alpha, beta = rayleigh_for_damping(load_mechanism(args.config, elements=elements, alpha=0.0,
-                                                              beta=0.0), args.q, args.damping_ratio)
+                                                              beta=0.0), args.q, zeta)
         mech = load_mechanism(args.config, elements=elements, alpha=alpha, beta=beta)
         model = FlexibleModel(mech)
         kw = dict(ki=args.ki, tf=args.derivative_filter_tc, rate=args.rate, delay=args.delay,
@@ -113,7 +120,7 @@ def loop_analysis(args):
         res = sampled_loop(model, kp=args.kp, kd=args.kd, **kw)
         out = res.as_dict()
         out["controller"] = args.controller
-        out["damping"] = {"alpha": mech.alpha, "beta": mech.beta, "damping_ratio": args.damping_ratio}
+        out["damping"] = {"alpha": mech.alpha, "beta": mech.beta, "damping_ratio": zeta}
         out["elements"] = [link.n_elements for link in mech.links]
         if args.map:
             kp_lo, kp_hi = _range(args.kp_range, "--kp-range", args.kp)

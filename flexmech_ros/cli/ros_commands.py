@@ -337,7 +337,7 @@ def soak(*, duration=600.0, busy=0, out=None, progress=None, sample_period=5.0):
 
     RSS of each process is sampled every ``sample_period`` s; its slope [MB/min] is the
     least-squares fit after a warm-up (the first third of the run, at most 60 s: history
-    queues fill, caches warm). Stable: the crank settles on the set-point and the elastic
+    queues fill, caches warm), judged when at least 2 min remain after it. Stable: the crank settles on the set-point and the elastic
     response does not grow (RMS over the last 10 s at most that of 10 s after the step).
     """
     import sys
@@ -392,7 +392,8 @@ def soak(*, duration=600.0, busy=0, out=None, progress=None, sample_period=5.0):
         "bag": bag,
     }
     errors = verdict(res)
-    errors += [f"{n}: RSS grows {v:.3f} MB/min (limit 0.1)" for n, v in slopes.items() if v >= 0.1]
+    if duration - warm >= 120.0:             # a shorter fit says nothing about a leak
+        errors += [f"{n}: RSS grows {v:.3f} MB/min (limit 0.1)" for n, v in slopes.items() if v >= 0.1]
     if not (abs(summary["final_error_pct"]) < 5.0):
         errors.append(f"the crank did not hold the set-point: final error {summary['final_error_pct']:.3g} %")
     if duration >= t_step + 25.0 and late > 1.5 * early + 1e-9:

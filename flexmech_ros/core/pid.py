@@ -14,6 +14,11 @@ import math
 
 from .errors import ConfigurationError
 
+#: The controller node's gains, chosen with the sampled-loop analysis (README, "Loop stability"):
+#: on q at 500 Hz, 2 ms delay, 1 % damping: phase margin 24 deg, gain margin 20. The paper's
+#: kp 10, kd 0.1 leave 6.6 deg, a 7 ms delay margin that CPU stalls on a loaded machine exceed.
+DEFAULT_GAINS = {"kp": 5.0, "kd": 0.2}
+
 
 def _finite(name, value):
     try:

@@ -27,6 +27,11 @@ from .simulator import Simulator
 from .tables import TermTable
 
 
+#: Structural damping of the plant node by default: a modal damping ratio of 1 % at the first
+#: two elastic modes, what built rigs with bolted steel links show (0.5-2 %).
+DEFAULT_DAMPING_RATIO = 0.01
+
+
 class DeadlineClock:
     """Absolute deadlines ``start + k * period`` on a monotonic clock.
 

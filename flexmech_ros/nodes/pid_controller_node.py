@@ -25,17 +25,15 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from ..core.pid import Pid
+from ..core.pid import DEFAULT_GAINS, Pid
 from ..core.plant import DeadlineClock
 from .common import Param, Parameters, Worker, from_stamp, run_node
 
 PARAMETERS = {
-    # Defaults from the sampled-loop analysis (flexmech loop-analysis; README "Loop stability"):
-    # on q at 500 Hz with 2 ms delay and 1 % damping, phase margin 24 deg, gain margin 20; the
-    # paper's kp 10, kd 0.1 leave 6.6 deg (a 7 ms delay margin that CPU stalls exceed).
-    "kp": Param(5.0, "proportional gain [N m/rad] (the paper: 10)", read_only=False, lo=0.0, hi=1e6),
+    "kp": Param(DEFAULT_GAINS["kp"], "proportional gain [N m/rad] (the paper: 10)", read_only=False,
+                lo=0.0, hi=1e6),
     "ki": Param(0.0, "integral gain [N m/(rad s)]", read_only=False, lo=0.0, hi=1e6),
-    "kd": Param(0.2, "derivative gain (on the measurement) [N m s/rad] (the paper: 0.1)", read_only=False,
+    "kd": Param(DEFAULT_GAINS["kd"], "derivative gain (on the measurement) [N m s/rad] (the paper: 0.1)", read_only=False,
                 lo=0.0, hi=1e6),
     "tau_ff": Param(0.0, "feed-forward torque, e.g. the static holding torque [N m]", read_only=False,
                     lo=-1e6, hi=1e6),

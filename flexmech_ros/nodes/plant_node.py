@@ -44,7 +44,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.errors import ConfigurationError, FlexmechError
-from ..core.plant import CommandRejected, DeadlineClock, Plant
+from ..core.plant import DEFAULT_DAMPING_RATIO, CommandRejected, DeadlineClock, Plant
 from .common import Param, Parameters, Worker, run_node, to_stamp
 
 COMMAND_TYPE = "std_msgs/msg/Float64MultiArray"
@@ -63,7 +63,7 @@ PARAMETERS = {
     "mechanism_config": Param("", "mechanism YAML; empty: the paper's four-bar"),
     "elements": Param([0], "beam elements per link, in YAML order ([0]: the mesh of the YAML)"),
     "gravity": Param(False, "gravity along -Y"),
-    "damping_ratio": Param(0.01, "structural damping: modal damping ratio of the first two elastic "
+    "damping_ratio": Param(DEFAULT_DAMPING_RATIO, "structural damping: modal damping ratio of the first two elastic "
                                  "modes [-] (Rayleigh fit); 0: rayleigh_alpha/beta (the paper: undamped)",
                            lo=0.0, hi=1.0, hi_open=True),
     "rayleigh_alpha": Param(0.0, "Rayleigh damping alpha [1/s] (with damping_ratio 0)", lo=0.0, hi=1e6),
@@ -386,8 +386,13 @@ class PlantNode(Node):
     # -- health ------------------------------------------------------------------------------
     def _check_graph(self):
         """Publishers of another type on the command topic (they match nothing: name them)."""
-        wrong = [f"{i.node_namespace.rstrip('/')}/{i.node_name} ({i.topic_type})"
-                 for i in self.get_publishers_info_by_topic(self.command_topic) if i.topic_type != COMMAND_TYPE]
+        def who(i):
+            if i.node_name.startswith("_NODE_NAME_UNKNOWN"):     # discovery has not named it yet
+                return f"a node not yet named ({i.topic_type})"
+            return f"{i.node_namespace.rstrip('/')}/{i.node_name} ({i.topic_type})"
+
+        wrong = [who(i) for i in self.get_publishers_info_by_topic(self.command_topic)
+                 if i.topic_type != COMMAND_TYPE]
         if wrong and wrong != self.wrong_type:
             self.get_logger().error(f"{self.command_topic} expects {COMMAND_TYPE}; ignored publishers of "
                                     f"another type: {', '.join(wrong)}")

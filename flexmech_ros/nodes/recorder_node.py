@@ -17,7 +17,6 @@ bag closed and readable up to its last complete chunk, with its metadata.
 import importlib
 import os
 import struct
-import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock as RosClock, ClockType
@@ -186,7 +185,7 @@ class RecorderNode(Node):
     def _on_message(self, topic, data, info):
         if self.full is not None:
             return
-        now = time.time_ns()
+        now = self.get_clock().now().nanoseconds          # follows use_sim_time, as rosbag2 does
         if topic not in self.writer.counts:
             # Registered at the first message, when the graph knows the publishers' QoS.
             try:
