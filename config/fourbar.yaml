@@ -1,5 +1,5 @@
 # The flexible four-bar of Gasparetto (2001), Table 1, in the conventions of
-# shared/spec/fourbar.md. Units: SI (m, kg, N, rad).
+# docs/mechanisms.md. Units: SI (m, kg, N, rad).
 mechanism:
   name: gasparetto2001_fourbar
   material:                      # defaults of every link

@@ -1,23 +1,31 @@
-# Parameters of plant_node (ros2 run flexmech_ros plant_node --ros-args --params-file config/plant_node.yaml)
+# Parameters of plant_node: the flexible mechanism as a ROS 2 device
+# ros2 run flexmech_ros plant_node --ros-args --params-file config/plant_node.yaml
 plant_node:
   ros__parameters:
-    physics_dt: 0.001          # [s]
-    publish_rate: 500.0        # /joint_states [Hz] (physics stays at 1 kHz)
-    elastic_rate: 0.0          # /elastic_displacements [Hz], divides publish_rate (0: the same)
-    marker_rate: 30.0          # /mechanism_markers [Hz]
-    diagnostics_rate: 1.0      # /diagnostics [Hz]
-    model: nonlinear           # or linear (linearized about initial_q)
-    mechanism_config: ""       # empty: the paper's four-bar (config/fourbar.yaml)
-    elements: [0]              # beam elements per link; [0]: the mesh of the mechanism YAML
-    gravity: false
-    rayleigh_alpha: 0.0        # [1/s]
-    rayleigh_beta: 0.0         # [s]
-    initial_q: 0.0             # [rad]
-    torque_limit: 2.0          # [N m]
-    command_timeout: 0.1       # [s]
-    qos_depth: 1000
-    qos_reliability: reliable
-    publish_clock: false
-    real_time_factor: 1.0
-    deflection_scale: 100.0
-    frame_id: world
+    physics_dt: 0.001                  # physics step [s]; a number, >= 1e-05 and <= 0.01
+    publish_rate: 500.0                # joint_states and ground_truth/erls rate [Hz] (<= 1/physics_dt); a number, > 0 and <= 100000
+    elastic_rate: 0.0                  # elastic_displacements rate [Hz], a divisor of publish_rate (0: publish_rate); a number, >= 0 and <= 100000
+    marker_rate: 30.0                  # mechanism_markers and /tf rate [Hz] (0: off); a number, >= 0 and <= 1000 (settable at runtime)
+    diagnostics_rate: 1.0              # /diagnostics rate [Hz]; a number, > 0 and <= 100
+    model: nonlinear                   # 'nonlinear' or 'linear' (linearized about initial_q); a string, one of 'nonlinear', 'linear'
+    mechanism_config: ""               # mechanism YAML; empty: the paper's four-bar; a string
+    elements: [0]                      # beam elements per link, in YAML order ([0]: the mesh of the YAML); a list of integers
+    gravity: false                     # gravity along -Y; a boolean
+    damping_ratio: 0.01                # structural damping: modal damping ratio of the first two elastic modes [-] (Rayleigh fit); 0: rayleigh_alpha/beta (the paper: undamped); a number, >= 0 and < 1
+    rayleigh_alpha: 0.0                # Rayleigh damping alpha [1/s] (with damping_ratio 0); a number, >= 0 and <= 1e+06
+    rayleigh_beta: 0.0                 # Rayleigh damping beta [s] (with damping_ratio 0); a number, >= 0 and <= 1
+    initial_q: 0.0                     # ERLS coordinate at start and after reset [rad]; a number, >= -1000 and <= 1000
+    torque_limit: 2.0                  # torque saturation of every input [N m]; a number, > 0 and <= 1e+06 (settable at runtime)
+    command_timeout: 0.1               # watchdog: zero torque after this long without a command [s]; a number, > 0 and <= 1e+06 (settable at runtime)
+    fault_max_rate: 200.0              # fault: a joint rate beyond this [rad/s]; a number, > 0 and <= 1e+06
+    fault_max_deflection: 0.05         # fault: an elastic displacement beyond this [m]; a number, > 0 and <= 10
+    start_paused: false                # hold the mechanism at rest (time running) until ~/start is called; a boolean
+    state_history: 3000                # history depth of the state publishers (reliable: a subscriber stalled this many publications loses nothing); an integer, >= 1 and <= 100000
+    command_depth: 5                   # history depth of the command subscription (best effort, keep last); an integer, >= 1 and <= 1000
+    publish_clock: false               # publish /clock with simulated time (other nodes: use_sim_time); a boolean
+    real_time_factor: 1.0              # simulated seconds per wall second (!= 1 only with publish_clock); a number, > 0 and <= 1000
+    overload_policy: stretch           # when the machine cannot keep up: 'stretch' (at most max_burst steps per wake-up; simulated time drops what lags beyond max_lag) or 'catch_up' (every missed step, at once); a string, one of 'stretch', 'catch_up'
+    max_burst: 3                       # stretch: most steps integrated back to back after a late wake-up; an integer, >= 1 and <= 1000
+    max_lag: 0.05                      # stretch: simulated time behind wall time beyond this [s] is dropped; a number, > 0 and <= 10
+    deflection_scale: 100.0            # scale of the elastic deflection in the markers [-]; a number, >= 0 and <= 1e+06 (settable at runtime)
+    frame_prefix: "<namespace>"        # prefix of the TF, URDF and marker frames ('<namespace>': the node's namespace, e.g. 'r1/' under /r1); a string

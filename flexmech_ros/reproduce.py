@@ -1,6 +1,6 @@
 """``flexmech reproduce``: the paper's validation, linear vs non-linear, E1-E6 and R.
 
-Runs every experiment of ``shared/spec/fourbar.md`` with the non-linear and the
+Runs every experiment of ``docs/mechanisms.md`` with the non-linear and the
 linearized model (same mesh, same fixed-step integrator at its default step),
 and writes figures, ``summary.json``, ``summary.md`` and a ``README.md``.
 
@@ -268,7 +268,7 @@ METHOD = """# How the numbers were obtained
 - Models: the non-linear model of Gasparetto (2001), eqs. (29)-(31), and its linearization about the
   static equilibrium at q_e, eqs. (37)-(47), both from `flexmech_ros.core`; the same mesh and the same
   fixed-step exponential integrator (1 ms) for both; the linear model steps exactly (zero-order hold).
-- Experiments: as defined in shared/spec/fourbar.md. Open loop (E1, E2): torque pulse P (plus the
+- Experiments: as defined in docs/mechanisms.md of flexmech_ros. Open loop (E1, E2): torque pulse P (plus the
   holding torque tau_e with gravity). Closed loop (E3-E6, R): the PID acts in continuous time inside the
   integrated dynamics, y = q, derivative on the measurement, tau_e as feed-forward; the set-point steps at
   t = 0. Every run starts at rest in the static equilibrium of q_e.

@@ -207,3 +207,23 @@ def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
     for topic in ("/joint_states", "/ground_truth/erls", "/elastic_displacements"):
         st = np.array([_t(m) for _, m in data[topic]])
         assert st[-1] - st[0] > 7.0 and missing_stamps(st) == 0, f"{topic}: {missing_stamps(st)} lost in the stall"
+
+
+@pytest.mark.parametrize("node", ["plant_node", "pid_controller_node", "recorder_node"])
+def test_parameter_files_list_every_parameter_with_its_default(node):
+    import importlib
+
+    import yaml
+
+    table = importlib.import_module(f"flexmech_ros.nodes.{node}").PARAMETERS
+    with open(os.path.join(os.path.dirname(__file__), "..", "config", f"{node}.yaml")) as fh:
+        values = yaml.safe_load(fh)[node]["ros__parameters"]
+    assert list(values) == list(table)
+    for name, spec in table.items():
+        assert spec.check(name, values[name]) == spec.default or math.isnan(spec.default), name
+
+
+def test_unknown_parameter_is_refused_by_name(env):
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.nodes.pid_controller_node", "--ros-args", "-p",
+                        "kpp:=3.0"], env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "unknown parameter(s) kpp" in r.stderr and "kp, ki" in r.stderr, r.stderr

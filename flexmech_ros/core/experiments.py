@@ -1,4 +1,4 @@
-"""The paper's experiments E1-E6 and R (shared/spec/fourbar.md) and their runner.
+"""The paper's experiments E1-E6 and R (docs/mechanisms.md) and their runner.
 
 Every run starts at rest in the static equilibrium of its operating point
 ``q_e`` (``u_e``, ``tau_e``; both zero without gravity) and records, every

@@ -106,6 +106,10 @@ class Param:
         return value
 
 
+#: Parameters every rclpy node has.
+ROS_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
 class Parameters:
     """The node's parameters declared from ``{name: Param}``, checked at start-up and on every set.
 
@@ -118,6 +122,11 @@ class Parameters:
         self.table, self.apply, self.values = table, apply, {}
         self._declared = False
         node.add_on_set_parameters_callback(self._on_set)
+        unknown = sorted(k for k in getattr(node, "_parameter_overrides", {})
+                         if k not in table and k not in ROS_PARAMETERS and not k.startswith("qos_overrides."))
+        if unknown:
+            raise FlexmechError(f"unknown parameter(s) {', '.join(unknown)} for {node.get_name()}; "
+                                f"its parameters: {', '.join(table)}")
         for name, spec in table.items():
             node.declare_parameter(name, spec.default, spec.descriptor(name))
             self.values[name] = spec.check(name, node.get_parameter(name).value)
