@@ -12,8 +12,8 @@ pid_controller_node:
     rate: 1000.0                       # update rate with trigger 'timer' [Hz]; a number, > 0 and <= 10000
     trigger: measurement               # 'measurement' (every measurement, at the plant's rate) or 'timer' (own rate); a string, one of 'measurement', 'timer'
     feedback_joint: crank_erls         # measured joint: an ERLS coordinate '<link>_erls' from ground_truth/erls (crank_erls: the paper's y = q), or a joint of joint_states (crank_joint: the shaft encoder, y = q + theta_1); a string
-    setpoint: .nan                     # set-point at start and after a restart [rad]; NaN: hold the first measurement; a number
+    setpoint: .nan                     # set-point [rad] (a restarted controller goes back to it); NaN: hold the first measurement; a number
     step_size: 0.0                     # built-in profile: set-point step [rad] (0: none); a number, >= -1000 and <= 1000
     step_time: 1.0                     # built-in profile: step time after the first measurement [s]; a number, >= 0 and <= 1e+06
-    qos_depth: 100                     # history depth; an integer, >= 1 and <= 100000
+    qos_depth: 1000                    # history depth of the command publisher (a recorder stalled 2 s at 500 Hz loses nothing); an integer, >= 1 and <= 100000
     publish_state: false               # publish ~/controller_state (the loop-latency benchmark needs it); a boolean

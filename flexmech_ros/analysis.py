@@ -1,11 +1,11 @@
 """Reading a recorded run back and judging it: step metrics, loop latency, gaps, plots.
 
-No rclpy: bags are read with ``rosbags`` (:func:`flexmech_ros.bags.read_topics`).
+No rclpy: bags are read with ``rosbags`` (:func:`flexmech_ros.bags.iter_messages`).
 """
 
 import numpy as np
 
-from .bags import read_topics
+from .bags import iter_messages
 
 JOINTS = "joint_states"
 ERLS = "ground_truth/erls"
@@ -34,36 +34,42 @@ class RecordedRun:
     """
 
     def __init__(self, path, ns="/"):
-        data = read_topics(path)
-        self.counts = {topic: len(msgs) for topic, msgs in data.items()}
         name = {k: ns.rstrip("/") + "/" + k for k in (JOINTS, ERLS, ELASTIC, CTRL_STATE, CMD)}
-        js = data.get(name[JOINTS], [])
+        plant_status = f"{ns.rstrip('/')}/plant_node: plant"
+        self.counts = {}
+        js, erls, el, cs, cmd_log = [], {}, [], [], []
+        el_names = None
+        self.diagnostics = {}
+        for topic, t, m in iter_messages(path):         # streamed: no message objects kept
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            if topic == name[JOINTS]:
+                js.append((_stamp(m), t * 1e-9, m.position[0], m.effort[0]))
+            elif topic == name[ERLS]:
+                erls[_stamp(m)] = m.position[0]
+            elif topic == name[ELASTIC]:
+                el_names = el_names or list(m.name)
+                el.append((_stamp(m), np.asarray(m.position, dtype=float)))
+            elif topic == name[CTRL_STATE]:
+                cs.append((_stamp(m), m.position[0], m.effort[0]))
+            elif topic == name[CMD]:
+                cmd_log.append(t * 1e-9)
+            elif topic == DIAG:
+                for st in m.status:
+                    if st.name == plant_status:
+                        self.diagnostics = {kv.key: kv.value for kv in st.values}
         if not js:
             raise ValueError(f"{path}: no {name[JOINTS]} messages recorded")
-        self.t = np.array([_stamp(m) for _, m in js])
-        self.t_log = np.array([t for t, _ in js]) * 1e-9
-        self.cmd_log_t = np.array([t for t, _ in data.get(name[CMD], [])]) * 1e-9
-        self.shaft = np.array([m.position[0] for _, m in js])
-        self.tau = np.array([m.effort[0] for _, m in js])
+        self.t, self.t_log, self.shaft, self.tau = (np.array(c) for c in zip(*js))
+        self.cmd_log_t = np.array(cmd_log)
         # q at the joint-state stamps (same stamps: one publication of both per step)
-        erls = {_stamp(m): m.position[0] for _, m in data.get(name[ERLS], [])}
         self.q = np.array([erls.get(t, np.nan) for t in self.t])
-        el = data.get(name[ELASTIC], [])
-        self.t_el = np.array([_stamp(m) for _, m in el])
+        self.t_el = np.array([t for t, _ in el])
         self.elastic = {}
         if el:
-            for k, key in enumerate(el[0][1].name):
-                self.elastic[key] = np.array([m.position[k] for _, m in el])
-        cs = data.get(name[CTRL_STATE], [])
-        self.ctrl_t = np.array([_stamp(m) for _, m in cs])
-        self.ctrl_setpoint = np.array([m.position[0] for _, m in cs])
-        self.ctrl_command = np.array([m.effort[0] for _, m in cs])
-        self.diagnostics = {}
-        for _, m in data.get(DIAG, []):
-            for st in m.status:
-                if st.name == f"{ns.rstrip('/')}/plant_node: plant":
-                    self.diagnostics = {kv.key: kv.value for kv in st.values}
-
+            pos = np.stack([p for _, p in el])
+            self.elastic = {key: pos[:, k] for k, key in enumerate(el_names)}
+        self.ctrl_t, self.ctrl_setpoint, self.ctrl_command = (
+            (np.array(c) for c in zip(*cs)) if cs else (np.zeros(0), np.zeros(0), np.zeros(0)))
 
     def while_controlled(self):
         """Mask of the joint states recorded while the controller was still commanding.
@@ -89,7 +95,7 @@ def missing_stamps(stamps, dt=None):
     return int(idx[-1] + 1 - np.unique(idx).size)
 
 
-def loop_latency(run, dt):
+def loop_latency(run, dt, with_stamps=False):
     """Plant -> controller -> plant latency [s] of every command, from stamps.
 
     The controller stamps its state with the measurement a command was
@@ -97,19 +103,21 @@ def loop_latency(run, dt):
     the step ending at their stamp. The latency of a command is the start of
     the first step applying exactly that torque minus the measurement stamp
     (the plant applies a command at the first step boundary after it
-    arrives, so the floor is one physics step).
+    arrives, so the floor is one physics step). ``with_stamps``: also the measurement stamps
+    of the commands found, as ``(stamps, latencies)``.
     """
     if not len(run.ctrl_t):
-        return np.zeros(0)
+        return (np.zeros(0), np.zeros(0)) if with_stamps else np.zeros(0)
     order = np.argsort(run.t)
     t, tau = run.t[order], run.tau[order]
-    out = []
+    out, stamps = [], []
     for s_k, c in zip(run.ctrl_t, run.ctrl_command):
         j = np.searchsorted(t, s_k + 1e-9, side="left")
         hit = np.flatnonzero(tau[j:j + 200] == c)
         if hit.size:
             out.append(t[j + hit[0]] - dt - s_k)
-    return np.asarray(out)
+            stamps.append(s_k)
+    return (np.asarray(stamps), np.asarray(out)) if with_stamps else np.asarray(out)
 
 
 def plot_run(run, path, title="flexmech_ros run"):

@@ -46,6 +46,9 @@ _MESSAGE = struct.Struct("<BQHIQQ")      # message record: opcode, length, chann
 _INDEX_ENTRY = struct.Struct("<QQ")      # message index entry: log time, offset in the chunk
 _INDEX_HEAD = struct.Struct("<BQHI")     # message index record: opcode, length, channel, entries length
 _FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+#: A file of this size is kept in the bag directory while recording and deleted when the disk
+#: fills, so that the summary and ``metadata.yaml`` still fit.
+RESERVE_NAME, RESERVE_BYTES = ".space_reserve", 128 * 1024
 
 
 class BagError(Exception):
@@ -258,6 +261,14 @@ class BagWriter:
         if os.path.lexists(self.path) and not (os.path.isdir(self.path) and not os.listdir(self.path)):
             raise BagError(f"{self.path} exists and is not an empty directory; not overwriting it")
         os.makedirs(self.path, exist_ok=True)
+        # Room for the summary and metadata.yaml when the disk fills: freed then (and at close).
+        self._reserve = os.path.join(self.path, RESERVE_NAME)
+        try:
+            with open(self._reserve, "wb") as fh:
+                fh.write(bytes(RESERVE_BYTES))
+        except OSError:
+            if os.path.exists(self._reserve):
+                os.unlink(self._reserve)
         self._name = os.path.basename(os.path.normpath(os.path.abspath(self.path)))
         self.split_size, self.chunk_size = int(split_size), int(chunk_size)
         self.files, self.counts = [], {}
@@ -487,11 +498,16 @@ class BagWriter:
         self._open_next()
 
     def _close(self):
+        self._free_reserve()
         if self._chunk_n:
             self._end_chunk()
         self._finish_file()
         self._closed = True
         self._write_metadata()
+
+    def _free_reserve(self):
+        if os.path.exists(self._reserve):
+            os.unlink(self._reserve)
 
     # -- full disk -------------------------------------------------------------------------------------
 
@@ -508,6 +524,7 @@ class BagWriter:
     def _disk_full(self, exc):
         """Close the bag at its last complete chunk and raise :class:`BagFullError` (the only time)."""
         self._closed = True
+        self._free_reserve()
         self.counts = dict(self._on_disk)
         where = self.files[-1] if self.files else self.path
         if self._fh is not None:
@@ -669,16 +686,23 @@ def recover(src, dst):
     return n
 
 
-def read_topics(path, topics=None):
-    """Messages of a bag (directory, or a bare ``.mcap``) as ``{topic: [(log_time_ns, msg), ...]}``."""
+def iter_messages(path, topics=None):
+    """``(topic, log_time_ns, msg)`` of a bag (directory, or a bare ``.mcap``), one at a time, in log
+    order: memory stays flat however long the bag."""
     from pathlib import Path
 
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    out = {}
     with AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         for conn, t, raw in reader.messages(connections=conns):
-            out.setdefault(conn.topic, []).append((t, reader.deserialize(raw, conn.msgtype)))
+            yield conn.topic, t, reader.deserialize(raw, conn.msgtype)
+
+
+def read_topics(path, topics=None):
+    """Messages of a bag (directory, or a bare ``.mcap``) as ``{topic: [(log_time_ns, msg), ...]}``."""
+    out = {}
+    for topic, t, msg in iter_messages(path, topics):
+        out.setdefault(topic, []).append((t, msg))
     return out

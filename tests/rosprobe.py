@@ -1,5 +1,6 @@
 """A test-side rclpy node in its own context and ROS_DOMAIN_ID, spun in a background thread."""
 
+import os
 import threading
 import time
 
@@ -7,6 +8,26 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile
+
+
+def stamp_s(msg):
+    """A message's header stamp [s]."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def diagnostic_status(msgs, name):
+    """The newest status called ``name`` in DiagnosticArray messages, and its values as a dict."""
+    for m in reversed(msgs):
+        for st in m.status:
+            if st.name == name:
+                return st, {kv.key: kv.value for kv in st.values}
+    return None, {}
+
+
+def bag_bytes(bag):
+    """Bytes of the .mcap files of a bag directory so far (0 before it exists)."""
+    files = [os.path.join(bag, f) for f in os.listdir(bag)] if os.path.isdir(bag) else []
+    return sum(os.path.getsize(f) for f in files if f.endswith(".mcap"))
 
 
 class RosProbe:

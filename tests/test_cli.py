@@ -79,9 +79,11 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
 
 
 def test_bench_json_keys():
-    r = flexmech("bench", "--json", "--steps", "200", "--max-elements", "2")
+    r = flexmech("bench", "--json", "--steps", "200", "--max-elements", "2", "--startup-meshes", "1,1,1")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
+    s = out["startup"]["1,1,1"]
+    assert s["cached_s"] < s["cold_s"] and out["rss_mb"]["1,1,1"] > 50, s
     for key in ("nonlinear", "linear"):
         assert set(out[key]) >= {"dt", "step_us_p50", "step_us_p99", "rtf"}
         assert out[key]["rtf"] > 0

@@ -68,3 +68,68 @@ def test_bad_fault_and_damping_settings_are_rejected():
         Plant(damping_ratio=0.01, beta=1e-5, prebuild=False)
     with pytest.raises(ConfigurationError, match="fault_max_rate"):
         Plant(fault_max_rate=0.0, prebuild=False)
+
+
+def test_overdeflection_is_a_fault_on_translations():
+    plant = Plant(fault_max_deflection=1e-6, command_timeout=10.0)
+    plant.command([0.5])
+    for _ in range(300):
+        if not plant.step():
+            break
+    assert plant.status == "faulted" and "overdeflection" in plant.error, plant.error
+    assert np.all(np.isfinite(plant.x))
+
+
+class _FakeClock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+@pytest.mark.parametrize("policy", ["stretch", "catch_up"])
+def test_pacer_bounds_the_burst_and_stretches_time_only_beyond_max_lag(policy):
+    from flexmech_ros.core.plant import Pacer
+
+    clock = _FakeClock()
+    pacer = Pacer(1e-3, policy, max_burst=3, max_lag=0.02, clock=clock)
+    done = 0
+
+    def run_for(seconds):
+        nonlocal done
+        bursts = []
+        end = clock.now + seconds
+        while clock.now < end:
+            n = pacer.take()
+            if n:
+                pacer.done(n)
+                done += n
+                bursts.append(n)
+            clock.now = round(clock.now + 1e-4, 9)          # wake every 0.1 ms
+        return bursts
+
+    def caught_up():
+        return pacer.deadlines.lag(clock.now) < 2e-3
+
+    assert max(run_for(0.1)) == 1 and caught_up(), "on time: one step per deadline"
+    clock.now += 0.010                                     # a 10 ms stall
+    bursts = run_for(0.1)
+    assert caught_up() and pacer.stretched_steps == 0, "a stall shorter than max_lag is caught up"
+    assert max(bursts) == 3 if policy == "stretch" else max(bursts) >= 10, bursts[:5]
+    before = done
+    clock.now += 0.200                                     # a 200 ms stall: ~200 steps due at once
+    bursts = run_for(0.1)
+    assert caught_up()
+    if policy == "stretch":                                # all but max_lag (20 steps) dropped
+        assert max(bursts) == 3 and abs(pacer.stretched_steps - 180) <= 1, pacer.stretched_steps
+    else:
+        assert max(bursts) >= 200 and pacer.stretched_steps == 0
+    assert done - before == 300 - pacer.stretched_steps, "every step not dropped is integrated"
+
+
+def test_pacer_refuses_a_max_lag_below_the_burst():
+    from flexmech_ros.core.plant import Pacer
+
+    with pytest.raises(ConfigurationError, match="max_lag"):
+        Pacer(1e-3, "stretch", max_burst=3, max_lag=0.002)

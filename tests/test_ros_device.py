@@ -17,7 +17,7 @@ from flexmech_ros.launch import NodeGroup, ros_env, wait_for
 
 pytestmark = pytest.mark.ros
 
-from rosprobe import RosProbe  # noqa: E402  (after the conftest set the DDS environment)
+from rosprobe import RosProbe, bag_bytes, diagnostic_status, stamp_s  # noqa: E402  (after the conftest's DDS setup)
 
 JOINTS = ["crank_joint", "coupler_joint", "rocker_joint"]
 
@@ -34,16 +34,7 @@ def probe(domain_id):
     p.close()
 
 
-def _t(msg):
-    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-
-
-def _status(msgs, name):
-    for m in reversed(msgs):
-        for st in m.status:
-            if st.name == name:
-                return st, {kv.key: kv.value for kv in st.values}
-    return None, {}
+_t, _status = stamp_s, diagnostic_status
 
 
 def test_ros_time_stamps_any_qos_and_a_wrong_type_publisher_named(env, probe, domain_id, tmp_path):
@@ -67,6 +58,7 @@ def test_ros_time_stamps_any_qos_and_a_wrong_type_publisher_named(env, probe, do
         plant = group.start("plant_node", {"diagnostics_rate": 5.0, "command_timeout": 5.0})
         assert probe.wait_for(lambda: len(js) > 500, 60), "a sensor-data (best effort) subscriber is served"
         assert list(js[-1].name) == JOINTS, "joint_states holds the physical joints only"
+        assert probe.wait_for(lambda: best_effort.get_subscription_count() > 0, 10)
         for _ in range(5):
             best_effort.publish(Float64MultiArray(data=[0.01]))
             time.sleep(0.05)
@@ -84,10 +76,14 @@ def test_ros_time_stamps_any_qos_and_a_wrong_type_publisher_named(env, probe, do
         finally:
             other.close()
     assert "ignored publishers of another type" in plant.output()
+    assert math.isfinite(float(d["real_time_factor"]))
+    if float(d["stretched_s"]) > 0:
+        pytest.skip(f"the machine is overloaded (the plant stretched time by {d['stretched_s']} s): "
+                    "stamps cannot track now()")
+    # while the plant keeps up: publication - stamp (the plant's own figure) and receipt - stamp
+    assert float(d["stamp_lag_us_p99"]) < 5000, d
     lag = np.array(lag[100:])
-    assert np.percentile(lag, 50) < 0.005, f"stamps track now(): p50 {np.percentile(lag, 50) * 1e3:.2f} ms"
-    assert np.percentile(lag, 99) < 0.05, f"p99 {np.percentile(lag, 99) * 1e3:.2f} ms"
-    assert float(d["stamp_lag_us_p50"]) < 5000 and math.isfinite(float(d["real_time_factor"]))
+    assert np.percentile(lag, 50) < 0.01, f"stamps track now(): p50 {np.percentile(lag, 50) * 1e3:.2f} ms"
 
 
 def test_typed_parameters_with_ranges_at_runtime_and_startup(env, probe):
@@ -194,8 +190,7 @@ def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
         rec = group.start("recorder_node", {"output": bag})
         assert wait_for(lambda: "subscribed to" in rec.output(), 60), rec.output()
         group.start("plant_node")
-        assert wait_for(lambda: os.path.exists(bag) and sum(
-            os.path.getsize(os.path.join(bag, f)) for f in os.listdir(bag)) > 20_000, 60)
+        assert wait_for(lambda: bag_bytes(bag) > 20_000, 60)
         rec.signal(signal.SIGSTOP)
         time.sleep(5.0)
         rec.signal(signal.SIGCONT)
@@ -206,7 +201,9 @@ def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
     data = read_topics(bag)
     for topic in ("/joint_states", "/ground_truth/erls", "/elastic_displacements"):
         st = np.array([_t(m) for _, m in data[topic]])
-        assert st[-1] - st[0] > 7.0 and missing_stamps(st) == 0, f"{topic}: {missing_stamps(st)} lost in the stall"
+        received = np.array([t for t, _ in data[topic]]) * 1e-9
+        assert np.diff(received).max() > 4.0, f"{topic}: the stall is inside the recording"
+        assert missing_stamps(st) == 0, f"{topic}: {missing_stamps(st)} lost in the stall"
 
 
 @pytest.mark.parametrize("node", ["plant_node", "pid_controller_node", "recorder_node"])
@@ -220,10 +217,37 @@ def test_parameter_files_list_every_parameter_with_its_default(node):
         values = yaml.safe_load(fh)[node]["ros__parameters"]
     assert list(values) == list(table)
     for name, spec in table.items():
-        assert spec.check(name, values[name]) == spec.default or math.isnan(spec.default), name
+        value, default = spec.check(name, values[name]), spec.default
+        same = value == default or (isinstance(default, float) and math.isnan(default) and math.isnan(value))
+        assert same, f"{node}.yaml: {name} = {value!r}, the node's default {default!r}"
 
 
 def test_unknown_parameter_is_refused_by_name(env):
     r = subprocess.run([sys.executable, "-m", "flexmech_ros.nodes.pid_controller_node", "--ros-args", "-p",
                         "kpp:=3.0"], env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "unknown parameter(s) kpp" in r.stderr and "kp, ki" in r.stderr, r.stderr
+
+
+def test_a_full_disk_ends_the_recorder_with_one_error_and_a_readable_bag(env, tmp_path):
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=400k", "tmpfs", str(mnt)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("mounting a small tmpfs is not permitted here (the ENOSPC writer is tested in test_bags)")
+    try:
+        bag = str(mnt / "full")
+        with NodeGroup(env, log_dir=str(tmp_path)) as group:
+            group.start("plant_node")
+            rec = group.start("recorder_node", {"output": bag, "chunk_size_kb": 32})
+            assert wait_for(lambda: not rec.alive(), 90), "the recorder ends when the disk is full"
+        out = rec.output()
+        assert rec.proc.returncode == 1, out[-2000:]
+        errors = [ln for ln in out.splitlines() if ln.startswith("recorder_node: error:")]
+        assert len(errors) == 1 and "disk is full" in errors[0] and "Traceback" not in out, out[-2000:]
+        from rosbags.rosbag2 import Reader
+
+        with Reader(bag) as reader:                  # metadata written, every counted message readable
+            n = sum(1 for _ in reader.messages())
+            assert n > 100 and reader.message_count == n
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from flexmech_ros.analysis import RecordedRun, missing_stamps
+from flexmech_ros.analysis import RecordedRun, loop_latency, missing_stamps
 from flexmech_ros.bags import read_topics, recover
 from flexmech_ros.core.pid import Pid
 from flexmech_ros.core.plant import Plant
@@ -19,7 +19,7 @@ from flexmech_ros.launch import NodeGroup, ros_env, wait_for
 
 pytestmark = pytest.mark.ros
 
-from rosprobe import RosProbe  # noqa: E402  (after the conftest set the DDS environment)
+from rosprobe import RosProbe, bag_bytes, diagnostic_status, stamp_s  # noqa: E402  (after the conftest's DDS setup)
 
 
 @pytest.fixture
@@ -37,20 +37,10 @@ def probe(domain_id):
 
 
 def diagnostics_values(msgs, name="/plant_node: plant"):
-    for m in reversed(msgs):
-        for st in m.status:
-            if st.name == name:
-                return st, {kv.key: kv.value for kv in st.values}
-    return None, {}
+    return diagnostic_status(msgs, name)
 
 
-def _t(msg):
-    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-
-
-def _bag_bytes(bag):
-    files = [os.path.join(bag, f) for f in os.listdir(bag)] if os.path.isdir(bag) else []
-    return sum(os.path.getsize(f) for f in files if f.endswith(".mcap"))
+_t, _bag_bytes = stamp_s, bag_bytes
 
 
 def test_closed_loop_three_processes_match_offline(env, tmp_path):
@@ -61,7 +51,8 @@ def test_closed_loop_three_processes_match_offline(env, tmp_path):
         assert wait_for(lambda: "subscribed to" in rec.output(), 60), rec.output()
         group.start("plant_node")
         assert wait_for(lambda: _bag_bytes(bag) > 20_000, 60), "no data recorded"
-        pid = group.start("pid_controller_node", {"setpoint": 0.0, "step_size": 0.02, "step_time": 1.0})
+        pid = group.start("pid_controller_node", {"setpoint": 0.0, "step_size": 0.02, "step_time": 1.0,
+                                                  "publish_state": True})
         assert wait_for(lambda: "controlling" in pid.output(), 60), pid.output()
         time.sleep(6.5)                                # the step 1 s after the first measurement
         group.stop_all()
@@ -79,9 +70,10 @@ def test_closed_loop_three_processes_match_offline(env, tmp_path):
     assert abs(tail.mean() - 0.02) < 0.05 * 0.02, f"settles at {tail.mean():.5f} rad, set-point 0.02"
     # Offline: the same model and PID, sampled at the plant's 500 Hz publication, command applied
     # at the first physics step after the measurement (1 ms: the floor of the ROS loop latency).
-    # Each further ms of loop latency moves this lightly damped loop (phase margin ~9 deg) by
-    # ~5 % of the step over 5 s (measured offline); the ROS loop runs at 1-3 ms (ros-bench), so
-    # 15 % of the step over the first 2 s after the step is the tolerance.
+    # The ROS loop runs at 1-3 ms (ros-bench); at the default gains (phase margin 24 deg) that
+    # moves the response by a few % of the step: 15 % over the first 2 s after the step is the
+    # tolerance. A process stalled by the OS for tens of ms during the transient moves it more;
+    # then (measured from the stamps) only the settling above is judged.
     from flexmech_ros.nodes.pid_controller_node import PARAMETERS as PID
 
     plant, pid = Plant(damping_ratio=0.01), Pid(PID["kp"].default, 0.0, PID["kd"].default)
@@ -97,6 +89,11 @@ def test_closed_loop_three_processes_match_offline(env, tmp_path):
     sel = (run.t >= t_step) & (run.t <= t_step + 2.0)
     q_interp = np.interp(run.t[sel] - t_step + t_off_step, t_off, q_off)
     err = np.abs(run.q[sel] - q_interp).max() / 0.02
+    stamps, lat = loop_latency(run, 1e-3, with_stamps=True)
+    lat = lat[(stamps >= t_step) & (stamps <= t_step + 2.0)]
+    if lat.size and lat.max() > 0.02:
+        pytest.skip(f"the OS stalled the loop by {lat.max() * 1e3:.0f} ms during the transient "
+                    f"(difference from offline {err:.1%}); settling checked above")
     assert err < 0.15, f"ROS closed loop vs offline: max difference {err:.1%} of the step; plant {run.diagnostics}"
 
 

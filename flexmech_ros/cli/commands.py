@@ -1,5 +1,6 @@
 """The model commands of ``flexmech``: modes, linearize, simulate, bench, reproduce."""
 
+import json
 import os
 import time
 
@@ -111,13 +112,15 @@ def _time_steps(integ, x, v, steps):
     return times * 1e6, x
 
 
-def bench(*, dt=1e-3, steps=3000, max_elements=16, progress=None):
+def bench(*, dt=1e-3, steps=3000, max_elements=16, startup_meshes=((1, 2, 2), (4, 4, 4), (8, 8, 8)),
+          progress=None):
     """Step-time benchmark of the non-linear and linear fixed-step integrators.
 
     The non-linear case drives the paper's mesh with a +-0.01 N m crank torque
     from rest at q = 0 (see :func:`_time_steps`). A first, untimed pass over the same trajectory
     fills the tables and propagators, so the figures are those of the real-time
-    loop (the plant prefills its tables at start-up the same way).
+    loop (the plant prefills its tables at start-up the same way). ``startup`` and
+    ``rss_mb``: see :func:`startup`.
     """
     mech = load_mechanism()
     model = FlexibleModel(mech)
@@ -150,6 +153,55 @@ def bench(*, dt=1e-3, steps=3000, max_elements=16, progress=None):
                      f"p50 {scaling[-1]['step_us_p50']:.1f} us")
         n_el *= 2
     out["scaling"] = scaling
+    out["startup"] = startup(startup_meshes, progress=progress)
+    out["rss_mb"] = {k: v["rss_mb"] for k, v in out["startup"].items()}
+    return out
+
+
+_STARTUP = """
+import json, os, sys, time
+t0 = time.perf_counter()
+from flexmech_ros.core.plant import Plant
+t1 = time.perf_counter()
+plant = Plant(elements={elements})
+t2 = time.perf_counter()
+for _ in range(1000):
+    plant.step()
+rss = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmRSS:")) / 1024
+print(json.dumps({{"import_s": t1 - t0, "plant_s": t2 - t1, "rss_mb": rss, "cached": plant.tables["cached"],
+                  "charts": len(plant.atlas)}}))
+"""
+
+
+def startup(meshes, progress=None):
+    """Start-up of the plant per mesh, each in a fresh process: cold (an empty table cache) and
+    from the cache (a second start); seconds to build the plant, seconds of imports, resident
+    memory [MB] after 1000 steps."""
+    import subprocess
+    import sys
+    import tempfile
+
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="flexmech_bench_cache_") as cache:
+        env = dict(os.environ, FLEXMECH_CACHE_DIR=cache)
+        for mesh in meshes:
+            runs = []
+            for kind in ("cold", "cached"):
+                t0 = time.perf_counter()
+                r = subprocess.run([sys.executable, "-c", _STARTUP.format(elements=list(mesh))], env=env,
+                                   capture_output=True, text=True, timeout=1800)
+                if r.returncode != 0:
+                    raise CliError(f"start-up benchmark of mesh {mesh} failed:\n{r.stderr[-2000:]}")
+                res = json.loads(r.stdout.strip().splitlines()[-1])
+                res["process_s"] = time.perf_counter() - t0
+                runs.append(res)
+                if progress:
+                    progress(f"start-up {','.join(map(str, mesh))} {kind}: plant {res['plant_s']:.2f} s, "
+                             f"process {res['process_s']:.2f} s, RSS {res['rss_mb']:.0f} MB")
+            out[",".join(map(str, mesh))] = {"cold_s": runs[0]["plant_s"], "cached_s": runs[1]["plant_s"],
+                                             "cold_process_s": runs[0]["process_s"],
+                                             "cached_process_s": runs[1]["process_s"],
+                                             "import_s": runs[1]["import_s"], "rss_mb": runs[1]["rss_mb"]}
     return out
 
 
@@ -163,7 +215,8 @@ def _stats(times_us, dt):
 def cmd_bench(args):
     if args.steps < 100:
         raise CliError(f"--steps must be >= 100, got {args.steps}")
-    res = bench(dt=args.dt, steps=args.steps, max_elements=args.max_elements,
+    meshes = [parse_elements(m) for m in args.startup_meshes.split(";") if m.strip()]
+    res = bench(dt=args.dt, steps=args.steps, max_elements=args.max_elements, startup_meshes=meshes,
                 progress=None if args.json else print)
     if args.json:
         print_json(res)
@@ -172,6 +225,9 @@ def cmd_bench(args):
         r = res[key]
         print(f"{key:9s}: dt {r['dt'] * 1e3:g} ms, step p50 {r['step_us_p50']:.1f} us, "
               f"p99 {r['step_us_p99']:.1f} us, real-time factor {r['rtf']:.0f}x")
+    for mesh, r in res["startup"].items():
+        print(f"start-up {mesh:8s}: cold {r['cold_s']:.2f} s, cached {r['cached_s']:.2f} s (+ {r['import_s']:.2f} s "
+              f"imports), RSS {r['rss_mb']:.0f} MB")
     return 0
 
 

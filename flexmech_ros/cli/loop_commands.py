@@ -30,7 +30,7 @@ def add_parser(sub):
     p.add_argument("--derivative-filter-tc", type=_float("--derivative-filter-tc"), default=0.0,
                    help="derivative filter time constant [s] (0: raw backward difference)")
     p.add_argument("--rate", type=_float("--rate"), default=500.0,
-                   help="controller sample rate [Hz] (the plant's /joint_states rate)")
+                   help="controller sample rate [Hz] (the plant's joint_states rate)")
     p.add_argument("--delay", type=_float("--delay"), default=0.001,
                    help="sample to torque taking effect [s] (rounded up to a physics step)")
     p.add_argument("--physics-dt", type=_float("--physics-dt"), default=1e-3,

@@ -82,6 +82,8 @@ def build_parser():
     p.add_argument("--dt", type=_float("--dt"), default=1e-3, help="integrator step [s]")
     p.add_argument("--steps", type=int, default=3000, help="timed steps per case")
     p.add_argument("--max-elements", type=int, default=16, help="largest elements per link in the scaling")
+    p.add_argument("--startup-meshes", default="1,2,2;4,4,4;8,8,8",
+                   help="meshes of the start-up figures (cold and cached), ';'-separated ('' : none)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=commands.cmd_bench)
 

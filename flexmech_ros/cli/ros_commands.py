@@ -62,16 +62,23 @@ def _domain():
     return int(env) if env else random.randint(1, 101)
 
 
-def _fresh_bag(out, name="run"):
-    """``out/name``; an existing bag of that name is moved aside to ``name.1``, ``name.2``... (kept)."""
-    bag = os.path.join(out, name)
-    if os.path.exists(bag):
+#: What a closed-loop run writes into its output folder.
+RUN_FILES = ("run", "run.png", "summary.json", "recorder_node.log", "plant_node.log", "pid_controller_node.log")
+
+
+def _fresh_bag(out):
+    """``out/run``; the files of a previous run in ``out`` are moved, together, to ``out/previous.<k>``."""
+    old = [f for f in RUN_FILES if os.path.exists(os.path.join(out, f))]
+    if old:
         k = 1
-        while os.path.exists(f"{bag}.{k}"):
+        while os.path.exists(os.path.join(out, f"previous.{k}")):
             k += 1
-        os.rename(bag, f"{bag}.{k}")
-        print(f"kept the previous bag as {bag}.{k}")
-    return bag
+        keep = os.path.join(out, f"previous.{k}")
+        os.makedirs(keep)
+        for f in old:
+            os.rename(os.path.join(out, f), os.path.join(keep, f))
+        print(f"kept the previous run's files in {keep}")
+    return os.path.join(out, "run")
 
 
 def _bag_bytes(bag):
@@ -160,7 +167,7 @@ def recorder_lost(out):
         return {}
     marker = "LOST (sequence gaps): "
     line = next((ln for ln in reversed(text.splitlines()) if marker in ln), None)
-    return ast.literal_eval(line.split(marker, 1)[1].strip()) if line else {}
+    return ast.literal_eval(line.split(marker, 1)[1].split("}", 1)[0] + "}") if line else {}
 
 
 def summarize(bag, *, step):
@@ -228,7 +235,7 @@ def cmd_demo(args):
     print(f"  plant real-time factor {summary['real_time_factor']:.3f}, deadline overruns "
           f"{summary['deadline_overruns']}, simulated time stretched by {summary['stretched_s']:.3f} s")
     print("  messages recorded: " + ", ".join(f"{k} {v}" for k, v in summary["messages"].items()))
-    print(f"  /joint_states missing from the sequence: {summary['joint_states_missing']}")
+    print(f"  joint_states missing from the sequence: {summary['joint_states_missing']}")
     print(f"  bag {bag}" + (f", plot {png}" if summary["plot"] else ", plot skipped (pip install .[plots])"))
     return 0
 

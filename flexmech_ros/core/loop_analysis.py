@@ -608,7 +608,7 @@ def sampled_loop(model_or_linear, *, kp, ki=0.0, kd=0.0, tf=0.0, rate=500.0, del
     tf : float
         Derivative filter time constant [s] (``derivative_filter_tc``).
     rate : float
-        Controller sample rate [Hz] (the measurement rate: ``/joint_states`` at 500 Hz).
+        Controller sample rate [Hz] (the measurement rate: ``joint_states`` at 500 Hz).
     delay : float
         From the sample instant to the torque taking effect [s] (any value >= 0).
     feedback : {'q', 'shaft'}

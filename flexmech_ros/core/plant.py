@@ -67,6 +67,71 @@ class DeadlineClock:
         self.done += n
 
 
+class Pacer:
+    """How many steps to integrate now: absolute deadlines and an overload policy.
+
+    ``catch_up`` integrates every step whose deadline has passed, at once. ``stretch``
+    integrates at most ``max_burst`` steps per period (a short stall is caught up at up to
+    ``max_burst`` times real time, and a controller never meets a longer batch of stale
+    steps) and drops the steps that lag more than ``max_lag`` behind: simulated time
+    stretches (:attr:`stretched_steps`).
+
+    Parameters
+    ----------
+    period : float
+        Wall-clock period of a step [s].
+    policy : {'stretch', 'catch_up'}
+    max_burst : int
+    max_lag : float
+        [s], at least ``max_burst`` periods.
+    clock : callable
+        Monotonic time source [s].
+    """
+
+    def __init__(self, period, policy="stretch", max_burst=3, max_lag=0.05, clock=time.perf_counter):
+        if policy not in ("stretch", "catch_up"):
+            raise ConfigurationError(f"overload policy must be 'stretch' or 'catch_up', got {policy!r}")
+        self.deadlines = DeadlineClock(period, clock)
+        self.period, self.policy, self.max_burst = self.deadlines.period, policy, int(max_burst)
+        self.max_lag_steps = int(round(max_lag / self.period))
+        if self.max_burst < 1 or self.max_lag_steps < self.max_burst:
+            raise ConfigurationError(f"max_burst must be >= 1 and max_lag >= max_burst periods, got "
+                                     f"{max_burst}, {max_lag} s (period {self.period:g} s)")
+        self.stretched_steps = 0
+        self.late_wakeups = 0
+        self.caught_up_steps = 0
+        self.max_lag = 0.0
+        self._not_before = -math.inf
+
+    def take(self):
+        """Steps to integrate now (0: wait until :meth:`next_wake`); call :meth:`done` after them."""
+        now = self.deadlines.clock()
+        if now < self._not_before:
+            return 0
+        due = self.deadlines.due(now)
+        if due <= 1:
+            return due
+        self.late_wakeups += 1
+        self.max_lag = max(self.max_lag, self.deadlines.lag(now))
+        if self.policy == "stretch":
+            excess = due - self.max_lag_steps
+            if excess > 0:                    # never integrated: simulated time stretches
+                self.deadlines.start += excess * self.period
+                self.stretched_steps += excess
+                due -= excess
+            due = min(due, self.max_burst)
+            self._not_before = now + self.period     # one burst per period at most
+        self.caught_up_steps += due - 1
+        return due
+
+    def done(self, n):
+        self.deadlines.advance(n)
+
+    def next_wake(self):
+        """Wall time [s] of the next step that may run."""
+        return max(self.deadlines.next_deadline(), self._not_before)
+
+
 class JointReadout:
     """The measured joints of a mechanism from its nodal state, like encoders: continuous over turns.
 
@@ -298,7 +363,8 @@ class Plant:
         self._read()
 
     def pause(self):
-        """Hold the mechanism at rest where it is, torque zero; time goes on (see :meth:`resume`)."""
+        """Hold the mechanism where it is (velocities zeroed, the deflection kept), torque zero;
+        time goes on (see :meth:`resume`)."""
         self.paused = True
         self._hold()
 
@@ -338,20 +404,24 @@ class Plant:
         if not held:
             self.tau = self._latched if torque is None else np.array(torque, dtype=float).reshape(-1)
             self._latched = self.applied_torque()
-            x_before, chart_before = self.sim.x, self.sim.chart
+            x_before, chart_before = self.sim.x.copy(), self.sim.chart
             try:
                 self.sim.step(self.tau)
-            except FlexmechError as exc:
+            except Exception as exc:  # noqa: BLE001 - any failure of a step is a fault, never an exit
                 self.sim.set_state(x_before, chart=chart_before)
-                self._fault(str(exc))
+                self._fault(str(exc) if isinstance(exc, FlexmechError) else f"{type(exc).__name__}: {exc}")
                 held = True
         self.steps += 1
         self.t = self.steps * self.dt
         if held:
             return False
-        self._read()
-        reason = self._limit_violation()
+        try:
+            self._read()
+            reason = self._limit_violation()
+        except Exception as exc:  # noqa: BLE001
+            reason = f"{type(exc).__name__}: {exc}"
         if reason:
+            self.sim.set_state(x_before, chart=chart_before)
             self._fault(reason)
             return False
         return True
@@ -365,9 +435,10 @@ class Plant:
         if not np.all(np.abs(rates) <= self.fault_max_rate):
             return (f"overspeed: a joint rate reached {np.nanmax(np.abs(rates)):.4g} rad/s "
                     f"(fault_max_rate {self.fault_max_rate:g} rad/s)")
-        u = np.abs(x[m.n:m.n + m.n_u])
-        if not np.all(u <= self.fault_max_deflection):
-            return (f"overdeflection: an elastic displacement reached {np.nanmax(u):.4g} m "
+        U = m.P @ x[m.n:m.n + m.n_u]
+        d = np.hypot(U[0::3], U[1::3])          # nodal translations (not the rotations)
+        if not np.all(d <= self.fault_max_deflection):
+            return (f"overdeflection: an elastic displacement reached {np.nanmax(d):.4g} m "
                     f"(fault_max_deflection {self.fault_max_deflection:g} m)")
         return None
 

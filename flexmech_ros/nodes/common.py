@@ -138,12 +138,9 @@ class Parameters:
         new = dict(self.values)
         try:
             for prm in params:
-                spec = self.table.get(prm.name)
-                if spec is None:
-                    continue
-                if spec.read_only and self._declared:
-                    raise FlexmechError(f"parameter {prm.name} is read-only: restart the node to change it")
-                new[prm.name] = spec.check(prm.name, prm.value)
+                spec = self.table.get(prm.name)           # rclpy itself refuses read-only sets
+                if spec is not None:
+                    new[prm.name] = spec.check(prm.name, prm.value)
             if self._declared and self.apply is not None:
                 self.apply(new)
         except FlexmechError as exc:

@@ -21,7 +21,7 @@ import threading
 import time
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
@@ -47,11 +47,12 @@ PARAMETERS = {
     "feedback_joint": Param("crank_erls", "measured joint: an ERLS coordinate '<link>_erls' from "
                                           "ground_truth/erls (crank_erls: the paper's y = q), or a joint of "
                                           "joint_states (crank_joint: the shaft encoder, y = q + theta_1)"),
-    "setpoint": Param(float("nan"), "set-point at start and after a restart [rad]; NaN: hold the first "
-                                    "measurement", allow_nan=True),
+    "setpoint": Param(float("nan"), "set-point [rad] (a restarted controller goes back to it); NaN: hold "
+                                    "the first measurement", allow_nan=True),
     "step_size": Param(0.0, "built-in profile: set-point step [rad] (0: none)", lo=-1e3, hi=1e3),
     "step_time": Param(1.0, "built-in profile: step time after the first measurement [s]", lo=0.0, hi=1e6),
-    "qos_depth": Param(100, "history depth", lo=1, hi=100000),
+    "qos_depth": Param(1000, "history depth of the command publisher (a recorder stalled 2 s at 500 Hz "
+                             "loses nothing)", lo=1, hi=100000),
     "publish_state": Param(False, "publish ~/controller_state (the loop-latency benchmark needs it)"),
 }
 
@@ -71,7 +72,9 @@ class PidControllerNode(Node):
         self.pub_cmd = self.create_publisher(Float64MultiArray, "effort_controller/commands", qos)
         self.pub_state = self.create_publisher(JointState, "~/controller_state", qos)
         topic = "ground_truth/erls" if p["feedback_joint"].endswith("_erls") else "joint_states"
-        self.create_subscription(JointState, topic, self._on_joint_state, qos)
+        # Sensor QoS: only the newest measurement matters; a backlog after a stall is not answered.
+        self.create_subscription(JointState, topic, self._on_joint_state,
+                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.create_subscription(Float64, "crank_setpoint", self._on_setpoint, 10)
         self._latest = None            # (stamp [s], measurement [rad], header stamp)
         self._used_stamp = None

@@ -44,7 +44,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.errors import ConfigurationError, FlexmechError
-from ..core.plant import DEFAULT_DAMPING_RATIO, CommandRejected, DeadlineClock, Plant
+from ..core.plant import DEFAULT_DAMPING_RATIO, CommandRejected, Pacer, Plant
 from .common import Param, Parameters, Worker, run_node, to_stamp
 
 COMMAND_TYPE = "std_msgs/msg/Float64MultiArray"
@@ -140,20 +140,17 @@ class PlantNode(Node):
         self.create_service(Trigger, "~/start", self._on_start)
         self._elastic_names = [f"node{i + 1}_{c}" for i in range(self.plant.mech.n_nodes)
                                for c in ("s_x", "s_y", "theta")]
-        self._zero_erls = [0.0] * len(self.plant.erls_names)
         self._lock = threading.Lock()
         self._requests = collections.deque()      # (action, threading.Event) for the physics thread
         self.commands_rejected = 0
-        self.overruns = 0
-        self.catch_up_steps = 0
-        self.stretched = 0.0
-        self.max_lag = 0.0
+        self.pacer = None
         self.wrong_type = []
         self._last_rejection = ""
         self._step_us = np.zeros(10000)
         self._stamp_lag_us = np.zeros(10000)
         self._pub_period_us = np.zeros(10000)
-        self._n_pub = 0
+        self._n_pub = 0           # stamp-lag samples (real-time mode)
+        self._n_periods = 0
         self._last_pub = None
         self._n_timed = 0
         self._window = collections.deque(maxlen=1000)   # (wall [s], simulated [s]) per diagnostics tick
@@ -184,13 +181,17 @@ class PlantNode(Node):
     def _check(p):
         """Rules between parameters (each parameter's own rule is in :data:`PARAMETERS`)."""
         dt = p["physics_dt"]
-        if p["publish_rate"] > 1.0 / dt + 1e-9:
+        every = 1.0 / (p["publish_rate"] * dt)
+        if every < 1.0 - 1e-9 or abs(every - round(every)) > 1e-6:
             raise FlexmechError(f"parameter publish_rate = {p['publish_rate']:g} Hz rejected: it must be "
-                                f"<= 1/physics_dt = {1 / dt:g} Hz")
+                                f"1/physics_dt = {1 / dt:g} Hz divided by a whole number")
         ratio = p["publish_rate"] / (p["elastic_rate"] or p["publish_rate"])
         if not (ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
             raise FlexmechError(f"parameter elastic_rate = {p['elastic_rate']:g} Hz rejected: it must divide "
                                 f"publish_rate = {p['publish_rate']:g} Hz")
+        if p["max_lag"] < p["max_burst"] * dt:
+            raise FlexmechError(f"parameter max_lag = {p['max_lag']:g} s rejected: it must be at least "
+                                f"max_burst steps ({p['max_burst'] * dt:g} s)")
         if p["real_time_factor"] != 1.0 and not p["publish_clock"]:
             raise FlexmechError(f"parameter real_time_factor = {p['real_time_factor']:g} rejected: "
                                 "it can differ from 1 only with publish_clock:=true")
@@ -212,8 +213,15 @@ class PlantNode(Node):
     def _request(self, action):
         """Have the physics thread do ``action`` between two steps; wait until it is done."""
         done = threading.Event()
-        self._requests.append((action, done))
-        return done.wait(timeout=5.0)
+        request = (action, done)
+        self._requests.append(request)
+        if done.wait(timeout=5.0):
+            return True
+        try:
+            self._requests.remove(request)        # not done: it must not happen later
+        except ValueError:
+            return done.wait(timeout=1.0)         # taken just now
+        return False
 
     def _on_reset(self, request, response):
         response.success = self._request(self.plant.reset)
@@ -226,40 +234,33 @@ class PlantNode(Node):
     def _on_start(self, request, response):
         was_paused = self.plant.paused
         response.success = self._request(self.plant.resume)
-        response.message = ("started" if was_paused else "already running") if response.success else \
-            "start not done within 5 s"
+        if not response.success:
+            response.message = "start not done within 5 s"
+        elif self.plant.error:
+            response.success, response.message = False, f"faulted, call ~/reset: {self.plant.error}"
+        else:
+            response.message = "started" if was_paused else "already running"
         return response
 
     # -- physics thread ----------------------------------------------------------------------
     def _run(self, stopping):
         plant, p = self.plant, self.params
-        clock = DeadlineClock(plant.dt / p["real_time_factor"])
-        self.epoch = 0.0 if self.sim_clock else time.time() - clock.lag()
-        pub_every = max(1, int(round(1.0 / (p["publish_rate"] * plant.dt))))
-        el_every = max(1, int(round(1.0 / ((p["elastic_rate"] or p["publish_rate"]) * plant.dt))))
-        stretch = p["overload_policy"] == "stretch"
-        max_burst, max_lag_steps = p["max_burst"], int(p["max_lag"] / clock.period)
+        pacer = Pacer(plant.dt / p["real_time_factor"], p["overload_policy"], p["max_burst"],
+                      p["max_lag"] / p["real_time_factor"])
+        self.pacer = pacer
+        self._t_start = time.perf_counter()
+        self.epoch = 0.0 if self.sim_clock else time.time() - pacer.deadlines.lag()
+        pub_every = int(round(1.0 / (p["publish_rate"] * plant.dt)))
+        el_every = pub_every * int(round(p["publish_rate"] / (p["elastic_rate"] or p["publish_rate"])))
         last_marker = -1.0
         self._publish_state()
         while not stopping.is_set():
-            due = clock.due()
+            due = pacer.take()
             if due == 0:
-                wait = clock.next_deadline() - clock.clock()
+                wait = pacer.next_wake() - pacer.deadlines.clock()
                 if wait > 0:
                     time.sleep(min(wait, 0.01))
                 continue
-            if due > 1:
-                self.overruns += 1
-                self.max_lag = max(self.max_lag, clock.lag())
-                if stretch and due > max_lag_steps:
-                    # Simulated time stretches: steps this late are never integrated (they would
-                    # meet stale commands); stamps stay dt apart and fall behind now().
-                    skipped = due - max_lag_steps
-                    clock.start += skipped * clock.period
-                    self.stretched += skipped * plant.dt
-                if stretch:
-                    due = min(due, max_burst)
-                self.catch_up_steps += due - 1
             for _ in range(due):
                 t0 = time.perf_counter()
                 with self._lock:
@@ -268,7 +269,7 @@ class PlantNode(Node):
                         action()
                         done.set()
                     plant.step()
-                clock.advance()
+                pacer.done(1)
                 self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
                 self._n_timed += 1
                 if plant.error != self._logged_error:
@@ -315,9 +316,10 @@ class PlantNode(Node):
         if not self.sim_clock:
             self._stamp_lag_us[self._n_pub % self._stamp_lag_us.size] = (
                 time.time() - self.epoch - plant.t) * 1e6
+            self._n_pub += 1
         if self._last_pub is not None:
-            self._pub_period_us[self._n_pub % self._pub_period_us.size] = (now - self._last_pub) * 1e6
-        self._n_pub += 1
+            self._pub_period_us[self._n_periods % self._pub_period_us.size] = (now - self._last_pub) * 1e6
+            self._n_periods += 1
         self._last_pub = now
 
     def _publish_markers(self):
@@ -368,8 +370,14 @@ class PlantNode(Node):
             return None
         from ..urdf import node_transforms
 
-        pub = self.create_publisher(TFMessage, "/tf", 100)
         mech, prefix = self.plant.mech, self.frame_prefix
+        m = self.plant.measurements()
+        try:
+            node_transforms(mech, m["b"], m["joint_position"], frame_prefix=prefix)
+        except ConfigurationError as exc:
+            self.get_logger().warning(f"no node frames on /tf: {exc}")
+            return None
+        pub = self.create_publisher(TFMessage, "/tf", 100)
 
         def publish(m, stamp):
             msg = TFMessage()
@@ -403,31 +411,35 @@ class PlantNode(Node):
         plant = self.plant
         now = time.perf_counter()
         self._window.append((now, plant.t))
-        w0 = next((s for s in self._window if now - s[0] <= 1.0 + 1e-3), self._window[0])
-        window_rtf = (plant.t - w0[1]) / (now - w0[0]) if now - w0[0] > 0.2 else float("nan")
+        # the sample nearest to 1 s ago (at least 0.5 s: the timer may tick late or early)
+        old = [w for w in self._window if now - w[0] >= 0.5]
+        w0 = min(old, key=lambda w: abs(now - w[0] - 1.0)) if old else None
+        window_rtf = (plant.t - w0[1]) / (now - w0[0]) if w0 else float("nan")
+        pacer = self.pacer
 
         def pct(buf, count, q):
             n = min(count, buf.size)
             return float(np.percentile(buf[:n], q)) if n else float("nan")
 
         nominal = 1e6 / self.params["publish_rate"]
-        n_per = min(max(self._n_pub - 1, 0), self._pub_period_us.size)
+        n_per = min(self._n_periods, self._pub_period_us.size)
         jitter = np.abs(self._pub_period_us[:n_per] - nominal) if n_per else np.zeros(1)
         return {
             "status": plant.status,
             "sim_time_s": plant.t,
             "real_time_factor": window_rtf,
             "real_time_factor_total": plant.t / max(1e-9, now - self._t_start),
+            "stamp_lag_ms": (time.time() - self.epoch - plant.t) * 1e3 if not self.sim_clock else float("nan"),
             "stamp_lag_us_p50": pct(self._stamp_lag_us, self._n_pub, 50),
             "stamp_lag_us_p99": pct(self._stamp_lag_us, self._n_pub, 99),
             "step_us_p50": pct(self._step_us, self._n_timed, 50),
             "step_us_p99": pct(self._step_us, self._n_timed, 99),
             "publish_period_jitter_us_p99": float(np.percentile(jitter, 99)),
             "overload_policy": self.params["overload_policy"],
-            "deadline_overruns": self.overruns,
-            "catch_up_steps": self.catch_up_steps,
-            "stretched_s": self.stretched,
-            "max_lag_ms": self.max_lag * 1e3,
+            "deadline_overruns": pacer.late_wakeups if pacer else 0,
+            "catch_up_steps": pacer.caught_up_steps if pacer else 0,
+            "stretched_s": pacer.stretched_steps * plant.dt if pacer else 0.0,
+            "max_lag_ms": pacer.max_lag * 1e3 if pacer else 0.0,
             "commands_accepted": plant.commands_accepted,
             "commands_rejected": self.commands_rejected,
             "last_rejection": self._last_rejection,
@@ -451,6 +463,9 @@ class PlantNode(Node):
         if d["real_time_factor"] < 0.95 and self.params["real_time_factor"] == 1.0:
             warn.append(f"overloaded: real-time factor {d['real_time_factor']:.2f} over the last second "
                         f"({self.params['overload_policy']})")
+        if d["stamp_lag_ms"] > 10.0:
+            warn.append(f"stamps {d['stamp_lag_ms']:.0f} ms behind now() (simulated time stretched by "
+                        f"{d['stretched_s']:.3f} s)")
         if self.wrong_type:
             warn.append(f"publishers of the wrong type on {self.command_topic}: {d['wrong_type_publishers']}")
         if self._last_rejection:

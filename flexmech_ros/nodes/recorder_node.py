@@ -27,7 +27,8 @@ from ..bags import BagError, BagFullError, BagWriter, message_definition
 from ..core.errors import ConfigurationError, FlexmechError
 from .common import Param, Parameters, run_node
 
-#: Types of the project's topics (relative names): subscribed at start-up, before discovery.
+#: Types of the project's topics (relative names, in any namespace): subscribed at start-up,
+#: before discovery.
 KNOWN_TYPES = {
     "joint_states": "sensor_msgs/msg/JointState",
     "ground_truth/erls": "sensor_msgs/msg/JointState",
@@ -43,6 +44,13 @@ DEFAULT_TOPICS = ["joint_states", "ground_truth/erls", "elastic_displacements", 
                   "pid_controller_node/controller_state", "crank_setpoint", "robot_description",
                   "/diagnostics"]
 LATCHED = {"robot_description"}
+
+
+def known_type(topic):
+    """The type of one of the project's topics under any namespace (None: not one of them)."""
+    name = topic.lstrip("/")
+    return next((t for rel, t in KNOWN_TYPES.items() if name == rel.lstrip("/") or (
+        not rel.startswith("/") and name.endswith("/" + rel))), None)
 
 PARAMETERS = {
     "output": Param("run", "bag directory (must not exist, or be empty)"),
@@ -68,11 +76,11 @@ def get_message(type_name):
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
-def _stamp_offset(type_name):
+def _starts_with_stamp(type_name):
     """Whether a message of this type starts with a stamp (std_msgs/Header or builtin Time)."""
     for line in message_definition(type_name).splitlines():
         line = line.split("#", 1)[0].strip()
-        if line and "=" not in line.split()[0]:
+        if line and "=" not in line:             # the first field (constants are not fields)
             return line.split()[0] in ("std_msgs/Header", "Header", "builtin_interfaces/Time")
     return False
 
@@ -108,10 +116,12 @@ class Gaps:
     def __init__(self):
         self.last = []
         self.missing = 0
+        self.unavailable = False
 
     def see(self, seq):
         """Record sequence number ``seq``; returns how many messages it shows missing."""
         if not seq:
+            self.unavailable = True          # the middleware gives no sequence numbers
             return 0
         below = [k for k, s in enumerate(self.last) if s < seq]
         if not below:
@@ -155,30 +165,37 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording to {out}: subscribed to {sorted(self.subs)}")
 
     def _discover(self):
-        known = [(full, KNOWN_TYPES[rel]) for full, rel in self.wanted.items()
-                 if rel in KNOWN_TYPES or rel.lstrip("/") in KNOWN_TYPES]
+        known = [(full, known_type(full)) for full in self.wanted if known_type(full)]
         graph = [(t, types[0]) for t, types in self.get_topic_names_and_types() if types]
         for topic, type_name in known + graph:
             if topic in self.wanted and topic not in self.subs:
                 self._subscribe(topic, type_name)
+        for topic, sub in list(self.subs.items()):
+            # A reliable subscription matches no best-effort publisher: subscribe again best effort.
+            if sub is not None and sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE and any(
+                    i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                    for i in self.get_publishers_info_by_topic(topic)):
+                self.get_logger().info(f"{topic}: a best-effort publisher appeared; recording it best effort")
+                self.destroy_subscription(sub)
+                self._subscribe(topic, self.types[topic])
 
     def _subscribe(self, topic, type_name):
         try:
             msg_class = get_message(type_name)
-            self._stamped[topic] = _stamp_offset(type_name)
+            self._stamped[topic] = _starts_with_stamp(type_name)
         except (OSError, ImportError, AttributeError, ValueError) as exc:
             self.get_logger().error(f"cannot record {topic} ({type_name}): {exc}")
             self.subs[topic] = None
             return
         pubs = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
-        latched = self.wanted[topic] in LATCHED or (
+        latched = self.wanted[topic].rsplit("/", 1)[-1] in LATCHED or (
             pubs and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in pubs))
         best_effort = any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in pubs)
         qos = QoSProfile(depth=self.params["qos_depth"],
                          reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
         self.types[topic] = type_name
-        self.gaps[topic] = Gaps()
+        self.gaps.setdefault(topic, Gaps())
         self.subs[topic] = self.create_subscription(
             msg_class, topic, lambda data, info, topic=topic: self._on_message(topic, data, info), qos, raw=True)
 
@@ -202,9 +219,10 @@ class RecorderNode(Node):
         if gap:
             self.get_logger().warning(f"{topic}: {gap} message(s) lost before sequence number "
                                       f"{info['publication_sequence_number']} ({self.gaps[topic].missing} in all)")
-        publish = _cdr_stamp_ns(data) if self._stamped[topic] and len(data) >= 12 else None
+        # publish time: the message's own stamp where it has one (simulated time with /clock)
+        publish = _cdr_stamp_ns(data) if self._stamped[topic] and len(data) >= 12 else info.get("source_timestamp")
         try:
-            self.writer.write(topic, data, now, publish if publish and publish > 0 else info.get("source_timestamp"))
+            self.writer.write(topic, data, now, publish)
         except BagFullError as exc:
             self._stop_full(exc)
 
@@ -223,8 +241,10 @@ class RecorderNode(Node):
     def summary(self):
         counts = ", ".join(f"{k}: {v}" for k, v in self.writer.counts.items()) or "nothing"
         lost = {k: g.missing for k, g in self.gaps.items() if g.missing}
+        blind = sorted(k for k, g in self.gaps.items() if g.unavailable)
         text = f"recorded to {self.writer.path}: {counts}"
-        return text + (f"; LOST (sequence gaps): {lost}" if lost else "; no gaps")
+        text += f"; LOST (sequence gaps): {lost}" if lost else "; no gaps"
+        return text + (f" (gap detection unavailable on {', '.join(blind)})" if blind else "")
 
     def _publish_diagnostics(self):
         st = DiagnosticStatus()
