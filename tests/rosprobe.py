@@ -30,6 +30,17 @@ def bag_bytes(bag):
     return sum(os.path.getsize(f) for f in files if f.endswith(".mcap"))
 
 
+def start_recorded_plant(group, bag, plant_params=None):
+    """Recorder first (subscribed before the plant publishes), then the plant; both running."""
+    from flexmech_ros.launch import wait_for
+
+    rec = group.start("recorder_node", {"output": bag})
+    assert wait_for(lambda: "subscribed to" in rec.output(), 60), rec.output()
+    plant = group.start("plant_node", plant_params or {})
+    assert wait_for(lambda: bag_bytes(bag) > 20_000, 60), f"no data recorded: {plant.output()[-2000:]}"
+    return rec, plant
+
+
 class RosProbe:
     """Subscribe, publish and call services from a test, isolated in one domain."""
 

@@ -17,7 +17,7 @@ from flexmech_ros.launch import NodeGroup, ros_env, wait_for
 
 pytestmark = pytest.mark.ros
 
-from rosprobe import RosProbe, bag_bytes, diagnostic_status, stamp_s  # noqa: E402  (after the conftest's DDS setup)
+from rosprobe import RosProbe, diagnostic_status, stamp_s, start_recorded_plant  # noqa: E402  (after the conftest)
 
 JOINTS = ["crank_joint", "coupler_joint", "rocker_joint"]
 
@@ -105,7 +105,6 @@ def test_typed_parameters_with_ranges_at_runtime_and_startup(env, probe):
         assert probe.set_parameters("plant_node", use_sim_time=True)[0].successful
         n = len(diag)
         assert probe.wait_for(lambda: len(diag) > n + 5, 5), "diagnostics go on with use_sim_time"
-    from rcl_interfaces.srv import DescribeParameters  # noqa: F401  (descriptor ranges: checked offline below)
     for arg, words in (("torque_limit:=true", "torque_limit = True rejected"),
                        ("overload_policy:=fast", "overload_policy = 'fast' rejected"),
                        ("physics_dt:=0", "physics_dt")):
@@ -187,10 +186,7 @@ def test_two_namespaced_plants_and_one_recorder(env, probe, tmp_path):
 def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
     bag = str(tmp_path / "stall")
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
-        rec = group.start("recorder_node", {"output": bag})
-        assert wait_for(lambda: "subscribed to" in rec.output(), 60), rec.output()
-        group.start("plant_node")
-        assert wait_for(lambda: bag_bytes(bag) > 20_000, 60)
+        rec, _ = start_recorded_plant(group, bag)
         rec.signal(signal.SIGSTOP)
         time.sleep(5.0)
         rec.signal(signal.SIGCONT)

@@ -19,7 +19,7 @@ from flexmech_ros.launch import NodeGroup, ros_env, wait_for
 
 pytestmark = pytest.mark.ros
 
-from rosprobe import RosProbe, bag_bytes, diagnostic_status, stamp_s  # noqa: E402  (after the conftest's DDS setup)
+from rosprobe import RosProbe, bag_bytes, diagnostic_status, stamp_s, start_recorded_plant  # noqa: E402
 
 
 @pytest.fixture
@@ -47,10 +47,7 @@ def test_closed_loop_three_processes_match_offline(env, tmp_path):
     """Plant, PID and recorder; a 0.02 rad set-point step from q = 0; judged from the bag."""
     bag = str(tmp_path / "run")
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
-        rec = group.start("recorder_node", {"output": bag})
-        assert wait_for(lambda: "subscribed to" in rec.output(), 60), rec.output()
-        group.start("plant_node")
-        assert wait_for(lambda: _bag_bytes(bag) > 20_000, 60), "no data recorded"
+        rec, _ = start_recorded_plant(group, bag)
         pid = group.start("pid_controller_node", {"setpoint": 0.0, "step_size": 0.02, "step_time": 1.0,
                                                   "publish_state": True})
         assert wait_for(lambda: "controlling" in pid.output(), 60), pid.output()
