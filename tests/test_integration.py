@@ -100,3 +100,16 @@ def test_responses_converge_under_mesh_refinement():
         peak = np.abs(fine[signal]).max()
         err = np.abs(coarse[signal] - fine[signal]).max() / peak
         assert err < tol, f"{signal}: 4,4,4 vs 8,8,8 differ by {err:.2%} of the peak"
+
+
+def test_rest_jacobian_from_the_table_equals_the_models():
+    """The propagators use the Jacobian assembled from the term table's nodes (no further model
+    evaluation): its q-column d(M^-1 g)/dq comes from the nodes' central differences."""
+    model = FlexibleModel(load_mechanism(gravity=True, alpha=1.0, beta=5e-5))
+    table = TermTable(model)
+    for q in (0.0, 0.78, -1.23):
+        exact, exact_v = model.jacobian_at_rest(np.array([q]))
+        J, Jv = table.rest_jacobian(q)
+        np.testing.assert_allclose(J[:, :-1], exact[:, :-1], rtol=0, atol=1e-12 * np.abs(exact).max())
+        np.testing.assert_allclose(J[:, -1], exact[:, -1], rtol=0, atol=1e-6 * np.abs(exact[:, -1]).max())
+        np.testing.assert_allclose(Jv, exact_v, rtol=0, atol=1e-12 * np.abs(exact_v).max())

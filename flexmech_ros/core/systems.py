@@ -88,6 +88,9 @@ class NonlinearSystem:
         return out
 
     def jacobian(self, q):
+        """The Jacobian at a rest state at ``q`` (from the term table's nodes when tabulated)."""
+        if self.table is not None:
+            return self.table.rest_jacobian(float(np.ravel(q)[0]))
         return self.model.jacobian_at_rest(np.atleast_1d(q))
 
 

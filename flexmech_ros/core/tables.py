@@ -344,6 +344,26 @@ class TermTable(_NodeTable):
                       [(12 * t - 6) / dq2, (6 * t - 4) / dq2, (6 - 12 * t) / dq2, (6 * t - 2) / dq2]])
         return W @ cell
 
+    def rest_jacobian(self, q):
+        """The model's Jacobian at a rest state (:meth:`FlexibleModel.jacobian_at_rest` with
+        ``u = 0``, ``v = 0``) from the table: there the ``q``-column is ``d(M_r^-1 g)/dq``.
+
+        At a node this costs no evaluation of the model beyond the node's own (the slopes are
+        the node's central differences): the propagator table reuses the term table's nodes.
+        """
+        t = self.at(q)
+        n, nu = self.model.n, self.model.n_u
+        dMinv = self.slope(q, "Minv")
+        dg = self.slope(q, "F")[:, self._columns["g"]][:, 0]
+        Fx = np.zeros((2 * n, 2 * n))
+        Fx[:n, :nu] = -t.Minv @ t.D
+        Fx[:n, n:n + nu] = -t.Minv @ t.K
+        Fx[:n, n + nu] = dMinv @ t.g + t.Minv @ dg
+        Fx[n:, :n] = np.eye(n)
+        Fv = np.zeros((2 * n, t.B.shape[1]))
+        Fv[:n] = t.Minv @ t.B
+        return Fx, Fv
+
     def field(self, q, name):
         """One interpolated term ``name`` at ``q``."""
         sl, shape = self._slices[name]
