@@ -252,6 +252,19 @@ class Chart:
                f"{zero} = 0, {span}"
 
 
+def _traced_curve(mech):
+    """:func:`trace_curve`'s points and tangents, from the on-disk cache when there."""
+    from . import cache as disk
+
+    key = disk.cache_key("configuration-curve", mech.description, TRACE_STEP)
+    hit = disk.load(key)
+    if hit is not None and {"points", "tangents"} <= set(hit):
+        return hit["points"], hit["tangents"]
+    points, tangents, _ = trace_curve(mech)
+    disk.save(key, {"points": points, "tangents": tangents})
+    return points, tangents
+
+
 def build_atlas(mech):
     """The charts covering the configuration curve of ``mech``.
 
@@ -264,7 +277,7 @@ def build_atlas(mech):
     list of Chart
         The first is the YAML chart on the reference branch.
     """
-    points, tangents, _ = trace_curve(mech)
+    points, tangents = _traced_curve(mech)
     specs = candidate_charts(mech)
     masks = [_regular_mask(mech, s, points, tangents) for s in specs]
     m = len(points)
