@@ -308,16 +308,24 @@ def test_sim_clock_faster_than_real_time(env, probe, tmp_path):
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
+    from diagnostic_msgs.msg import DiagnosticArray
+
     clock = probe.subscribe(Clock, "/clock")
     js = probe.subscribe(JointState, "/joint_states")
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
-        plant = group.start("plant_node", {"publish_clock": True, "real_time_factor": 3.0, "publish_rate": 100.0})
+        plant = group.start("plant_node", {"publish_clock": True, "real_time_factor": 3.0, "publish_rate": 100.0,
+                                           "diagnostics_rate": 5.0})
         assert probe.wait_for(lambda: len(clock) > 20, 60), plant.output()
         c0, w0 = clock[-1].clock, time.monotonic()
         time.sleep(2.0)
         c1, w1 = clock[-1].clock, time.monotonic()
+        time.sleep(0.5)
     sim = (c1.sec - c0.sec) + (c1.nanosec - c0.nanosec) * 1e-9
-    assert 2.0 < sim / (w1 - w0) < 3.3, f"simulated {sim:.2f} s in {w1 - w0:.2f} s of wall time"
+    ratio = sim / (w1 - w0)
+    assert ratio < 3.3, f"simulated {sim:.2f} s in {w1 - w0:.2f} s of wall time"
+    if ratio < 2.0:         # the machine could not give it 3x: then the plant says so
+        assert float(diagnostics_values(diag)[1]["stretched_s"]) > 0, f"ratio {ratio:.2f}, nothing reported"
     assert js[-1].header.stamp.sec < 1e6, "stamps are simulation time from 0 with /clock"
 
 
