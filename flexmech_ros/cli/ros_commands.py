@@ -176,10 +176,11 @@ def summarize(bag, *, step):
     from ..core.metrics import step_metrics
 
     run = RecordedRun(bag)
-    live = run.while_controlled()
+    # joint states recorded before the recorder heard ground_truth/erls have no q
+    live = run.while_controlled() & np.isfinite(run.q)
     moving = np.flatnonzero(run.tau != 0.0)
     t_step = run.t[moving[0]] if len(moving) else run.t[0]
-    y0 = run.q[0]
+    y0 = run.q[live][0]
     m = step_metrics(run.t[live], run.q[live], t_step=t_step, y_start=y0, y_target=y0 + step)
     peak = {k: float(np.abs(v).max()) for k, v in run.elastic.items()
             if k in ("node4_s_x", "node4_s_y", "node7_s_x", "node7_s_y")}
