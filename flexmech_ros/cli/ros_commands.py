@@ -344,8 +344,9 @@ def soak(*, duration=600.0, busy=0, out=None, progress=None, sample_period=5.0):
     """The default loop (plant + PID + recorder) for ``duration`` s: memory, lag, faults, stability.
 
     RSS of each process is sampled every ``sample_period`` s; its slope [MB/min] is the
-    least-squares fit after a warm-up (the first third of the run, at most 60 s: history
-    queues fill, caches warm), judged when at least 2 min remain after it. Stable: the crank settles on the set-point and the elastic
+    least-squares fit after a warm-up (the first third of the run, at most 10 min: the
+    recorder's 5000-deep reader histories and the allocators fill up over the first minutes,
+    more under load), judged when at least 5 min remain after it. Stable: the crank settles on the set-point and the elastic
     response does not grow (RMS over the last 10 s at most that of 10 s after the step).
     """
     import sys
@@ -366,7 +367,7 @@ def soak(*, duration=600.0, busy=0, out=None, progress=None, sample_period=5.0):
     extra = [[sys.executable, "-c", "while True: pass"]] * busy
     bag = run_closed_loop(out, duration=duration, step=0.02, progress=progress, monitor=monitor, extra=extra)
     summary, run = summarize(bag, step=0.02)
-    warm = min(60.0, duration / 3.0)
+    warm = min(600.0, duration / 3.0)
     slopes, rss = {}, {}
     for name, pts in samples.items():
         arr = np.array([pt for pt in pts if pt[0] >= warm]) if pts else np.zeros((0, 2))
@@ -400,7 +401,7 @@ def soak(*, duration=600.0, busy=0, out=None, progress=None, sample_period=5.0):
         "bag": bag,
     }
     errors = verdict(res)
-    if duration - warm >= 120.0:             # a shorter fit says nothing about a leak
+    if duration - warm >= 300.0:             # a shorter fit says nothing about a leak
         errors += [f"{n}: RSS grows {v:.3f} MB/min (limit 0.1)" for n, v in slopes.items() if v >= 0.1]
     if not (abs(summary["final_error_pct"]) < 5.0):
         errors.append(f"the crank did not hold the set-point: final error {summary['final_error_pct']:.3g} %")
