@@ -59,7 +59,10 @@ class RecordedRun:
                         self.diagnostics = {kv.key: kv.value for kv in st.values}
         if not js:
             raise ValueError(f"{path}: no {name[JOINTS]} messages recorded")
-        self.t, self.t_log, self.shaft, self.tau = (np.array(c) for c in zip(*js))
+        # The recorder may hear joint_states a moment before ground_truth/erls (topics match one
+        # by one at start-up): the run begins at the first joint state that has its q.
+        first = next((i for i, j in enumerate(js) if j[0] in erls), 0) if erls else 0
+        self.t, self.t_log, self.shaft, self.tau = (np.array(c) for c in zip(*js[first:]))
         self.cmd_log_t = np.array(cmd_log)
         # q at the joint-state stamps (same stamps: one publication of both per step)
         self.q = np.array([erls.get(t, np.nan) for t in self.t])
