@@ -204,6 +204,11 @@ def run_node(factory, name, args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # SIGINT/SIGTERM invalidate the context while a callback may be using it (rcl raises
+        # RCLError there): that is the shutdown, not a failure.
+        if node is None or node.context.ok():
+            raise
     except (FlexmechError, ParameterException) as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         code = getattr(exc, "exit_code", 2)
