@@ -132,6 +132,7 @@ def bench(*, dt=1e-3, steps=3000, max_elements=16, startup_meshes=((1, 2, 2), (4
     _time_steps(integ, x0, v, steps)
     times, _ = _time_steps(integ, x0, v, steps)
     out["nonlinear"] = _stats(times, dt)
+    out["compiled"] = integ._compiled is not None
     lin = LinearSystem(linearize(model, [0.0]))
     integ_l = ExponentialIntegrator(lin, dt)
     integ_l.prefill(0, 0)
@@ -146,11 +147,12 @@ def bench(*, dt=1e-3, steps=3000, max_elements=16, startup_meshes=((1, 2, 2), (4
         n_steps = max(100, steps // 10)
         _time_steps(integ_s, m.rest_state([0.0]), v, n_steps)
         t, _ = _time_steps(integ_s, m.rest_state([0.0]), v, n_steps)
-        scaling.append({"elements": els, "n_states": m.n_state,
-                        "step_us_p50": float(np.percentile(t, 50))})
+        p50 = float(np.percentile(t, 50))
+        scaling.append({"elements": els, "n_states": m.n_state, "step_us_p50": p50,
+                        "rtf_p50": dt / (p50 * 1e-6)})
         if progress:
             progress(f"scaling: {els} elements per link, {m.n_state} states, "
-                     f"p50 {scaling[-1]['step_us_p50']:.1f} us")
+                     f"p50 {p50:.1f} us ({dt / (p50 * 1e-6):.0f}x real time)")
         n_el *= 2
     out["scaling"] = scaling
     out["startup"] = startup(startup_meshes, progress=progress)
@@ -221,6 +223,7 @@ def cmd_bench(args):
     if args.json:
         print_json(res)
         return 0
+    print(f"non-linear step: {'compiled (numba)' if res['compiled'] else 'Python (numba not installed)'}")
     for key in ("nonlinear", "linear"):
         r = res[key]
         print(f"{key:9s}: dt {r['dt'] * 1e3:g} ms, step p50 {r['step_us_p50']:.1f} us, "

@@ -44,8 +44,10 @@ import numpy as np
 import scipy.integrate
 import scipy.linalg
 
+from . import kernels
 from .errors import IntegrationError, require_finite
 from .linearization import phi1_step
+from .systems import NonlinearSystem
 from .tables import PropagatorTable
 
 
@@ -61,9 +63,13 @@ class ExponentialIntegrator:
         A state whose 2-norm exceeds this counts as diverged.
     propagators : PropagatorTable, optional
         Share (or reload) a table of this system's propagators at this ``dt``.
+    compiled : bool
+        Step a tabulated :class:`~flexmech_ros.core.systems.NonlinearSystem` with the compiled
+        kernel of :mod:`flexmech_ros.core.kernels` (the same arithmetic, 20-40x faster) when
+        numba is installed; False: always the Python step.
     """
 
-    def __init__(self, system, dt, max_state=1e3, propagators=None):
+    def __init__(self, system, dt, max_state=1e3, propagators=None, compiled=True):
         if not (dt > 0 and np.isfinite(dt)):
             raise ValueError(f"dt must be a finite positive step [s], got {dt}")
         self.system = system
@@ -76,6 +82,10 @@ class ExponentialIntegrator:
         else:
             self.propagators = propagators or PropagatorTable(
                 system.jacobian, system.table, system.rotation, self.dt)
+        self._compiled = None
+        if compiled and isinstance(system, NonlinearSystem) and system.table is not None \
+                and kernels.available():
+            self._compiled = kernels.CompiledStep(system, self.propagators, max_state)
 
     def prefill(self, q_min, q_max):
         """Compute the propagators (and terms) for ``q`` in ``[q_min, q_max]`` ahead of time."""
@@ -101,6 +111,10 @@ class ExponentialIntegrator:
             x_new += Bd @ v
             x_new += cd
             return self._checked(x_new, x)
+        if self._compiled is not None and (h is None or h == self.dt):
+            x_new = self._compiled.step(x, v)
+            if x_new is not None:
+                return x_new
         system, rot, props = self.system, self.system.rotation, self.propagators
         qi = system.q_index
         f = system.rhs(x, v)

@@ -297,16 +297,19 @@ class TermTable(_NodeTable):
                 f"the ERLS chart is singular between its reference q = "
                 f"{float(self.model.mech.reference_q[0]):.4f} rad and q = {q:.4f} rad: S0 changes sign "
                 f"({self._s0_sign.tolist()} -> {np.sign(deriv[self._zeroed]).tolist()})")
-        node = np.stack([self._flatten(t0), deriv * self.dq])     # (2, size): value, dq * slope
-        return node, node[:, self.angle_index].copy()
+        value, slope = self._flatten(t0), deriv * self.dq
+        # dq * slope in float32: its rounding (6e-8 of a term that is O(dq) of the value) is
+        # below the interpolation error, and the tables are a quarter smaller
+        angles = np.stack([value[self.angle_index], slope[self.angle_index]])
+        return value, slope.astype(np.float32), angles
 
     def _turned(self, values, turns):
         if not turns:
             return values
-        node, angles = values[0].copy(), values[1].copy()
-        node[0] += turns * self._winding
+        value, slope, angles = values[0].copy(), values[1], values[2].copy()
+        value += turns * self._winding
         angles[0] += turns * self._winding[self.angle_index]
-        return node, angles
+        return value, slope, angles
 
     def _locate(self, q):
         """The cell of ``q``; ``q`` on the last node of a bounded grid is the end of the cell before."""
@@ -319,23 +322,25 @@ class TermTable(_NodeTable):
         k, t = self._locate(q)
         return k, _hermite_weights(t, derivative)
 
+    def _combine(self, k, w, sl):
+        values, slopes, _ = self.block(k)                     # (2, size) each: nodes k, k + 1
+        return w[0::2] @ values[:, sl] + w[1::2] @ slopes[:, sl]
+
     def flat(self, q, sl=slice(None)):
         """Interpolated flat term vector (or its slice ``sl``) at scalar ``q`` [rad]."""
         k, w = self._weights(q)
-        cell = self.block(k, store=0)                         # (2, 2, size)
-        return w @ cell.reshape(4, -1) if sl == slice(None) else w @ cell[:, :, sl].reshape(4, -1)
+        return self._combine(k, w, sl)
 
     def slope(self, q, name):
         """``d/dq`` of the interpolated term ``name`` at scalar ``q`` (for ``r``: ``S``)."""
         sl, shape = self._slices[name]
         k, w = self._weights(q, 1)
-        cell = self.block(k, store=0)[:, :, sl].reshape(4, -1)
-        return (w @ cell / self.dq).reshape(shape)
+        return (self._combine(k, w, sl) / self.dq).reshape(shape)
 
     def angle_jet(self, q):
         """Link angles of the co-rotation pairs [rad] and their first two ``q``-derivatives."""
         k, t = self._locate(q)
-        cell = self.block(k, store=1).reshape(4, -1)
+        cell = self.block(k, store=2).reshape(4, -1)
         t2, t3 = t * t, t * t * t
         dq, dq2 = self.dq, self.dq * self.dq
         W = np.array([[2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, 3 * t2 - 2 * t3, t3 - t2],
@@ -492,7 +497,9 @@ class PropagatorTable(_NodeTable):
     """Co-rotated ``h phi_1(hJ)``, ``e^{hJ}``, ``h phi_2(hJ)`` per node, Catmull-Rom in between.
 
     The integrator's two stages need ``P f`` and ``E f``, then ``Q d`` for a small
-    difference ``d`` (``Q`` is stored in float32).
+    difference ``d``. ``E`` and ``Q`` enter only the second stage's correction
+    ``Q (f(a) - E f)``, which is small, and are stored in float32 (the products are summed in
+    float64); ``P`` is float64.
 
     Parameters
     ----------
@@ -523,7 +530,7 @@ class PropagatorTable(_NodeTable):
 
     def _compute(self, q):
         P, E, Q = self.matrices(q, self.dt)
-        return P, E, Q.astype(np.float32)
+        return P, E.astype(np.float32), Q.astype(np.float32)
 
     def _weights(self, q):
         k, t = self.grid.locate(q)
@@ -532,8 +539,8 @@ class PropagatorTable(_NodeTable):
                             0.5 * (t + 4 * t2 - 3 * t3), 0.5 * (t3 - t2)])
 
     def _apply(self, k, w, store, g):
-        M = self.block(k, store=store)                          # (4, n, n)
-        return w @ (M.reshape(-1, M.shape[2]) @ g.astype(M.dtype, copy=False)).reshape(4, -1)
+        M = self.block(k, store=store)                          # (4, n, n); Q in float32
+        return w @ (M.reshape(-1, M.shape[2]) @ g).reshape(4, -1)      # summed in float64
 
     def predict(self, q, g):
         """``(P g, E g)`` at ``q`` for ``g`` in the co-rotated frame."""
@@ -543,7 +550,7 @@ class PropagatorTable(_NodeTable):
     def correct(self, q, d):
         """``Q d`` at ``q``."""
         k, w = self._weights(q)
-        return self._apply(k, w, 2, d).astype(float)
+        return self._apply(k, w, 2, d)
 
     def prefill(self, q_min, q_max):
         k0, _ = self.grid.locate(q_min)

@@ -1,0 +1,373 @@
+r"""The compiled real-time step: :meth:`ExponentialIntegrator.step` of a tabulated
+:class:`~flexmech_ros.core.systems.NonlinearSystem` as one numba function.
+
+The Python step (:mod:`flexmech_ros.core.integration`) makes about 170 small numpy calls
+per step, so its cost (~200 us) hardly depends on the mesh. :func:`etd2rk_step` does the
+same arithmetic in one compiled call on the same tables: the cubic Hermite terms, the
+co-rotation, the Catmull-Rom propagators and the two ETD2RK stages. It is an accelerator,
+not a second model: when a cell it needs is not filled yet, when ``q`` leaves the tables or
+the state diverges, it returns a status and the Python step runs instead (it fills the
+cell, or raises the error the user sees). ``tests/test_kernels.py`` holds the two steps
+equal.
+
+numba is imported, and the functions compiled (or loaded from numba's on-disk cache, next to
+this file), when the first :class:`CompiledStep` is made: :func:`available`. Without numba the
+Python step runs. The dot products may be reassociated (``fastmath``: vectorized sums), so the
+two steps agree to rounding (1e-9 relative over 3000 steps), not bit for bit; each is
+deterministic.
+"""
+
+import importlib.util
+import math
+
+import numpy as np
+
+#: Status of :func:`etd2rk_step`: the new state is in ``out``.
+OK = 0
+
+_JITTED = []
+_STATE = {"compiled": False}
+
+
+def _jit(fn):
+    """Mark ``fn`` for compilation by :func:`available` (it runs as Python until then)."""
+    _JITTED.append(fn.__name__)
+    return fn
+
+
+def available():
+    """Compile the kernels (once per process); False when numba is not installed."""
+    if not _STATE["compiled"]:
+        if importlib.util.find_spec("numba") is None:
+            return False
+        import numba
+
+        flags = {"reassoc", "contract"}
+        for name in _JITTED:                         # callees first: numba binds globals at compile
+            globals()[name] = numba.njit(cache=True, nogil=True, fastmath=flags)(globals()[name])
+        _warm_up()
+        _STATE["compiled"] = True
+    return True
+
+
+@_jit
+def _locate(q, q0, dq):
+    s = (q - q0) / dq
+    k = math.floor(s + 0.5)
+    if abs(s - k) > 1e-9:
+        k = math.floor(s)
+    t = s - k
+    if t < 0.0:
+        t = 0.0
+    return int(k), t
+
+
+@_jit
+def _term_weights(t):
+    t2 = t * t
+    t3 = t2 * t
+    return (1.0 - 3.0 * t2 + 2.0 * t3, t - 2.0 * t2 + t3, 3.0 * t2 - 2.0 * t3, t3 - t2)
+
+
+@_jit
+def _cell_dot(values, slopes, s0, w, off, length, z):
+    """Row ``values/slopes[off:off + length] @ z`` of the Hermite interpolant of the cell."""
+    acc = 0.0
+    for c in range(2):
+        rv = values[s0 + c, off:off + length]           # slices: non-negative indices vectorize
+        rs = slopes[s0 + c, off:off + length]
+        sv = 0.0
+        for j in range(length):
+            sv += rv[j] * z[j]
+        ss = 0.0
+        for j in range(length):
+            ss += rs[j] * z[j]
+        acc += w[2 * c] * sv + w[2 * c + 1] * ss
+    return acc
+
+
+@_jit
+def _rhs(x, v, s0, t, values, slopes, n, nu, n_in, cz, ck, cg, cd, width, z, fz, out):
+    """``x_dot`` from the Hermite cell at slot ``s0`` (see NonlinearSystem.rhs)."""
+    w = _term_weights(t)
+    qd = x[nu]
+    z[0] = 1.0
+    for j in range(n_in):
+        z[1 + j] = v[j]
+    z[cz] = -qd * qd
+    for j in range(nu):
+        z[ck + j] = -x[n + j]
+        z[cg + j] = -2.0 * qd * x[j]
+        z[cd + j] = -x[j]
+    base = n * n
+    for i in range(n):
+        fz[i] = _cell_dot(values, slopes, s0, w, base + i * width, width, z)
+    for i in range(n):
+        out[i] = _cell_dot(values, slopes, s0, w, i * n, n, fz)
+    for i in range(n):
+        out[n + i] = x[i]
+
+
+@_jit
+def _angle_jet(s0, t, dq, angles_store, ang, d1, d2):
+    t2 = t * t
+    t3 = t2 * t
+    w0 = (2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, 3 * t2 - 2 * t3, t3 - t2)
+    w1 = ((6 * t2 - 6 * t) / dq, (3 * t2 - 4 * t + 1) / dq, (6 * t - 6 * t2) / dq, (3 * t2 - 2 * t) / dq)
+    dq2 = dq * dq
+    w2 = ((12 * t - 6) / dq2, (6 * t - 4) / dq2, (6 - 12 * t) / dq2, (6 * t - 2) / dq2)
+    m = ang.shape[0]
+    for p in range(m):
+        a = 0.0
+        b = 0.0
+        c2 = 0.0
+        for c in range(4):
+            val = angles_store[s0 + c // 2, c % 2, p]
+            a += w0[c] * val
+            b += w1[c] * val
+            c2 += w2[c] * val
+        ang[p] = a
+        d1[p] = b
+        d2[p] = c2
+
+
+@_jit
+def _to_frame(x, f, ang, d1, d2, vel, n, nu, xt, ft):
+    for i in range(x.shape[0]):
+        xt[i] = x[i]
+        ft[i] = f[i]
+    qd = x[nu]
+    qdd = f[nu]
+    for p in range(vel.shape[0]):
+        ix = vel[p, 0]
+        iy = vel[p, 1]
+        c = math.cos(ang[p])
+        s = math.sin(ang[p])
+        # e = c - i s; u = x + i y
+        ux, uy = x[n + ix], x[n + iy]
+        utx, uty = c * ux + s * uy, c * uy - s * ux
+        wx, wy = x[ix], x[iy]
+        wtx, wty = c * wx + s * wy, c * wy - s * wx
+        w = qd * d1[p]
+        vtx, vty = wtx + w * uty, wty - w * utx               # wt - i w ut
+        fx, fy = f[ix], f[iy]
+        efx, efy = c * fx + s * fy, c * fy - s * fx
+        kap = qdd * d1[p] + qd * qd * d2[p]
+        rx = 2 * w * wtx + kap * utx                          # r = 2 w wt + kappa ut
+        ry = 2 * w * wty + kap * uty
+        atx = efx + ry - w * w * utx                          # e f - i r - w^2 ut
+        aty = efy - rx - w * w * uty
+        xt[n + ix], xt[n + iy] = utx, uty
+        xt[ix], xt[iy] = vtx, vty
+        ft[n + ix], ft[n + iy] = vtx, vty
+        ft[ix], ft[iy] = atx, aty
+
+
+@_jit
+def _from_frame(xt, ang, d1, vel, n, nu, x):
+    for i in range(xt.shape[0]):
+        x[i] = xt[i]
+    w_rate = xt[nu]
+    for p in range(vel.shape[0]):
+        ix = vel[p, 0]
+        iy = vel[p, 1]
+        c = math.cos(ang[p])
+        s = math.sin(ang[p])
+        utx, uty = xt[n + ix], xt[n + iy]
+        x[n + ix], x[n + iy] = c * utx - s * uty, s * utx + c * uty   # e^{i a} ut
+        w = w_rate * d1[p]
+        vx = xt[ix] - w * uty                                   # vt + i w ut
+        vy = xt[iy] + w * utx
+        x[ix], x[iy] = c * vx - s * vy, s * vx + c * vy
+
+
+@_jit
+def _catmull_rom(t):
+    t2 = t * t
+    t3 = t2 * t
+    return (0.5 * (-t + 2 * t2 - t3), 0.5 * (2 - 5 * t2 + 3 * t3), 0.5 * (t + 4 * t2 - 3 * t3),
+            0.5 * (t3 - t2))
+
+
+@_jit
+def _apply(store, s0, w, g, out):
+    N = g.shape[0]
+    for i in range(N):
+        acc = 0.0
+        for c in range(4):
+            row = store[s0 + c, i]
+            sub = 0.0
+            for j in range(N):
+                sub += row[j] * g[j]
+            acc += w[c] * sub
+        out[i] = acc
+
+
+@_jit
+def _term_cell(q, q0, dq, k_lo, k_hi, n_period, n_slots, filled):
+    k, t = _locate(q, q0, dq)
+    if n_period <= 0 and k == k_hi and t < 1e-9:
+        k, t = k - 1, 1.0
+    if n_period > 0:
+        s0 = k % n_period
+    else:
+        s0 = k - k_lo
+    if s0 < 0 or s0 + 2 > n_slots or filled[s0] == 0 or filled[s0 + 1] == 0:
+        return -1, t
+    return s0, t
+
+
+@_jit
+def _prop_cell(q, q0, dq, k_lo, n_period, n_slots, filled):
+    k, t = _locate(q, q0, dq)
+    if n_period > 0:
+        s0 = k % n_period                     # slot k % n + 1 (one ghost before), minus before
+    else:
+        s0 = k - k_lo - 1
+    if s0 < 0 or s0 + 4 > n_slots:
+        return -1, t
+    for j in range(4):
+        if filled[s0 + j] == 0:
+            return -1, t
+    return s0, t
+
+
+@_jit
+def etd2rk_step(x, v, values, slopes, angles_store, t_filled, P, E, Q, p_filled, grid, dims, vel, max2, out):
+    """One ETD2RK step of the tabulated non-linear system; the new state goes to ``out``.
+
+    ``grid = (q0, dq)``, ``dims = (k_lo, k_hi, n_period or 0, n_slots_terms, n_slots_props, n,
+    n_u, n_in, c_c, c_K, c_Gy, c_D, width)``. Returns :data:`OK`, or 1 when a cell is
+    missing, ``q`` is off the tables or the state left ``|x|^2 <= max2`` (the caller
+    then runs the Python step, which fills the cell or raises).
+    """
+    q0, dq = grid[0], grid[1]
+    k_lo, k_hi, n_period, ns_t, ns_p = dims[0], dims[1], dims[2], dims[3], dims[4]
+    n, nu, n_in, cz, ck, cg, cd, width = dims[5], dims[6], dims[7], dims[8], dims[9], dims[10], \
+        dims[11], dims[12]
+    N = 2 * n
+    qi = n + nu
+    m = vel.shape[0]
+    z = np.empty(width)
+    fz = np.empty(n)
+    f = np.empty(N)
+    xt = np.empty(N)
+    ft = np.empty(N)
+    pf = np.empty(N)
+    ef = np.empty(N)
+    a = np.empty(N)
+    ang = np.empty(m)
+    d1 = np.empty(m)
+    d2 = np.empty(m)
+    q = x[qi]
+    s_t, t = _term_cell(q, q0, dq, k_lo, k_hi, n_period, ns_t, t_filled)
+    s_p, tp = _prop_cell(q, q0, dq, k_lo, n_period, ns_p, p_filled)
+    if s_t < 0 or s_p < 0:
+        return 1
+    _rhs(x, v, s_t, t, values, slopes, n, nu, n_in, cz, ck, cg, cd, width, z, fz, f)
+    _angle_jet(s_t, t, dq, angles_store, ang, d1, d2)
+    _to_frame(x, f, ang, d1, d2, vel, n, nu, xt, ft)
+    wp = _catmull_rom(tp)
+    _apply(P, s_p, wp, ft, pf)
+    _apply(E, s_p, wp, ft, ef)
+    at = xt
+    sq = 0.0
+    for i in range(N):
+        at[i] = xt[i] + pf[i]
+        sq += at[i] * at[i]
+    if not sq <= max2:
+        return 1
+    s_a, ta = _term_cell(at[qi], q0, dq, k_lo, k_hi, n_period, ns_t, t_filled)
+    if s_a < 0:
+        return 1
+    _angle_jet(s_a, ta, dq, angles_store, ang, d1, d2)
+    _from_frame(at, ang, d1, vel, n, nu, a)
+    _rhs(a, v, s_a, ta, values, slopes, n, nu, n_in, cz, ck, cg, cd, width, z, fz, f)
+    fta = pf                                             # reuse: pf is no longer needed
+    _to_frame(a, f, ang, d1, d2, vel, n, nu, ft, fta)
+    for i in range(N):
+        fta[i] -= ef[i]
+    _apply(Q, s_p, wp, fta, ef)                          # ef <- Q (f(a)~ - E f~)
+    sq = 0.0
+    for i in range(N):
+        at[i] += ef[i]
+        sq += at[i] * at[i]
+    if not sq <= max2:
+        return 1
+    s_n, tn = _term_cell(at[qi], q0, dq, k_lo, k_hi, n_period, ns_t, t_filled)
+    if s_n < 0:
+        return 1
+    _angle_jet(s_n, tn, dq, angles_store, ang, d1, d2)
+    _from_frame(at, ang, d1, vel, n, nu, out)
+    sq = 0.0
+    for i in range(N):
+        sq += out[i] * out[i]
+    if not sq <= max2:
+        return 1
+    return OK
+
+
+def _warm_up():
+    """Compile (or load) :func:`etd2rk_step` for the argument types of the tables, on dummies: a
+    plant's first step must not wait for the compiler."""
+    f8, i8 = np.float64, np.int64
+    one, f4 = np.zeros((1, 1, 1)), np.float32
+    etd2rk_step(np.zeros(2), np.zeros(1), one[0], one[0].astype(f4), one, np.zeros(1, np.uint8),
+                one, one.astype(f4), one.astype(f4), np.zeros(1, np.uint8), np.array([0.0, 0.01], f8),
+                np.zeros(13, i8), np.zeros((0, 2), i8), 1.0, np.zeros(2))
+
+
+class CompiledStep:
+    """:func:`etd2rk_step` bound to a system's term and propagator tables.
+
+    ``step(x, v)`` returns the new state, or None when the Python step must run (a cell to
+    fill, ``q`` off the tables, divergence).
+    """
+
+    def __init__(self, system, propagators, max_state):
+        self.system = system
+        self.terms = system.table
+        self.props = propagators
+        self.max2 = float(max_state) ** 2
+        rot = system.rotation
+        model = system.model
+        cols = self.terms._columns
+        g = self.terms.grid
+        self.vel = np.ascontiguousarray(rot.vel, dtype=np.int64)
+        self.grid = np.array([g.q0, g.dq])
+        self._head = [g.k_lo, g.k_hi, g.n_period or 0]
+        self._tail = [model.n, model.n_u, model.n_in, cols["c"].start, cols["K"].start,
+                      cols["Gy"].start, cols["D"].start, self.terms.force_width]
+        self._bound = None
+        #: Steps handed back to the Python step (cells to fill, off the tables, divergence).
+        self.fallbacks = 0
+
+    def _bind(self):
+        t, p = self.terms, self.props
+        if t._stores is None or p._stores is None:
+            return False
+        dims = np.array(self._head + [t._n_slots, p._n_slots] + self._tail, dtype=np.int64)
+        stores = (*t._stores, *p._stores)
+        if not all(s.flags.c_contiguous for s in stores):
+            return False
+        # the fill masks are views of the tables' bytearrays: cells filled later are seen
+        self._bound = (stores, dims, np.frombuffer(t._filled, dtype=np.uint8),
+                       np.frombuffer(p._filled, dtype=np.uint8), t._stores, p._stores)
+        return True
+
+    def step(self, x, v):
+        """The new state, or None (the Python step must run)."""
+        b = self._bound
+        if b is None or b[4] is not self.terms._stores or b[5] is not self.props._stores:
+            if not self._bind():
+                self.fallbacks += 1
+                return None
+            b = self._bound
+        (values, slopes, angles, P, E, Q), dims, tf, pf = b[:4]
+        out = np.empty_like(x)
+        status = etd2rk_step(x, np.asarray(v, dtype=float), values, slopes, angles, tf, P, E, Q, pf,
+                             self.grid, dims, self.vel, self.max2, out)
+        if status != OK:
+            self.fallbacks += 1
+            return None
+        return out
