@@ -34,6 +34,7 @@ setup(
             "flexmech = flexmech_ros.cli.main:main",
             "plant_node = flexmech_ros.nodes.plant_node:main",
             "pid_controller_node = flexmech_ros.nodes.pid_controller_node:main",
+            "lqg_controller_node = flexmech_ros.nodes.lqg_controller_node:main",
             "recorder_node = flexmech_ros.nodes.recorder_node:main",
         ],
     },

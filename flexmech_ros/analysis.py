@@ -85,6 +85,30 @@ class RecordedRun:
         return self.t_log <= self.cmd_log_t.max()
 
 
+def residual_vibration(run, *, step, nodes, reach=0.98):
+    """RMS [m] of each node's elastic displacement ``hypot(s_x, s_y)`` after the shaft angle first
+    reached ``reach`` of a set-point ``step`` [rad] (from its first value), and that time [s]
+    after the step began (NaN and NaN when it never did).
+
+    ``nodes``: 1-based node numbers of the plant's mesh (e.g. its midspans).
+    """
+    live = run.while_controlled()
+    t, y = run.t[live], run.shaft[live]
+    rel = (y - y[0]) / step
+    moving = np.flatnonzero(run.tau[live] != 0.0)
+    t_step = t[moving[0]] if len(moving) else t[0]
+    hit = np.flatnonzero((rel >= reach) & (t >= t_step))
+    if not len(hit):
+        return {n: float("nan") for n in nodes}, float("nan")
+    t98 = t[hit[0]]
+    sel = (run.t_el >= t98) & (run.t_el <= t[-1])
+    out = {}
+    for n in nodes:
+        d = np.hypot(run.elastic[f"node{n}_s_x"][sel], run.elastic[f"node{n}_s_y"][sel])
+        out[n] = float(np.sqrt(np.mean(d * d))) if d.size else float("nan")
+    return out, float(t98 - t_step)
+
+
 def missing_stamps(stamps, dt=None):
     """Messages missing from a sequence published every ``dt`` [s] (between first and last).
 

@@ -23,7 +23,7 @@ def test_colcon_build_installs_executables(tmp_path):
                        timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     lib = tmp_path / "install" / "flexmech_ros" / "lib" / "flexmech_ros"
-    for exe in ("plant_node", "pid_controller_node", "recorder_node", "flexmech"):
+    for exe in ("plant_node", "pid_controller_node", "lqg_controller_node", "recorder_node", "flexmech"):
         assert (lib / exe).exists(), f"{exe} not in {lib}"
     share = tmp_path / "install" / "flexmech_ros" / "share"
     assert (share / "flexmech_ros" / "config" / "fourbar.yaml").exists()

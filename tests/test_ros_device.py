@@ -202,7 +202,7 @@ def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
         assert missing_stamps(st) == 0, f"{topic}: {missing_stamps(st)} lost in the stall"
 
 
-@pytest.mark.parametrize("node", ["plant_node", "pid_controller_node", "recorder_node"])
+@pytest.mark.parametrize("node", ["plant_node", "pid_controller_node", "lqg_controller_node", "recorder_node"])
 def test_parameter_files_list_every_parameter_with_its_default(node):
     import importlib
 

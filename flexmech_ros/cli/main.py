@@ -38,7 +38,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
-    from . import commands, loop_commands, ros_commands, urdf_command
+    from . import commands, loop_commands, lqg_command, ros_commands, urdf_command
 
     parser = _Parser(
         prog="flexmech", description="Flexible four-bar (Gasparetto 2001): model, experiments E1-E6/R, ROS tools.")
@@ -96,6 +96,7 @@ def build_parser():
     ros_commands.add_parsers(sub)
     urdf_command.add_parser(sub)
     loop_commands.add_parser(sub)
+    lqg_command.add_parser(sub)
     return parser
 
 

@@ -24,6 +24,8 @@ def add_parsers(sub):
     p.add_argument("--duration", type=_float_arg("--duration"), default=5.0, help="recorded time after the step [s]")
     p.add_argument("--step", type=_float_arg("--step"), default=0.02, help="set-point step [rad]")
     p.add_argument("--out", default="demo_out", help="output folder (bag directory run/, run.png, summary.json)")
+    p.add_argument("--controller", default="pid", choices=["pid", "lqg"],
+                   help="pid_controller_node (the default gains) or lqg_controller_node (gain-scheduled LQG)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_demo)
 
@@ -63,7 +65,8 @@ def _domain():
 
 
 #: What a closed-loop run writes into its output folder.
-RUN_FILES = ("run", "run.png", "summary.json", "recorder_node.log", "plant_node.log", "pid_controller_node.log")
+RUN_FILES = ("run", "run.png", "summary.json", "recorder_node.log", "plant_node.log", "pid_controller_node.log",
+             "lqg_controller_node.log")
 
 
 def _fresh_bag(out):
@@ -89,8 +92,9 @@ def _bag_bytes(bag):
 
 
 def run_closed_loop(out, *, duration, step, step_time=1.0, plant_params=None, pid_params=None,
-                    domain_id=None, progress=None, monitor=None, extra=()):
-    """Plant, PID controller and recorder as processes; returns the bag directory.
+                    domain_id=None, progress=None, monitor=None, extra=(), controller="pid"):
+    """Plant, controller (``pid`` or ``lqg``: ``<controller>_controller_node`` with
+    ``pid_params``) and recorder as processes; returns the bag directory.
 
     The recorder starts first (subscribed before the plant publishes) and stops last.
     ``monitor(procs)`` is called about once a second while the run goes on; ``extra``
@@ -117,20 +121,20 @@ def run_closed_loop(out, *, duration, step, step_time=1.0, plant_params=None, pi
                                f"{plant.output()[-2000:]}")
             others = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                        start_new_session=True) for cmd in extra]
-            pid = group.start("pid_controller_node", {"setpoint": (plant_params or {}).get("initial_q", 0.0),
-                                                      "step_size": step, "step_time": step_time,
-                                                      **(pid_params or {})})
+            node = f"{controller}_controller_node"
+            pid = group.start(node, {"setpoint": (plant_params or {}).get("initial_q", 0.0),
+                                     "step_size": step, "step_time": step_time, **(pid_params or {})})
             if not wait_for(lambda: "controlling" in pid.output() or not pid.alive(), timeout=60) or not pid.alive():
-                raise CliError(f"the PID controller did not start within 60 s; logs in {out}:\n"
+                raise CliError(f"the {controller.upper()} controller did not start within 60 s; logs in {out}:\n"
                                f"{pid.output()[-2000:]}")
-            say(f"PID controller running; set-point step in {step_time:g} s")
+            say(f"{controller.upper()} controller running; set-point step in {step_time:g} s")
             t_end = time.monotonic() + step_time + duration
             while time.monotonic() < t_end:
                 for p in (rec, plant, pid):
                     if not p.alive():
                         raise CliError(f"{p.name} exited early (code {p.proc.returncode}):\n{p.output()[-2000:]}")
                 if monitor is not None:
-                    monitor({"recorder_node": rec, "plant_node": plant, "pid_controller_node": pid})
+                    monitor({"recorder_node": rec, "plant_node": plant, node: pid})
                 say(f"running ... {max(0.0, t_end - time.monotonic()):4.1f} s left")
                 time.sleep(min(1.0, max(0.0, t_end - time.monotonic())))
             pid.stop()
@@ -170,9 +174,12 @@ def recorder_lost(out):
     return ast.literal_eval(line.split(marker, 1)[1].split("}", 1)[0] + "}") if line else {}
 
 
-def summarize(bag, *, step):
-    """One-screen figures of a closed-loop run from its bag (and the recorder's summary beside it)."""
-    from ..analysis import RecordedRun, missing_stamps
+def summarize(bag, *, step, midspans=(4, 7)):
+    """One-screen figures of a closed-loop run from its bag (and the recorder's summary beside it).
+
+    ``midspans``: nodes of the residual vibration (the paper's mesh: the midspans of BC and CD).
+    """
+    from ..analysis import RecordedRun, missing_stamps, residual_vibration
     from ..core.metrics import step_metrics
 
     run = RecordedRun(bag)
@@ -183,7 +190,8 @@ def summarize(bag, *, step):
     y0 = run.q[live][0]
     m = step_metrics(run.t[live], run.q[live], t_step=t_step, y_start=y0, y_target=y0 + step)
     peak = {k: float(np.abs(v).max()) for k, v in run.elastic.items()
-            if k in ("node4_s_x", "node4_s_y", "node7_s_x", "node7_s_y")}
+            if k in [f"node{n}_s_{c}" for n in midspans for c in "xy"]}
+    residual, t98 = residual_vibration(run, step=step, nodes=midspans) if step else ({}, float("nan"))
     return {
         "bag": bag,
         "step_rad": step,
@@ -191,6 +199,9 @@ def summarize(bag, *, step):
         "settling_time_s": m["settling_time_s"],
         "final_error_pct": m["final_error_pct"],
         "peak_midspan_deflection_m": peak,
+        "time_to_98pct_s": t98,
+        "residual_vibration_rms_m": {f"node{n}": v for n, v in residual.items()},
+        "peak_torque_nm": float(np.abs(run.tau[live]).max()),
         "real_time_factor": float(run.diagnostics.get("real_time_factor_total", "nan")),
         "deadline_overruns": int(run.diagnostics.get("deadline_overruns", "0")),
         "stretched_s": float(run.diagnostics.get("stretched_s", "0")),
@@ -205,7 +216,7 @@ def summarize(bag, *, step):
 def cmd_demo(args):
     if args.duration < 1.0:
         raise CliError(f"--duration must be >= 1 s, got {args.duration}")
-    bag = run_closed_loop(args.out, duration=args.duration, step=args.step,
+    bag = run_closed_loop(args.out, duration=args.duration, step=args.step, controller=args.controller,
                           progress=None if args.json else print)
     summary, run = summarize(bag, step=args.step)
     png = os.path.join(args.out, "run.png")
@@ -224,15 +235,20 @@ def cmd_demo(args):
         raise RunFailed("; ".join(summary["failures"]))
     if args.json:
         return 0
-    from ..nodes.pid_controller_node import PARAMETERS as PID
-
-    print(f"\nclosed-loop demo: set-point step {args.step:g} rad 1 s after the controller starts "
-          f"(PID kp {PID['kp'].default:g}, kd {PID['kd'].default:g}, y = q)")
+    if args.controller == "pid":
+        from ..nodes.pid_controller_node import PARAMETERS as PID
+        law = f"PID kp {PID['kp'].default:g}, kd {PID['kd'].default:g}, y = q"
+    else:
+        law = "gain-scheduled LQG on the shaft encoder"
+    print(f"\nclosed-loop demo: set-point step {args.step:g} rad 1 s after the controller starts ({law})")
     print(f"  overshoot           {summary['overshoot_pct']:.1f} %")
     print(f"  settling time (2 %) {summary['settling_time_s']:.2f} s")
     print(f"  final error         {summary['final_error_pct']:.2f} % of the step")
     for k, v in summary["peak_midspan_deflection_m"].items():
         print(f"  peak {k:10s}     {v * 1e6:.1f} um")
+    for k, v in summary["residual_vibration_rms_m"].items():
+        print(f"  residual RMS {k:6s} {v * 1e6:.2f} um (after 98 % of the step)")
+    print(f"  peak torque         {summary['peak_torque_nm']:.3f} N m")
     print(f"  plant real-time factor {summary['real_time_factor']:.3f}, deadline overruns "
           f"{summary['deadline_overruns']}, simulated time stretched by {summary['stretched_s']:.3f} s")
     print("  messages recorded: " + ", ".join(f"{k} {v}" for k, v in summary["messages"].items()))
