@@ -1,4 +1,4 @@
-"""The physics core of flexmech_ros: numpy and scipy only, never rclpy.
+"""The physics core of flexmech_ros: numpy and scipy (numba for the compiled step), never rclpy.
 
 One concept per module: ``beam`` (the element), ``mechanism`` (links, nodes, DOF
 numbering, strict YAML), ``kinematics`` (ERLS position, S, dS/dq), ``dynamics`` (the
@@ -6,7 +6,8 @@ non-linear model, eqs. 29-31 and 35-36), ``linearization`` (eqs. 37-47, ZOH),
 ``tables`` (tabulated configuration terms and co-rotated propagators), ``systems``
 (the System protocol and its kinds), ``integration`` (exponential integrator, Radau
 reference), ``atlas`` (regular ERLS charts over the configuration curve), ``simulator``
-(stepping a system or an atlas to a time), ``modal``, ``pid``, ``plant`` (drive behaviour and
+(stepping a system or an atlas to a time), ``kernels`` (the compiled step), ``modal``, ``pid``,
+``lqg`` (reduced models, LQR, Kalman, gain schedule), ``plant`` (drive behaviour and
 deadlines), ``experiments`` (E1-E6, R), ``driven`` (any mechanism under a table of torques),
 ``metrics``, ``errors``. The names below are the public API::
 
@@ -23,6 +24,9 @@ from .experiments import EXPERIMENTS, SimulationResult, get_experiment, simulate
 from .integration import ExponentialIntegrator, reference_solution
 from .kinematics import ErlsKinematics, ErlsState
 from .linearization import LinearModel, discretize_zoh, linearize, static_equilibrium
+from .lqg import (LqgController, LqgDesign, LqgWeights, ReducedModel, Schedule, closed_loop_poles,
+                  design_lqg, design_schedule, frequency_response_error, kalman_gain, load_design,
+                  lqr_gain, reduce_model, save_design)
 from .mechanism import Mechanism, default_config_path, load_description, load_mechanism
 from .metrics import normalised_difference, step_metrics
 from .modal import Modes, modal_analysis
@@ -35,7 +39,10 @@ __all__ = [
     "AssemblyError", "Atlas", "BeamElement", "Chart", "ClosedLoop", "CommandRejected",
     "ConfigTerms", "ConfigurationError", "DeadlineClock", "EXPERIMENTS", "ErlsKinematics",
     "ErlsState", "ExponentialIntegrator", "FlexibleModel", "FlexmechError", "InputTable",
-    "IntegrationError", "JointReadout", "LinearModel", "LinearSystem", "Mechanism", "Modes",
+    "IntegrationError", "JointReadout", "LinearModel", "LinearSystem", "LqgController", "LqgDesign",
+    "LqgWeights", "Mechanism", "Modes", "ReducedModel", "Schedule", "closed_loop_poles", "design_lqg",
+    "design_schedule", "frequency_response_error", "kalman_gain", "load_design", "lqr_gain",
+    "reduce_model", "save_design",
     "NonFiniteError", "NonlinearSystem", "OutOfRangeError", "Pid", "Plant", "SimulationResult",
     "Simulator", "SingularERLSError", "System", "build_atlas", "default_config_path",
     "discretize_zoh", "get_experiment", "linearize", "load_description", "load_mechanism",
