@@ -321,7 +321,7 @@ class BagWriter:
 
     def flush(self):
         """Write the open chunk, so that a SIGKILL loses nothing written before (no-op once closed)."""
-        if not self._closed and self._chunk_n:
+        if not self._closed and self._chunk_n and self._fh is not None:
             self._safely(self._end_chunk)
 
     def close(self):
@@ -371,20 +371,30 @@ class BagWriter:
         self._pos += len(data)
 
     def _open_next(self):
+        # The file becomes the bag's only once its magic and header are on disk: a SIGINT raised
+        # anywhere in here (rclpy's handler runs between any two bytecodes) leaves either the
+        # previous state or the complete new one for close(), never a file without its header.
         path = os.path.join(self.path, f"{self._name}_{len(self.files)}.mcap")
-        self._fh = _open_file(path, "xb")
-        self.files.append(path)
-        self._pos = 0
-        self._pending = bytearray()        # schema/channel records not yet in the file
+        head = MAGIC + _record(Header(profile="ros2", library="flexmech_ros"))
+        fh = _open_file(path, "xb")
+        try:
+            _write_all(fh, head)
+        except BaseException:
+            fh.close()
+            os.unlink(path)
+            raise
+        pending = bytearray()              # schema/channel records not yet in the file
+        for schema in self._schemas.values():
+            pending += _record(schema)
+        for t in self._topics.values():
+            pending += _record(self._channel(t))
+        self._pending = pending
         self._chunk, self._index, self._chunk_n = bytearray(), {}, 0
         self._chunk_start = self._chunk_end = 0
         self._chunk_indexes, self._n_chunks = bytearray(), 0
         self._file_counts, self._file_start, self._file_end = {}, None, 0
-        for schema in self._schemas.values():
-            self._pending += _record(schema)
-        for t in self._topics.values():
-            self._pending += _record(self._channel(t))
-        self._emit(MAGIC + _record(Header(profile="ros2", library="flexmech_ros")))
+        self.files.append(path)
+        self._fh, self._pos = fh, len(head)
 
     def _end_chunk(self):
         raw = bytes(self._chunk)
@@ -499,9 +509,10 @@ class BagWriter:
 
     def _close(self):
         self._free_reserve()
-        if self._chunk_n:
-            self._end_chunk()
-        self._finish_file()
+        if self._fh is not None:           # None: a split was interrupted between two files
+            if self._chunk_n:
+                self._end_chunk()
+            self._finish_file()
         self._closed = True
         self._write_metadata()
 

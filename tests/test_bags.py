@@ -211,6 +211,41 @@ def test_metadata_rewritten_at_each_split(tmp_path):
     assert metadata(tmp_path / "b")["relative_file_paths"] == [os.path.basename(f) for f in w.files]
 
 
+@pytest.mark.parametrize("when", ["open", "header"])
+def test_a_signal_inside_a_split_leaves_a_readable_bag(tmp_path, monkeypatch, when):
+    """rclpy's SIGINT handler may raise between any two bytecodes: here while the next split file is
+    created (CI once caught the recorder there and left a file without its header)."""
+    real = bags._open_file
+
+    class Interrupted:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def write(self, data):
+            raise KeyboardInterrupt
+
+        def close(self):
+            self.fh.close()
+
+    def open_file(path, mode):
+        if not path.endswith("_1.mcap"):
+            return real(path, mode)
+        if when == "open":
+            raise KeyboardInterrupt
+        return Interrupted(real(path, mode))
+
+    monkeypatch.setattr(bags, "_open_file", open_file)
+    w = mixed_writer(tmp_path / "b", split_size=10_000, chunk_size=8 * 1024)
+    with pytest.raises(KeyboardInterrupt):
+        write_mixed(w, 1200)
+    w.close()                                                     # the node's shutdown path
+    assert sorted(os.listdir(tmp_path / "b")) == ["b_0.mcap", "metadata.yaml"]
+    meta = metadata(tmp_path / "b")
+    with Reader(tmp_path / "b") as reader:
+        assert reader.message_count == meta["message_count"] > 0
+        assert sum(1 for _ in reader.messages()) == meta["message_count"]
+
+
 def test_refuses_existing_data_and_bad_input(tmp_path):
     full = tmp_path / "full"
     full.mkdir()
