@@ -5,6 +5,7 @@ import pytest
 
 from flexmech_ros.core.atlas import Atlas, build_atlas
 from flexmech_ros.core.dynamics import FlexibleModel
+from flexmech_ros.core.errors import ConfigurationError
 from flexmech_ros.core.experiments import build, get_experiment
 from flexmech_ros.core.linearization import phi1_step
 from flexmech_ros.core.mechanism import load_mechanism
@@ -149,3 +150,17 @@ def test_plant_tabulates_everything_before_stepping_and_reuses_the_cache():
         assert [len(t) for t in tables] == counts, "a table node was computed while stepping"
     np.testing.assert_array_equal(first.x, second.x, err_msg="cached tables step differently")
     assert first.atlas.switches >= 1
+
+
+@pytest.mark.parametrize("q", [0.5, 2.7])
+def test_modes_on_the_other_assembly_branch_mirror_the_yaml_branch(q):
+    """The paper's four-bar is symmetric about its ground line A-D: its other assembly
+    configuration at q is the mirror image of the YAML branch's at -q, so the frequencies match."""
+    from flexmech_ros.cli.commands import modes
+
+    other = np.array(modes(q=q, branch=1)["frequencies_hz"])
+    mirror = np.array(modes(q=-q)["frequencies_hz"])
+    np.testing.assert_allclose(other, mirror, rtol=1e-9)
+    assert np.max(np.abs(other / np.array(modes(q=q)["frequencies_hz"]) - 1)) > 1e-3   # not the same
+    with pytest.raises(ConfigurationError, match="branch must be in 0..1"):
+        modes(q=q, branch=2)

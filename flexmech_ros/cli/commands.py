@@ -21,25 +21,34 @@ def cmd_modes(args):
         raise CliError(f"--count must be >= 6, got {args.count}")
     result = modes(q=args.q, clamp_crank=args.clamp_crank, gravity=args.gravity,
                    elements=parse_elements(args.elements), config=args.config,
-                   count=args.count, shapes=args.shapes)
+                   count=args.count, shapes=args.shapes, branch=args.branch)
     if args.json:
         print_json(result)
     else:
         kind = "clamped" if args.clamp_crank else "free"
-        print(f"q = {args.q:g} rad, crank {kind}, elements {result['elements']}")
+        print(f"q = {args.q:g} rad (branch {args.branch}), crank {kind}, elements {result['elements']}")
         for k, f in enumerate(result["frequencies_hz"], 1):
             print(f"  mode {k:2d}: {f:10.3f} Hz")
     return 0
 
 
-def modes(*, q, clamp_crank=False, gravity=False, elements=None, config=None, count=10, shapes=False):
-    """Natural frequencies (and shapes) as a JSON-ready dict."""
-    mech = load_mechanism(config, elements=elements, gravity=gravity)
+def _on_branch(mech, q, branch):
+    if branch == 0:
+        return mech
+    from ..core.atlas import mechanism_on_branch
+    return mechanism_on_branch(mech, q, branch)
+
+
+def modes(*, q, clamp_crank=False, gravity=False, elements=None, config=None, count=10, shapes=False,
+          branch=0):
+    """Natural frequencies (and shapes) as a JSON-ready dict; ``branch``: the assembly branch at ``q``
+    (0: the YAML's)."""
+    mech = _on_branch(load_mechanism(config, elements=elements, gravity=gravity), q, branch)
     model = FlexibleModel(mech)
     qv = np.array([q])
     u_e, tau_e = static_equilibrium(model, qv) if gravity else (None, None)
     res = modal_analysis(model, qv, clamp_crank=clamp_crank, u=u_e, tau=tau_e)
-    out = {"q": q, "clamped": bool(clamp_crank), "gravity": bool(gravity),
+    out = {"q": q, "branch": int(branch), "clamped": bool(clamp_crank), "gravity": bool(gravity),
            "elements": [link.n_elements for link in mech.links],
            "frequencies_hz": [float(f) for f in res.frequencies_hz[:count]]}
     if shapes:
@@ -53,9 +62,10 @@ def cmd_linearize(args):
     if not (out.endswith(".npz") or out.endswith(".mat")):
         raise CliError(f"--out must end in .npz or .mat, got {out!r}")
     mech = load_mechanism(args.config, elements=parse_elements(args.elements), gravity=args.gravity)
-    lin = linearize(FlexibleModel(mech), [args.q])
+    lin = linearize(FlexibleModel(_on_branch(mech, args.q, args.branch)), [args.q])
     data = lin.as_dict()
     data["q_e"] = np.array([args.q])
+    data["branch"] = np.array(args.branch)
     if out.endswith(".mat"):
         import scipy.io
         scipy.io.savemat(out, data)

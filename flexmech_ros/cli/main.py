@@ -50,6 +50,8 @@ def build_parser():
     p.add_argument("--clamp-crank", action="store_true", help="lock the crank shaft")
     p.add_argument("--shapes", action="store_true", help="include mode shapes")
     p.add_argument("--count", type=int, default=10, help="how many frequencies (>= 6)")
+    p.add_argument("--branch", type=int, default=0,
+                   help="assembly branch at q (0: the YAML's; 1: the other configuration of a four-bar)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     _add_model_args(p)
     p.set_defaults(func=commands.cmd_modes)
@@ -57,6 +59,7 @@ def build_parser():
     p = sub.add_parser("linearize", help="linear state-space model about a static equilibrium")
     p.add_argument("--q", type=_float("--q"), default=0.0, help="operating point q_e [rad]")
     p.add_argument("--out", required=True, help="output .npz or .mat")
+    p.add_argument("--branch", type=int, default=0, help="assembly branch at q (0: the YAML's)")
     _add_model_args(p)
     p.set_defaults(func=commands.cmd_linearize)
 

@@ -265,6 +265,53 @@ def _traced_curve(mech):
     return points, tangents
 
 
+def branch_configurations(mech, q):
+    """The rigid configurations at the free coordinate ``q`` [rad], one per assembly branch.
+
+    A configuration of a closed chain is ``(q, branch)``: the configuration curve crosses
+    ``q`` once per branch (twice for a four-bar inside its range, once at a toggle). Branch 0 is
+    the YAML's (the one continuation from the reference configuration reaches); the others
+    follow in the order the curve meets them after it. Returns a list of ``z`` (link poses).
+    """
+    kin = ErlsKinematics(mech)
+    points, _ = _traced_curve(mech)
+    col = 3 * kin.q_links[0] + 2
+    ang = points[:, col]
+    m = len(points)
+    found = []                                    # (curve index, z)
+    for k in range(m):
+        a = ang[k]
+        d = math.remainder(ang[(k + 1) % m] - a, 2 * math.pi)   # the step along the curve
+        t = math.remainder(q - a, 2 * math.pi)                  # q from a (the link may turn)
+        if d == 0.0 or not 0.0 <= t / d < 1.0:
+            continue
+        z0 = points[k] + (t / d) * (points[(k + 1) % m] - points[k])
+        z = _newton_fixed(kin, z0, kin.q_links[0], a + t)
+        if all(_config_distance(z, zf, mech) > 1e-6 for _, zf in found):
+            found.append((k, z))
+    if not found:
+        raise ConfigurationError(f"the mechanism cannot be assembled at q = {q:g} rad (outside its range)")
+    try:
+        own = kin.solve([q]).z
+        first = min(range(len(found)), key=lambda i: _config_distance(found[i][1], own, mech))
+    except AssemblyError:                         # beyond a toggle of the YAML branch
+        first = 0
+    order = [found[(first + i) % len(found)][1] for i in range(len(found))]
+    return order
+
+
+def mechanism_on_branch(mech, q, branch):
+    """The mechanism (the YAML's ERLS) assembled on assembly branch ``branch`` at ``q``."""
+    configs = branch_configurations(mech, q)
+    if not 0 <= int(branch) < len(configs):
+        raise ConfigurationError(f"q = {q:g} rad has {len(configs)} assembly configuration(s): branch must be "
+                                 f"in 0..{len(configs) - 1}, got {branch}")
+    if branch == 0:
+        return mech
+    spec = candidate_charts(mech)[0]
+    return Mechanism(_chart_description(mech, spec, configs[int(branch)], q))
+
+
 def build_atlas(mech):
     """The charts covering the configuration curve of ``mech``.
 
