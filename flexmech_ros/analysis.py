@@ -30,6 +30,8 @@ class RecordedRun:
     t_el : (k,) stamps of the elastic displacements; ``elastic[name]`` (k,) [m]
     ctrl_t, ctrl_setpoint, ctrl_command : controller state (stamp of the measurement used)
     diagnostics : dict of the last plant diagnostics
+    controller_diagnostics : dict of the last diagnostics of a controller that publishes them
+        (``<node>: controller``, e.g. lqg_controller_node)
     counts : messages per topic
     """
 
@@ -40,6 +42,7 @@ class RecordedRun:
         js, erls, el, cs, cmd_log = [], {}, [], [], []
         el_names = None
         self.diagnostics = {}
+        self.controller_diagnostics = {}
         for topic, t, m in iter_messages(path):         # streamed: no message objects kept
             self.counts[topic] = self.counts.get(topic, 0) + 1
             if topic == name[JOINTS]:
@@ -57,6 +60,8 @@ class RecordedRun:
                 for st in m.status:
                     if st.name == plant_status:
                         self.diagnostics = {kv.key: kv.value for kv in st.values}
+                    elif st.name.endswith(": controller"):
+                        self.controller_diagnostics = {kv.key: kv.value for kv in st.values}
         if not js:
             raise ValueError(f"{path}: no {name[JOINTS]} messages recorded")
         # The recorder may hear joint_states a moment before ground_truth/erls (topics match one

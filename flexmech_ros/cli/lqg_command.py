@@ -80,13 +80,17 @@ def design(args):
     for d in sched.designs:
         lin = linearize(model, [d.q])
         fr = lqg.frequency_response_error(lin, d.reduced)
-        rho = float(np.max(np.abs(lqg.closed_loop_poles(d, lin))))
+        poles = lqg.closed_loop_poles(d, lin)
+        rho = float(np.max(np.abs(poles)))
+        oscillatory = np.abs(poles)[np.abs(poles.imag) > 1e-9]
         rows.append({"q": d.q, "order": d.order, "frequencies_hz": d.reduced.frequencies_hz.tolist(),
                      "frequency_response_error": fr["max"],
                      "error_bound": d.reduced.error_bound,
                      "regulator_radius": float(np.max(np.abs(d.poles_regulator))),
                      "estimator_radius": float(np.max(np.abs(d.poles_estimator))),
-                     "closed_loop_radius": rho, "K": d.K[0].tolist()})
+                     "closed_loop_radius": rho,
+                     "least_damped_oscillation": float(oscillatory.max()) if oscillatory.size else None,
+                     "K": d.K[0].tolist()})
     return {"out": args.out, "designs": rows, "rate": args.rate, "delay": args.delay,
             "damping": {"ratio": args.damping_ratio, "alpha": alpha, "beta": beta},
             "elements": [link.n_elements for link in model.mech.links], "weights": dict(vars(weights))}
@@ -104,6 +108,9 @@ def cmd_design_lqg(args):
               + ", ".join(f"{f:.1f}" for f in r["frequencies_hz"])
               + f" Hz, frequency-response error {r['frequency_response_error']:.2%}, closed-loop radius "
               f"{r['closed_loop_radius']:.6f} (regulator {r['regulator_radius']:.6f}, estimator "
-              f"{r['estimator_radius']:.6f})")
+              f"{r['estimator_radius']:.6f}), least damped oscillatory pole |z| "
+              f"{r['least_damped_oscillation']:.5f}")
+    print("  (the radius is the integral's real pole, a time constant of 1 / (rate (1 - radius)) s;"
+          " the integral only removes what the state feedback leaves)")
     print(f"written: {out['out']}")
     return 0

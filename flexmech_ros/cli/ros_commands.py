@@ -210,6 +210,7 @@ def summarize(bag, *, step, midspans=(4, 7)):
         "messages": run.counts,
         "joint_states_missing": missing_stamps(run.t),
         "recorder_lost": recorder_lost(os.path.dirname(bag)),
+        "controller": run.controller_diagnostics,
     }, run
 
 
@@ -251,6 +252,14 @@ def cmd_demo(args):
     print(f"  peak torque         {summary['peak_torque_nm']:.3f} N m")
     print(f"  plant real-time factor {summary['real_time_factor']:.3f}, deadline overruns "
           f"{summary['deadline_overruns']}, simulated time stretched by {summary['stretched_s']:.3f} s")
+    c = summary["controller"]
+    if c:
+        print(f"  controller: {c.get('updates')} updates, CPU {float(c.get('cpu_us_mean', 'nan')):.0f} us per "
+              f"update, samples missed {c.get('missed_measurements')}, measurement-loss ramps "
+              f"{c.get('fallbacks')}")
+    if summary["real_time_factor"] < 0.95 or int(c.get("fallbacks", 0) or 0):
+        print("  WARNING: the machine could not keep the loop's timing (real-time factor below 0.95 or "
+              "measurement-loss ramps): these are not the figures of the nominal loop")
     print("  messages recorded: " + ", ".join(f"{k} {v}" for k, v in summary["messages"].items()))
     print(f"  joint_states missing from the sequence: {summary['joint_states_missing']}")
     print(f"  bag {bag}" + (f", plot {png}" if summary["plot"] else ", plot skipped (pip install .[plots])"))

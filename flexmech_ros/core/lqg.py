@@ -538,13 +538,13 @@ class LqgController:
         u_m = u if d.m == 0 else past[d.m - 1]                      # u_{j-m}
         return d.Phi @ xh + d.Gam0 * u_m + d.Gam1 * past[d.m]
 
-    def coast(self, periods=1):
-        """Advance the estimate over ``periods`` samples without a measurement, the last command
-        held (a measurement that did not arrive: the plant kept applying that command)."""
+    def coast(self, periods=1, commands=None):
+        """Advance the estimate over ``periods`` samples without a measurement: the plant applied
+        ``commands`` (one per sample) or, by default, kept the last command."""
         if self.index is None:
             return
-        for _ in range(int(periods)):
-            u = self.past[0]
+        for k in range(int(periods)):
+            u = self.past[0] if commands is None else float(commands[k])
             self.xp = self._predict(self.design, self.xp, self.past, u)
             if self._fading is not None:
                 i, xo, k = self._fading

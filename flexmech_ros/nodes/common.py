@@ -153,6 +153,70 @@ class Parameters:
         return self.values[name]
 
 
+class SetpointSource:
+    """The set-point of a controller node [rad]: the latest ``crank_setpoint`` (``std_msgs/Float64``)
+    if any, else the ``setpoint`` parameter (NaN: the first measurement) plus the built-in profile,
+    a step of ``step_size`` at ``step_time`` after the first measurement."""
+
+    def __init__(self, node, params):
+        from std_msgs.msg import Float64
+
+        self.node, self.params = node, params
+        self.base = None if math.isnan(params["setpoint"]) else float(params["setpoint"])
+        self.external = None
+        self.t_first = None
+        node.create_subscription(Float64, "crank_setpoint", self._on_message, 10)
+
+    def _on_message(self, msg):
+        if not math.isfinite(msg.data):
+            self.node.get_logger().warning(f"set-point must be finite, got {msg.data}", throttle_duration_sec=1.0)
+            return
+        self.external = float(msg.data)
+
+    def first_measurement(self, stamp, y):
+        """Note the first measurement (the profile's time origin); True the first time."""
+        if self.t_first is not None:
+            return False
+        self.t_first = stamp
+        if self.base is None:
+            self.base = y
+        return True
+
+    def at(self, stamp):
+        """The set-point for a measurement stamped ``stamp`` [s]."""
+        if self.external is not None:
+            return self.external
+        sp = self.base
+        if self.params["step_size"] and stamp - self.t_first >= self.params["step_time"] - 1e-9:
+            sp += self.params["step_size"]
+        return sp
+
+
+def joint_position(node, msg, joint):
+    """The finite position of ``joint`` in a ``JointState``, or None (warned, throttled)."""
+    try:
+        y = float(msg.position[list(msg.name).index(joint)])
+    except (ValueError, IndexError):
+        node.get_logger().warning(f"joint state without a position for {joint!r}", throttle_duration_sec=1.0)
+        return None
+    if not math.isfinite(y):
+        node.get_logger().warning(f"non-finite measurement {y}", throttle_duration_sec=1.0)
+        return None
+    return y
+
+
+def publish_status(publisher, status, values, stamp):
+    """Publish one ``DiagnosticStatus`` with ``values`` (dict; floats to 6 digits) at ``stamp``."""
+    from diagnostic_msgs.msg import DiagnosticArray, KeyValue
+
+    status.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v))
+                     for k, v in values.items()]
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    arr.status = [status]
+    publisher.publish(arr)
+
+
 class Worker:
     """``target`` in a daemon thread, until :meth:`stop` or until rclpy shuts the context down.
 

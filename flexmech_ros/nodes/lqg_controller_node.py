@@ -13,27 +13,29 @@ plant held it; a measurement off the sample grid is counted in ``/diagnostics``)
 
 When the measurements stop for ``measurement_timeout`` the torque is ramped from its last
 value to zero over ``ramp_time`` (both defaults: within 50 ms of the last measurement) and
-``/diagnostics`` says so (WARN); when they come back the controller restarts from rest at
-the measured angle and controls again.
+``/diagnostics`` says so (WARN); when they come back within ``resume_horizon`` (a stall) the
+estimate is coasted through the gap with the commands the ramp sent and control goes on;
+after a longer loss (or a restarted plant) the controller restarts from rest at the measured
+angle.
 """
 
-import math
 import threading
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64MultiArray
 
 from ..core import lqg
 from ..core.errors import ConfigurationError
 from ..core.plant import DeadlineClock
-from .common import Param, Parameters, Worker, from_stamp, run_node
+from .common import (Param, Parameters, SetpointSource, Worker, from_stamp, joint_position,
+                     publish_status, run_node)
 
 _W = lqg.LqgWeights()
 
@@ -64,6 +66,9 @@ PARAMETERS = {
     "measurement_timeout": Param(0.025, "no measurement for this long: ramp the torque to zero [s]",
                                  lo=0.0, hi=10.0, lo_open=True),
     "ramp_time": Param(0.025, "duration of that ramp [s]", lo=0.0, hi=10.0, lo_open=True),
+    "resume_horizon": Param(0.5, "measurements back after a loss shorter than this [s]: the estimate is "
+                                 "coasted through and control goes on; longer: restart from rest",
+                            lo=0.0, hi=60.0),
     "qos_depth": Param(1000, "history depth of the command publisher", lo=1, hi=100000),
 }
 
@@ -116,10 +121,7 @@ class LqgControllerNode(Node):
         # is a model of every sample (a lost one is coasted through, see _on_joint_state).
         self.create_subscription(JointState, "joint_states", self._on_joint_state,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.create_subscription(Float64, "crank_setpoint", self._on_setpoint, 10)
-        self.base_setpoint = None if math.isnan(p["setpoint"]) else float(p["setpoint"])
-        self.external_setpoint = None
-        self._t_first = None
+        self.setpoints = SetpointSource(self, p)
         self._last_stamp = None
         self._last_arrival = None
         self.command = 0.0
@@ -135,57 +137,33 @@ class LqgControllerNode(Node):
         self._worker = Worker(self, self._watch, "lqg-fallback")
 
     # -- inputs ------------------------------------------------------------------------------
-    def _on_setpoint(self, msg):
-        if not math.isfinite(msg.data):
-            self.get_logger().warning(f"set-point must be finite, got {msg.data}", throttle_duration_sec=1.0)
-            return
-        self.external_setpoint = float(msg.data)
-
-    def setpoint(self, stamp):
-        if self.external_setpoint is not None:
-            return self.external_setpoint
-        sp = self.base_setpoint
-        if self.params["step_size"] and stamp - self._t_first >= self.params["step_time"] - 1e-9:
-            sp += self.params["step_size"]
-        return sp
-
     def _on_joint_state(self, msg):
-        try:
-            y = float(msg.position[list(msg.name).index(self.params["feedback_joint"])])
-        except (ValueError, IndexError):
+        y = joint_position(self, msg, self.params["feedback_joint"])
+        if y is None:
             self.bad_measurements += 1
-            self.get_logger().warning(f"joint state without a position for {self.params['feedback_joint']!r}",
-                                      throttle_duration_sec=1.0)
-            return
-        if not math.isfinite(y):
-            self.bad_measurements += 1
-            self.get_logger().warning(f"non-finite measurement {y}", throttle_duration_sec=1.0)
             return
         stamp = from_stamp(msg.header.stamp)
         with self._lock:
             if self._last_stamp is not None and stamp <= self._last_stamp:
                 return                                   # old or repeated
-            if self._t_first is None:
-                self._t_first = stamp
-                if self.base_setpoint is None:
-                    self.base_setpoint = y
+            if self.setpoints.first_measurement(stamp, y):
                 self.get_logger().info(f"first measurement {y:.6g} rad: controlling")
             resumed = self._fallback is not None
-            if resumed:
-                self._fallback = None
-                self.controller.reset()
-            elif self._last_stamp is not None:
+            if self._last_stamp is not None:
                 periods = (stamp - self._last_stamp) / self.period
                 missed = int(round(periods)) - 1
-                if abs(periods - round(periods)) > 0.1 or missed < 0:
+                on_grid = abs(periods - round(periods)) <= 0.1 and missed >= 0
+                if not on_grid:
                     self.off_rate += 1                   # not on the design's sample grid
-                elif missed:
+                if resumed:
+                    self._resume(missed if on_grid else None)
+                elif missed > 0 and on_grid:
                     self.missed += missed                # samples lost on the way (best effort)
                     self.controller.coast(missed)
             self._last_stamp = stamp
             self._last_arrival = time.monotonic()
             c0 = time.thread_time_ns()
-            u = self.controller.update(self.setpoint(stamp), [y])
+            u = self.controller.update(self.setpoints.at(stamp), [y])
             self._cpu_us[self.updates % self._cpu_us.size] = (time.thread_time_ns() - c0) * 1e-3
             self.updates += 1
             self.saturated_updates += self.controller.saturated
@@ -196,6 +174,21 @@ class LqgControllerNode(Node):
             self._publish_diagnostics()
 
     # -- measurement loss --------------------------------------------------------------------
+    def _resume(self, missed):
+        """Measurements are back after ``missed`` samples (None: off the sample grid, e.g. a
+        restarted plant). A short loss (a stall of the machine) is coasted through with the
+        commands the ramp sent, so the estimate and the integral survive; after a long one, or
+        off the grid, the controller restarts from rest at the measured angle."""
+        u0 = self._fallback[1]
+        self._fallback = None
+        p = self.params
+        if missed is None or missed * self.period > p["resume_horizon"]:
+            self.controller.reset()
+            return
+        t = (np.arange(1, missed + 1)) * self.period
+        ramp = np.clip(1.0 - (t - p["measurement_timeout"]) / p["ramp_time"], 0.0, 1.0)
+        self.controller.coast(missed, u0 * ramp)
+
     def _watch(self, stopping):
         clock = DeadlineClock(min(0.005, self.p_watch))
         p = self.params
@@ -256,17 +249,13 @@ class LqgControllerNode(Node):
         if d["off_rate_measurements"]:
             warn.append(f"{d['off_rate_measurements']} measurement period(s) off the design's "
                         f"{self.period * 1e3:g} ms")
-        if self._t_first is None:
+        if self.setpoints.t_first is None:
             st.level, st.message = DiagnosticStatus.WARN, "waiting for the first measurement"
         elif warn:
             st.level, st.message = DiagnosticStatus.WARN, "; ".join(warn)
         else:
             st.level, st.message = DiagnosticStatus.OK, "controlling"
-        st.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in d.items()]
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [st]
-        self.pub_diag.publish(arr)
+        publish_status(self.pub_diag, st, d, self.get_clock().now().to_msg())
 
     def destroy_node(self):
         self._worker.stop()

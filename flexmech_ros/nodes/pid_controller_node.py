@@ -16,18 +16,17 @@ state. A built-in profile steps the set-point by ``step_size`` at
 ``step_time`` seconds after the first measurement.
 """
 
-import math
 import threading
 import time
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64MultiArray
 
 from ..core.pid import DEFAULT_GAINS, Pid
 from ..core.plant import DeadlineClock
-from .common import Param, Parameters, Worker, from_stamp, run_node
+from .common import Param, Parameters, SetpointSource, Worker, from_stamp, joint_position, run_node
 
 PARAMETERS = {
     "kp": Param(DEFAULT_GAINS["kp"], "proportional gain [N m/rad] (the paper: 10)", read_only=False,
@@ -75,12 +74,9 @@ class PidControllerNode(Node):
         # Sensor QoS: only the newest measurement matters; a backlog after a stall is not answered.
         self.create_subscription(JointState, topic, self._on_joint_state,
                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.create_subscription(Float64, "crank_setpoint", self._on_setpoint, 10)
+        self.setpoints = SetpointSource(self, p)
         self._latest = None            # (stamp [s], measurement [rad], header stamp)
         self._used_stamp = None
-        self._t_first = None
-        self.base_setpoint = None if math.isnan(p["setpoint"]) else float(p["setpoint"])
-        self.external_setpoint = None
         self.command = 0.0
         self.bad_measurements = 0
         self._worker = Worker(self, self._run, "pid") if p["trigger"] == "timer" else None
@@ -97,45 +93,21 @@ class PidControllerNode(Node):
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_joint_state(self, msg):
-        try:
-            k = list(msg.name).index(self.params["feedback_joint"])
-            y = float(msg.position[k])
-        except (ValueError, IndexError):
+        y = joint_position(self, msg, self.params["feedback_joint"])
+        if y is None:
             self.bad_measurements += 1
-            self.get_logger().warning(
-                f"joint state without a position for {self.params['feedback_joint']!r}",
-                throttle_duration_sec=1.0)
-            return
-        if not math.isfinite(y):
-            self.bad_measurements += 1
-            self.get_logger().warning(f"non-finite measurement {y}", throttle_duration_sec=1.0)
             return
         stamp = from_stamp(msg.header.stamp)
         with self._lock:
             self._latest = (stamp, y, msg.header.stamp)
-            if self._t_first is None:
-                self._t_first = stamp
-                if self.base_setpoint is None:
-                    self.base_setpoint = y
+            if self.setpoints.first_measurement(stamp, y):
                 self.get_logger().info(f"first measurement {y:.6g} rad: controlling")
         if self.params["trigger"] == "measurement":
             self._update()
 
-    def _on_setpoint(self, msg):
-        if not math.isfinite(msg.data):
-            self.get_logger().warning(f"set-point must be finite, got {msg.data}", throttle_duration_sec=1.0)
-            return
-        self.external_setpoint = float(msg.data)
-
-    # -- control -----------------------------------------------------------------------------
     def setpoint(self, stamp):
         """Set-point [rad] at measurement time ``stamp``: external, or the built-in profile."""
-        if self.external_setpoint is not None:
-            return self.external_setpoint
-        sp = self.base_setpoint
-        if self.params["step_size"] and stamp - self._t_first >= self.params["step_time"] - 1e-9:
-            sp += self.params["step_size"]
-        return sp
+        return self.setpoints.at(stamp)
 
     def _update(self):
         with self._lock:

@@ -32,7 +32,7 @@ import threading
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
@@ -45,7 +45,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.errors import ConfigurationError, FlexmechError
 from ..core.plant import DEFAULT_DAMPING_RATIO, CommandRejected, Pacer, Plant
-from .common import Param, Parameters, Worker, run_node, to_stamp
+from .common import Param, Parameters, Worker, publish_status, run_node, to_stamp
 
 COMMAND_TYPE = "std_msgs/msg/Float64MultiArray"
 
@@ -478,11 +478,7 @@ class PlantNode(Node):
         else:
             st.level, st.message = DiagnosticStatus.OK, "paused (call ~/start)" if d["status"] == "paused" \
                 else "running"
-        st.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in d.items()]
-        arr = DiagnosticArray()
-        arr.header.stamp = self._stamp()
-        arr.status = [st]
-        self.pub_diag.publish(arr)
+        publish_status(self.pub_diag, st, d, self._stamp())
 
     def destroy_node(self):
         self._worker.stop()
