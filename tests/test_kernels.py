@@ -66,3 +66,20 @@ def test_compiled_step_reports_divergence_like_the_python_step():
     assert integ._compiled.step(x, np.array([0.0])) is not None
     with pytest.raises(IntegrationError, match="diverged"):
         integ.step(x, np.array([np.nan]))
+
+
+def test_compiled_zoh_step_of_the_linear_model_equals_numpy():
+    from flexmech_ros.core.linearization import linearize
+    from flexmech_ros.core.systems import LinearSystem
+
+    system = LinearSystem(linearize(FlexibleModel(load_mechanism()), [0.3]))
+    python = ExponentialIntegrator(system, 1e-3, compiled=False)
+    compiled = ExponentialIntegrator(system, 1e-3)
+    assert compiled._zoh_kernel is not None and python._zoh_kernel is None
+    x = y = system.lin.x_e.copy()
+    for k in range(500):
+        v = np.array([0.05 if (k // 100) % 2 else -0.05])
+        x, y = python.step(x, v), compiled.step(y, v)
+    np.testing.assert_allclose(y, x, rtol=1e-9, atol=1e-15)
+    with pytest.raises(IntegrationError, match="diverged"):
+        compiled.step(y, np.array([np.inf]))

@@ -82,10 +82,12 @@ class ExponentialIntegrator:
         else:
             self.propagators = propagators or PropagatorTable(
                 system.jacobian, system.table, system.rotation, self.dt)
-        self._compiled = None
+        self._compiled = self._zoh_kernel = None
         if compiled and isinstance(system, NonlinearSystem) and system.table is not None \
                 and kernels.available():
             self._compiled = kernels.CompiledStep(system, self.propagators, max_state)
+        elif compiled and system.table is None and kernels.available():
+            self._zoh_kernel = kernels.zoh_step
 
     def prefill(self, q_min, q_max):
         """Compute the propagators (and terms) for ``q`` in ``[q_min, q_max]`` ahead of time."""
@@ -107,6 +109,12 @@ class ExponentialIntegrator:
         """
         if self.propagators is None:                       # constant Jacobian: exact ZOH
             Ad, Bd, cd = self._discrete(h)
+            if self._zoh_kernel is not None:
+                x_new = np.empty_like(x)
+                v = np.asarray(v, dtype=float)
+                if self._zoh_kernel(Ad, Bd, cd, x, v, self._max2, x_new):
+                    return x_new
+                return self._checked(x_new, x)             # raises with the message
             x_new = Ad @ x
             x_new += Bd @ v
             x_new += cd

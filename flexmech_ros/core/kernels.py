@@ -307,6 +307,23 @@ def etd2rk_step(x, v, values, slopes, angles_store, t_filled, P, E, Q, p_filled,
     return OK
 
 
+@_jit
+def zoh_step(Ad, Bd, cd, x, v, max2, out):
+    """``out = Ad x + Bd v + cd`` (the exact step of an affine system); False when ``|out|^2``
+    exceeds ``max2`` or is not finite."""
+    n = x.shape[0]
+    sq = 0.0
+    for i in range(n):
+        acc = cd[i]
+        for j in range(n):
+            acc += Ad[i, j] * x[j]
+        for j in range(v.shape[0]):
+            acc += Bd[i, j] * v[j]
+        out[i] = acc
+        sq += acc * acc
+    return sq <= max2
+
+
 def _warm_up():
     """Compile (or load) :func:`etd2rk_step` for the argument types of the tables, on dummies: a
     plant's first step must not wait for the compiler."""
@@ -315,6 +332,7 @@ def _warm_up():
     etd2rk_step(np.zeros(2), np.zeros(1), one[0], one[0].astype(f4), one, np.zeros(1, np.uint8),
                 one, one.astype(f4), one.astype(f4), np.zeros(1, np.uint8), np.array([0.0, 0.01], f8),
                 np.zeros(13, i8), np.zeros((0, 2), i8), 1.0, np.zeros(2))
+    zoh_step(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros(1))
 
 
 class CompiledStep:
