@@ -164,3 +164,19 @@ def test_modes_on_the_other_assembly_branch_mirror_the_yaml_branch(q):
     assert np.max(np.abs(other / np.array(modes(q=q)["frequencies_hz"]) - 1)) > 1e-3   # not the same
     with pytest.raises(ConfigurationError, match="branch must be in 0..1"):
         modes(q=q, branch=2)
+
+
+def test_charts_built_by_worker_processes_equal_a_serial_build(tmp_path, monkeypatch):
+    """Atlas.build(workers=2) builds the missing charts in two spawned processes into the disk
+    cache, then reads them: the tables are those of a build in this process, bit for bit."""
+    monkeypatch.setenv("FLEXMECH_CACHE_DIR", str(tmp_path / "cache"))
+    mech = load_mechanism(elements=[1, 1, 1])
+    parallel, serial = Atlas.of(mech, 1e-3), Atlas.of(mech, 1e-3)
+    got = parallel.build(workers=2)
+    assert got["workers"] == 2 and got["cached"] == len(parallel), got
+    for i in (0, len(serial) - 1):                 # two of the charts, built here
+        for ta, tb in ((parallel.systems[i].table, serial.systems[i].table),
+                       (parallel.integrators[i].propagators, serial.integrators[i].propagators)):
+            tb.build()
+            for x, y in zip(ta._stores, tb._stores):
+                np.testing.assert_array_equal(x, y)

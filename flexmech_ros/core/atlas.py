@@ -53,6 +53,10 @@ REGULAR_ZERO = 0.25
 OVERLAP = 0.15
 #: Continuation step along the curve [rad of the driving link angle].
 TRACE_STEP = 0.01
+#: Smallest state of a mechanism whose charts are built in parallel by default: a worker costs
+#: about 2 s (start-up, the atlas's models); measured cold, the paper's 1,2,2 mesh (32 states)
+#: gains nothing (5.3 s either way), 4,4,4 (74 states) 25 s -> 17 s on 2 cores.
+PARALLEL_STATES = 60
 
 
 def _curve_tangent(kin, z):
@@ -312,6 +316,20 @@ def mechanism_on_branch(mech, q, branch):
     return Mechanism(_chart_description(mech, spec, configs[int(branch)], q))
 
 
+def _build_chart_into_cache(description, dt, dq, index):
+    """Worker process of :meth:`Atlas.build`: tabulate chart ``index`` and store it on disk."""
+    from . import cache as disk
+
+    atlas = Atlas.of(Mechanism(description), dt, dq)
+    system, integ = atlas.systems[index], atlas.integrators[index]
+    tables = (system.table, integ.propagators)
+    for table in tables:
+        table.build()
+    disk.save(atlas._key(index), {f"t{j}_{k}": v for j, table in enumerate(tables)
+                                  for k, v in table.arrays().items()})
+    return index
+
+
 def build_atlas(mech):
     """The charts covering the configuration curve of ``mech``.
 
@@ -411,13 +429,16 @@ class Atlas:
         Table spacing [rad].
     """
 
-    def __init__(self, charts, dt, dq=0.01):
+    def __init__(self, charts, dt, dq=0.01, source=None):
         from .integration import ExponentialIntegrator
         from .systems import NonlinearSystem
         from .tables import Grid, TermTable
 
         self.charts = charts
-        self.dt = float(dt)
+        self.dt, self.dq = float(dt), float(dq)
+        #: The mechanism description the charts were built from (:meth:`of`): what a worker
+        #: process needs to build a chart's tables (:meth:`build`).
+        self.source = source
         self.systems, self.integrators = [], []
         for c in charts:
             if c.periodic:
@@ -435,30 +456,73 @@ class Atlas:
         self._scale = float(np.mean([link.length for link in charts[0].model.mech.links]))
         self.switches = 0
 
+    @classmethod
+    def of(cls, mech, dt, dq=0.01):
+        """The atlas of ``mech`` (:func:`build_atlas`), able to build its tables in parallel."""
+        return cls(build_atlas(mech), dt, dq, source=mech.description)
+
     def __len__(self):
         return len(self.charts)
 
-    def build(self, progress=None, cache=True):
+    def _key(self, i):
+        from . import cache as disk
+
+        c = self.charts[i]
+        return disk.cache_key("atlas-chart", c.model.mech.description, c.label, self.dt,
+                              self.systems[i].table.grid.key())
+
+    def _prebuild(self, missing, workers):
+        """Build the charts ``missing`` into the disk cache in ``workers`` processes (spawned: no
+        state of this process, rclpy included, is inherited). Whatever fails is left to the serial
+        build."""
+        import concurrent.futures
+        import multiprocessing
+
+        order = sorted(missing, key=lambda i: -len(list(self.systems[i].table.nodes())))
+        try:
+            with concurrent.futures.ProcessPoolExecutor(
+                    max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+                jobs = [pool.submit(_build_chart_into_cache, self.source, self.dt, self.dq, i) for i in order]
+                for job in concurrent.futures.as_completed(jobs):
+                    job.exception()
+        except (OSError, RuntimeError, concurrent.futures.process.BrokenProcessPool):
+            pass
+
+    def build(self, progress=None, cache=True, workers=None):
         """Tabulate every chart over its whole range, then freeze the tables.
 
-        With ``cache``, tables are read from (and written to) :mod:`flexmech_ros.core.cache`.
+        With ``cache``, tables are read from (and written to) :mod:`flexmech_ros.core.cache`;
+        the charts not there are first built into it by ``workers`` processes at once (default:
+        the cores this process may use, at most one per chart, for states of at least
+        :data:`PARALLEL_STATES`; 1: here, one after the other).
         ``progress(done, total)`` is called after each chart.
 
         Returns
         -------
         dict
-            ``{"seconds": wall time, "nodes": tabulated nodes, "cached": charts read from disk}``.
+            ``{"seconds": wall time, "nodes": tabulated nodes, "cached": charts read from disk,
+            "workers": processes that built charts}``.
         """
+        import os
         import time
 
         from . import cache as disk
 
         t0 = time.perf_counter()
         cached, nodes = 0, 0
+        keys = [self._key(i) for i in range(len(self.charts))] if cache else [None] * len(self.charts)
+        missing = [i for i, key in enumerate(keys) if cache and not disk.exists(key)]
+        if workers is None and self.systems[0].n_state >= PARALLEL_STATES:
+            workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        workers = 1 if workers is None else workers
+        workers = min(int(workers), len(missing))
+        if workers > 1 and self.source is not None:
+            self._prebuild(missing, workers)
+        else:
+            workers = 0
         for i, (c, system, integ) in enumerate(zip(self.charts, self.systems, self.integrators)):
             tables = (system.table, integ.propagators)
-            key = disk.cache_key("atlas-chart", c.model.mech.description, c.label, self.dt,
-                                 system.table.grid.key()) if cache else None
+            key = keys[i]
             stored = disk.load(key) if cache else None
             if stored is not None:
                 for j, table in enumerate(tables):
@@ -474,7 +538,7 @@ class Atlas:
             nodes += len(system.table)
             if progress is not None:
                 progress(i + 1, len(self.charts))
-        return {"seconds": time.perf_counter() - t0, "nodes": nodes, "cached": cached}
+        return {"seconds": time.perf_counter() - t0, "nodes": nodes, "cached": cached, "workers": workers}
 
     # -- physical state ---------------------------------------------------------------------
     def nodal_state(self, chart, x):

@@ -48,6 +48,11 @@ def cache_key(*parts):
     return hashlib.sha256((_CODE + text).encode()).hexdigest()
 
 
+def exists(key):
+    """Whether an entry is stored under ``key``."""
+    return os.path.exists(os.path.join(cache_dir(), f"{key}.npz"))
+
+
 def load(key):
     """``{name: array}`` stored under ``key``, or None (missing or unreadable: rebuilt)."""
     path = os.path.join(cache_dir(), f"{key}.npz")

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .atlas import Atlas, build_atlas
+from .atlas import Atlas
 from .errors import ConfigurationError
 from .plant import JointReadout
 from .simulator import Simulator
@@ -85,7 +85,7 @@ def simulate_inputs(mech, inputs, *, t_end, dt=1e-3, out_dt=1e-3, energy=False, 
                                  f"{mech.name} has {mech.n_q}")
     if not (t_end > 0 and math.isfinite(t_end)):
         raise ConfigurationError(f"t_end must be a positive duration [s], got {t_end}")
-    atlas = Atlas(build_atlas(mech), dt)
+    atlas = Atlas.of(mech, dt)
     model0 = atlas.charts[0].model
     readout = JointReadout(mech)
     q_dof = 3 * mech.link_nodes[mech.q_links[0]][0] + 2

@@ -8,7 +8,7 @@ co-rotation, the Catmull-Rom propagators and the two ETD2RK stages. It is an acc
 not a second model: when a cell it needs is not filled yet, when ``q`` leaves the tables or
 the state diverges, it returns a status and the Python step runs instead (it fills the
 cell, or raises the error the user sees). ``tests/test_kernels.py`` holds the two steps
-equal.
+equal. :func:`zoh_step` is the exact step of a linear (affine) system, compiled the same way.
 
 numba is imported, and the functions compiled (or loaded from numba's on-disk cache, next to
 this file), when the first :class:`CompiledStep` is made: :func:`available`. Without numba the

@@ -21,7 +21,7 @@ from .errors import ConfigurationError, FlexmechError, require_positive
 from .systems import LinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import Mechanism, load_mechanism, with_overrides
-from .atlas import Atlas, build_atlas
+from .atlas import Atlas
 from .modal import rayleigh_for_damping
 from .simulator import Simulator
 from .tables import TermTable
@@ -257,7 +257,7 @@ class Plant:
         elif mech.n_q == 1:
             # Charts over the whole configuration curve: the plant passes the singularities
             # of the YAML chart (and the linkage's toggles) by changing chart.
-            self.atlas = Atlas(build_atlas(mech), self.dt)
+            self.atlas = Atlas.of(mech, self.dt)
             if not self.atlas.charts[0].contains(self.initial_q):
                 c = self.atlas.charts[0]
                 raise ConfigurationError(

@@ -169,7 +169,8 @@ class PlantNode(Node):
         if tables:
             self.get_logger().info(
                 f"tables: {tables['nodes']} nodes over {len(self.plant.atlas)} charts in "
-                f"{tables['seconds']:.1f} s ({tables['cached']} charts from the cache)")
+                f"{tables['seconds']:.1f} s ({tables['cached']} charts from the cache"
+                + (f", built there by {tables['workers']} processes" if tables.get("workers") else "") + ")")
         self.get_logger().info(
             f"plant {'paused (call ~/start)' if p['start_paused'] else 'running'}: {self.plant.mech.name}, "
             f"{p['model']} model, elements {mesh}, damping alpha {self.plant.mech.alpha:.4g} 1/s beta "
