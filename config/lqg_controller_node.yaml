@@ -29,7 +29,7 @@ lqg_controller_node:
     setpoint: .nan                     # set-point [rad]; NaN: hold the first measurement; a number
     step_size: 0.0                     # built-in profile: set-point step [rad] (0: none); a number, >= -1000 and <= 1000
     step_time: 1.0                     # built-in profile: step time after the first measurement [s]; a number, >= 0 and <= 1e+06
-    measurement_timeout: 0.025         # no measurement for this long: ramp the torque to zero [s]; a number, > 0 and <= 10
-    ramp_time: 0.025                   # duration of that ramp [s]; a number, > 0 and <= 10
+    measurement_timeout: 0.04          # no measurement for this long: ramp the torque to zero [s] (a loaded 2-core machine stalls 25-40 ms at times); a number, > 0 and <= 10
+    ramp_time: 0.01                    # duration of that ramp [s]; a number, > 0 and <= 10
     resume_horizon: 0.5                # measurements back after a loss shorter than this [s]: the estimate is coasted through and control goes on; longer: restart from rest; a number, >= 0 and <= 60
     qos_depth: 1000                    # history depth of the command publisher; an integer, >= 1 and <= 100000

@@ -145,6 +145,10 @@ def test_bad_commands_rejected_and_plant_keeps_running(env, probe, tmp_path):
             pub.publish(Float64MultiArray(data=data))
         pub.publish(Float64MultiArray(data=[0.01]))
         assert probe.wait_for(lambda: int(diagnostics_values(diag)[1].get("commands_rejected", 0)) >= 4, 10)
+        # the reason of the wrong-length ones: in /diagnostics (the log line is throttled to 1 per s,
+        # which a loaded machine's delivery can make it share with the non-finite ones)
+        assert probe.wait_for(lambda: any("must hold 1 value(s)" in st.message for m in diag for st in m.status),
+                              10), [st.message for m in diag[-5:] for st in m.status]
         n = len(js)
         time.sleep(0.5)
         assert len(js) > n + 100, "plant keeps publishing"
@@ -155,7 +159,6 @@ def test_bad_commands_rejected_and_plant_keeps_running(env, probe, tmp_path):
         plant.stop()
         log = plant.output()
         assert "command rejected: command must be finite" in log, log
-        assert "must hold 1 value(s)" in plant.output()
 
 
 def test_controller_killed_watchdog_zeroes_torque(env, probe):

@@ -63,9 +63,10 @@ PARAMETERS = {
     "setpoint": Param(float("nan"), "set-point [rad]; NaN: hold the first measurement", allow_nan=True),
     "step_size": Param(0.0, "built-in profile: set-point step [rad] (0: none)", lo=-1e3, hi=1e3),
     "step_time": Param(1.0, "built-in profile: step time after the first measurement [s]", lo=0.0, hi=1e6),
-    "measurement_timeout": Param(0.025, "no measurement for this long: ramp the torque to zero [s]",
+    "measurement_timeout": Param(0.04, "no measurement for this long: ramp the torque to zero [s] (a "
+                                       "loaded 2-core machine stalls 25-40 ms at times)",
                                  lo=0.0, hi=10.0, lo_open=True),
-    "ramp_time": Param(0.025, "duration of that ramp [s]", lo=0.0, hi=10.0, lo_open=True),
+    "ramp_time": Param(0.01, "duration of that ramp [s]", lo=0.0, hi=10.0, lo_open=True),
     "resume_horizon": Param(0.5, "measurements back after a loss shorter than this [s]: the estimate is "
                                  "coasted through and control goes on; longer: restart from rest",
                             lo=0.0, hi=60.0),
