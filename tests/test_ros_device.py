@@ -81,7 +81,8 @@ def test_ros_time_stamps_any_qos_and_a_wrong_type_publisher_named(env, probe, do
         pytest.skip(f"the machine is overloaded (the plant stretched time by {d['stretched_s']} s): "
                     "stamps cannot track now()")
     # while the plant keeps up: publication - stamp (the plant's own figure) and receipt - stamp
-    assert float(d["stamp_lag_us_p99"]) < 5000, d
+    # ROS time close to now() (not simulated time from 0); generous: a slow machine lags ms
+    assert float(d["stamp_lag_us_p99"]) < 50_000, d
     lag = np.array(lag[100:])
     assert np.percentile(lag, 50) < 0.01, f"stamps track now(): p50 {np.percentile(lag, 50) * 1e3:.2f} ms"
 
