@@ -5,6 +5,8 @@ kinetic energy T = 1/2 J(q) qd^2 of uniform bars, point masses at B and C and
 rotary inertias at A and D; equation of motion J(q) qdd + 1/2 J'(q) qd^2 = tau.
 """
 
+import math
+
 import numpy as np
 import scipy.integrate
 
@@ -13,32 +15,38 @@ D = np.array([-0.332, 0.0])
 MU, MB, MC, JA, JD = 0.272, 0.040, 0.040, 3.971e-4, 1.656e-4
 
 
+def _positions(q):
+    """B and C as floats ``(bx, by, cx, cy)``: the scalar arithmetic keeps the ODE solve fast."""
+    bx, by = L1 * math.cos(q), L1 * math.sin(q)
+    dx, dy = D[0] - bx, D[1] - by
+    dist = math.hypot(dx, dy)
+    a = (L2**2 - L3**2 + dist**2) / (2 * dist)
+    h = math.sqrt(L2**2 - a**2)
+    ex, ey = dx / dist, dy / dist
+    return bx, by, bx + a * ex + h * ey, by + a * ey - h * ex      # right of B -> D: (ey, -ex)
+
+
 def positions(q):
     """B, C [m] at crank angle q, C to the right of the directed line B -> D."""
-    B = L1 * np.array([np.cos(q), np.sin(q)])
-    d = D - B
-    dist = np.hypot(*d)
-    a = (L2**2 - L3**2 + dist**2) / (2 * dist)
-    h = np.sqrt(L2**2 - a**2)
-    e = d / dist
-    right = np.array([e[1], -e[0]])
-    return B, B + a * e + h * right
+    bx, by, cx, cy = _positions(q)
+    return np.array([bx, by]), np.array([cx, cy])
 
 
 def inertia(q, eps=1e-6):
     """Generalized inertia J(q) [kg m^2] from the kinetic energy."""
-    B0, C0 = positions(q - eps)
-    B1, C1 = positions(q + eps)
-    Bq, Cq = (B1 - B0) / (2 * eps), (C1 - C0) / (2 * eps)
-    B, C = positions(q)
-    ang = lambda p: np.arctan2(p[1], p[0])
-    w2 = (ang(C1 - B1) - ang(C0 - B0)) / (2 * eps)     # coupler angular rate per unit qd
-    w3 = (ang(C1 - D) - ang(C0 - D)) / (2 * eps)       # rocker
+    b0x, b0y, c0x, c0y = _positions(q - eps)
+    b1x, b1y, c1x, c1y = _positions(q + eps)
+    bqx, bqy = (b1x - b0x) / (2 * eps), (b1y - b0y) / (2 * eps)
+    cqx, cqy = (c1x - c0x) / (2 * eps), (c1y - c0y) / (2 * eps)
+    dxg, dyg = D[0], D[1]
+    w2 = (math.atan2(c1y - b1y, c1x - b1x) - math.atan2(c0y - b0y, c0x - b0x)) / (2 * eps)  # coupler
+    w3 = (math.atan2(c1y - dyg, c1x - dxg) - math.atan2(c0y - dyg, c0x - dxg)) / (2 * eps)  # rocker
     m1, m2, m3 = MU * L1, MU * L2, MU * L3
     J = JA + m1 * L1**2 / 3
-    J += m2 * np.dot((Bq + Cq) / 2, (Bq + Cq) / 2) + m2 * L2**2 / 12 * w2**2
+    mx, my = (bqx + cqx) / 2, (bqy + cqy) / 2
+    J += m2 * (mx * mx + my * my) + m2 * L2**2 / 12 * w2**2
     J += m3 * L3**2 / 3 * w3**2 + JD * w3**2
-    J += MB * Bq @ Bq + MC * Cq @ Cq
+    J += MB * (bqx * bqx + bqy * bqy) + MC * (cqx * cqx + cqy * cqy)
     return J
 
 

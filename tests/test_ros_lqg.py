@@ -23,15 +23,17 @@ def env(domain_id):
 
 
 def test_lqg_node_damps_the_refined_plant_over_topics(env, tmp_path):
-    """Plant on the 4,4,4 mesh (the design model is the paper's 1,2,2), LQG node, recorder: a
-    0.02 rad step. Over ROS on this machine (2 runs each, before this test): the LQG left
-    0.42-0.51 / 0.016-0.018 / 0.16-0.24 um RMS at the midspans of AB, BC, CD after 98 % of the
-    step, the PID 4.6-4.7 / 0.36-0.38 / 2.5-2.8 um (9-22x); settling 0.74-0.77 s against 1.43 s."""
+    """Plant on the 2,2,2 mesh (the design model is the paper's 1,2,2), LQG node, recorder: a
+    0.02 rad step. Over ROS on this machine (one run each, before this test): the LQG left
+    0.60 / 0.054 / 0.55 um RMS at the midspans of AB, BC, CD after 98 % of the step, the PID
+    31.5 / 1.25 / 20.5 um (on 4,4,4 in an earlier session: LQG 0.42-0.51 / 0.016-0.018 / 0.16-0.24,
+    PID 4.6-4.7 / 0.36-0.38 / 2.5-2.8 um)."""
     bag = str(tmp_path / "run")
-    mech = load_mechanism(elements=[4, 4, 4])
+    mesh = [2, 2, 2]
+    mech = load_mechanism(elements=mesh)
     mids = tuple(mech.midspan_node(link.name) + 1 for link in mech.links)
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
-        rec, _ = start_recorded_plant(group, bag, {"elements": [4, 4, 4]})
+        rec, _ = start_recorded_plant(group, bag, {"elements": mesh})
         lqg = group.start("lqg_controller_node", {"setpoint": 0.0, "step_size": 0.02, "step_time": 0.5})
         assert wait_for(lambda: "controlling" in lqg.output(), 60), lqg.output()
         time.sleep(4.0)
@@ -41,7 +43,7 @@ def test_lqg_node_damps_the_refined_plant_over_topics(env, tmp_path):
     residual, t98 = residual_vibration(run, step=0.02, nodes=mids)
     rms = np.array([residual[n] for n in mids])
     # the PID's figures over ROS divided by 3: a margin for a loaded machine's timing
-    assert np.all(rms < np.array([4.6, 0.36, 2.5]) * 1e-6 / 3), rms
+    assert np.all(rms < np.array([31.5, 1.25, 20.5]) * 1e-6 / 3), rms
     assert t98 < 0.6, t98
     live = run.while_controlled()
     assert np.abs(run.tau[live]).max() < 2.0

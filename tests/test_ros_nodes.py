@@ -336,7 +336,7 @@ def test_recorder_splits_files_and_each_is_readable(env, tmp_path):
     bag = str(tmp_path / "split")
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
         group.start("plant_node")
-        rec = group.start("recorder_node", {"output": bag, "split_size_mb": 0.3, "chunk_size_kb": 16})
+        rec = group.start("recorder_node", {"output": bag, "split_size_mb": 0.1, "chunk_size_kb": 8})
         assert wait_for(lambda: os.path.exists(os.path.join(bag, "split_2.mcap")), 60), rec.output()
         group.stop_all()
     files = sorted((tmp_path / "split").glob("split_*.mcap"))
