@@ -1,5 +1,7 @@
 """Fixed-step exponential integrator against the accurate reference; tables; ZOH."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -9,8 +11,8 @@ from flexmech_ros.core.experiments import run_fixed_step, simulate
 from flexmech_ros.core.integration import ExponentialIntegrator
 from flexmech_ros.core.systems import LinearSystem, NonlinearSystem
 from flexmech_ros.core.linearization import discretize_zoh, linearize
-from flexmech_ros.core.mechanism import load_mechanism
-from flexmech_ros.core.tables import TermTable
+from flexmech_ros.core.mechanism import config_dir, load_mechanism
+from flexmech_ros.core.tables import Grid, TermTable
 
 SIGNALS = ["q", "shaft_angle", "s_midBC_x", "s_midBC_y", "s_midCD_x", "s_midCD_y"]
 
@@ -74,6 +76,27 @@ def test_table_interpolation_matches_exact_terms():
             assert err < 1e-8, f"{name} at q={q}: relative error {err:.2e}"
 
 
+@pytest.mark.parametrize("periodic", [False, True], ids=["bounded", "periodic"])
+def test_built_table_slopes_from_neighbours_match_exact_terms(periodic):
+    """``build()`` takes node slopes from the neighbours' values (one model evaluation per node):
+    as accurate as the lazily filled table's, at the ends of a bounded grid (one-sided
+    stencils) and across a periodic table's seam (the angles wind by 2 pi)."""
+    path = os.path.join(config_dir(), "crank_rocker.yaml") if periodic else None
+    model = FlexibleModel(load_mechanism(path, gravity=True))
+    grid = Grid.periodic(0.01) if periodic else Grid(0.01, -40, 60)
+    table = TermTable(model, grid)
+    table.build()
+    qs = (-0.3993, -0.3951, 0.0123, 0.5947, 0.5991) if not periodic else (-0.0041, 0.0037, 3.1, 6.279)
+    for q in qs:
+        exact = FlexibleModel(model.mech).terms([q])
+        approx = table.at(q)
+        for name in ("Minv", "g", "B", "c", "Gy", "K"):
+            a, e = getattr(approx, name), getattr(exact, name)
+            err = np.abs(a - e).max() / np.abs(e).max()
+            assert err < 1e-8, f"{name} at q={q}: relative error {err:.2e}"
+        np.testing.assert_allclose(np.cos(approx.r[2::3]), np.cos(exact.r[2::3]), atol=1e-9)
+
+
 def test_divergence_and_nan_input_raise():
     model = FlexibleModel(load_mechanism())
     integ = ExponentialIntegrator(NonlinearSystem(model), 1e-3)
@@ -115,3 +138,24 @@ def test_rest_jacobian_from_the_table_equals_the_models():
         # the column (it only shapes the propagators; the step's rhs is exact to the table)
         np.testing.assert_allclose(J[:, -1], exact[:, -1], rtol=0, atol=1e-5 * np.abs(exact[:, -1]).max())
         np.testing.assert_allclose(Jv, exact_v, rtol=0, atol=1e-12 * np.abs(exact_v).max())
+
+
+def test_exponential_phis_by_doubling_against_closed_forms_and_the_block_exponential():
+    """``e^{hJ}``, ``h phi_1``, ``h phi_2`` of an undamped oscillator (``omega h`` = 60: many
+    doublings) against their closed forms, and of the 4,4,4 four-bar against one ``expm`` of
+    the 3n block matrix."""
+    from flexmech_ros.core.linearization import _exponential_phis_block, exponential_phis
+
+    w, h = 6.0e4, 1e-3
+    J = np.array([[0.0, -w * w], [1.0, 0.0]])             # velocity first, as the model's state
+    E, P, Q = exponential_phis(J, h)
+    lam = np.linalg.eigvals(J * h)
+    V = np.linalg.eig(J * h)[1]
+    f = lambda vals: (V @ np.diag(vals) @ np.linalg.inv(V)).real    # noqa: E731
+    np.testing.assert_allclose(E, f(np.exp(lam)), atol=1e-12 * w)
+    np.testing.assert_allclose(P, h * f((np.exp(lam) - 1) / lam), atol=1e-12 * w * h)
+    np.testing.assert_allclose(Q, h * f((np.exp(lam) - 1 - lam) / lam**2), atol=1e-12 * w * h)
+    model = FlexibleModel(load_mechanism(elements=[4, 4, 4], beta=5e-5))
+    J, _ = model.jacobian_at_rest(np.array([0.9]))
+    for a, b in zip(exponential_phis(J, h), _exponential_phis_block(J, h)):
+        assert np.abs(a - b).max() < 1e-10 * np.abs(b).max()

@@ -101,27 +101,32 @@ class ErlsKinematics:
             self._J0[r + 1, 3 * l + 1] += sign
         self._J0[2 * self.n_pairs + np.arange(self.n_q), 3 * self.q_links + 2] = 1.0
         self._drive_rows = 2 * self.n_pairs + np.arange(self.n_q)
+        # the pin rows as matrices: Phi_xy = J0_xy z + Ccos cos(phi) + Csin sin(phi) - ground
+        n_rows, n_links = 2 * self.n_pairs, self.n_z // 3
+        self._ccos, self._csin = np.zeros((n_rows, n_links)), np.zeros((n_rows, n_links))
+        for r, l, arm, sign in self._ends_ab:
+            np.add.at(self._ccos, (r, l), sign * arm)
+            np.add.at(self._csin, (r + 1, l), sign * arm)
+        self._offset = np.zeros(self.n_z)
+        g = self._ground_rows
+        self._offset[2 * g], self._offset[2 * g + 1] = self.ground[g, 0], self.ground[g, 1]
+        self._J0xy = self._J0[:n_rows]
 
     def residual(self, z, q):
         """Loop residual ``Phi(z, q)``, shape (3 n_links,)."""
-        res = np.zeros(self.n_z)
-        for r, l, arm, sign in self._ends_ab:
-            phi = z[3 * l + 2]
-            res[r] += sign * (z[3 * l] + arm * np.cos(phi))
-            res[r + 1] += sign * (z[3 * l + 1] + arm * np.sin(phi))
-        g = self._ground_rows
-        res[2 * g] -= self.ground[g, 0]
-        res[2 * g + 1] -= self.ground[g, 1]
+        phi = z[2::3]
+        res = -self._offset
+        n_rows = self._J0xy.shape[0]
+        res[:n_rows] += self._J0xy @ z + self._ccos @ np.cos(phi) + self._csin @ np.sin(phi)
         res[self._drive_rows] = z[3 * self.q_links + 2] - q
         return res
 
     def jacobian(self, z):
         """``d Phi / d z``, shape (3 n_links, 3 n_links)."""
         J = self._J0.copy()
-        for r, l, arm, sign in self._ends_ab:
-            phi = z[3 * l + 2]
-            J[r, 3 * l + 2] = -sign * arm * np.sin(phi)
-            J[r + 1, 3 * l + 2] = sign * arm * np.cos(phi)
+        phi = z[2::3]
+        n_rows = self._J0xy.shape[0]
+        J[:n_rows, 2::3] = self._csin * np.cos(phi) - self._ccos * np.sin(phi)
         return J
 
     def _gamma(self, z, dz):

@@ -9,6 +9,8 @@ derivative of ``A^{-1}`` drops out and eq. (46) is the exact Jacobian of
 differences in the tests.
 """
 
+import math
+
 import numpy as np
 import scipy.linalg
 
@@ -153,8 +155,13 @@ def discretize_zoh(F, G, dt):
     return E[:nx, :nx], E[:nx, nx:]
 
 
+#: Taylor degree and largest 1-norm of the scaled matrix in :func:`exponential_phis`: the
+#: truncation is below ``THETA^(m+1) / (m+3)! = 1e-16`` of ``phi_2``.
+PHI_DEGREE, PHI_THETA = 12, 0.5
+
+
 def exponential_phis(J, h):
-    r"""``e^{hJ}``, ``h phi_1(hJ)`` and ``h phi_2(hJ)`` from one exponential of a block matrix.
+    r"""``e^{hJ}``, ``h phi_1(hJ)`` and ``h phi_2(hJ)`` by scaling and squaring.
 
     .. math::
         \varphi_1(z) = \frac{e^z - 1}{z},\qquad \varphi_2(z) = \frac{e^z - 1 - z}{z^2}
@@ -164,10 +171,46 @@ def exponential_phis(J, h):
     ~1e2; scaling the positions by ``sqrt(|M^-1 K|)`` brings the norm near the spectral radius
     (fewer squarings, smaller rounding). The phi functions commute with the similarity.
 
+    ``Z = hJ / 2^s`` has a 1-norm of at most :data:`PHI_THETA`; ``phi_2(Z)`` is its Taylor
+    polynomial (Horner), ``phi_1 = I + Z phi_2``, ``e = I + Z phi_1``; then ``s`` doublings
+
+    .. math::
+        e(2Z) = e^2,\quad \varphi_1(2Z) = \tfrac12 (e + I)\,\varphi_1,\quad
+        \varphi_2(2Z) = \tfrac14 (e\,\varphi_2 + \varphi_1 + \varphi_2)
+
+    (the squares of the block matrix ``exp([[Z, I, 0], [0, 0, I], [0, 0, 0]])``, whose first
+    block row is ``[e, phi_1, phi_2]``) on matrices of the state's size: a tenth of the cost
+    of the exponential of that ``3n`` block matrix, the same result to rounding (tested).
+
     Returns
     -------
     E, P, Q : ndarray, shape (n, n) each
     """
+    n = J.shape[0]
+    d = _balance(J)
+    Z = J * (h * d[:, None] / d[None, :])
+    norm = np.abs(Z).sum(axis=0).max()
+    s = int(math.ceil(math.log2(norm / PHI_THETA))) if norm > PHI_THETA else 0
+    Z = Z / 2.0 ** s
+    eye = np.eye(n)
+    p2 = eye / math.factorial(PHI_DEGREE + 2)
+    for k in range(PHI_DEGREE - 1, -1, -1):
+        p2 = Z @ p2
+        p2[np.diag_indices(n)] += 1.0 / math.factorial(k + 2)
+    p1 = Z @ p2
+    p1[np.diag_indices(n)] += 1.0
+    e = Z @ p1
+    e[np.diag_indices(n)] += 1.0
+    for _ in range(s):
+        p2 = (e @ p2 + p1 + p2) * 0.25
+        p1 = (e @ p1 + p1) * 0.5
+        e = e @ e
+    back = d[None, :] / d[:, None]                      # D^-1 A D elementwise
+    return e * back, h * p1 * back, h * p2 * back
+
+
+def _exponential_phis_block(J, h):
+    """The same three functions from one ``expm`` of the ``3n`` block matrix (for the tests)."""
     n = J.shape[0]
     d = _balance(J)
     aug = np.zeros((3 * n, 3 * n))
@@ -175,7 +218,7 @@ def exponential_phis(J, h):
     aug[:n, n:2 * n] = np.eye(n)
     aug[n:2 * n, 2 * n:] = np.eye(n)
     X = scipy.linalg.expm(aug)
-    back = d[None, :] / d[:, None]                      # D^-1 A D elementwise
+    back = d[None, :] / d[:, None]
     return X[:n, :n] * back, h * X[:n, n:2 * n] * back, h * X[:n, 2 * n:] * back
 
 

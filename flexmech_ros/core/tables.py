@@ -136,7 +136,11 @@ class _NodeTable:
                 f"(nodes {g.k_lo}..{g.k_hi}, dq = {g.dq:.5g} rad)")
         if g.n_period is not None:
             k = k % g.n_period                 # the node of the base turn
-        values = self._compute(g.node_q(k))
+        self._store(k, self._compute(g.node_q(k)))
+
+    def _store(self, k, values):
+        """Put node ``k``'s values (of the base turn of a periodic grid) into its slot(s)."""
+        g = self.grid
         if self._stores is None:
             self._stores = [np.empty((self._n_slots,) + v.shape, dtype=v.dtype) for v in values]
         s0 = self._slot(k)
@@ -292,12 +296,52 @@ class TermTable(_NodeTable):
         minus = self._flatten(self.model.terms([q - h]))
         deriv = (plus - minus) / (2.0 * h)
         deriv[self._slices["r"][0]] = t0.S[:, 0]
-        if np.any(np.sign(deriv[self._zeroed]) != self._s0_sign):
+        self._check_chart(deriv[self._zeroed], q)
+        return self._node_values(self._flatten(t0), deriv * self.dq)
+
+    def build(self):
+        """Compute every node, then :meth:`freeze`.
+
+        A fresh table takes its node slopes from its neighbours' values (the fourth-order
+        central stencil, one-sided at the ends of a bounded grid; the exact ``S`` for ``r``):
+        one model evaluation per node instead of the three of a lazily filled node. The
+        stencil's error, ``dq^4 f^(5) / 30``, is below the cubic Hermite interpolation's own
+        (``dq^4 f^(4) / 384`` times ``dq``) at any smooth term (tested against the lazy fill).
+        """
+        ks = list(self.nodes())
+        if any(self._filled) or len(ks) < 5:
+            return super().build()
+        g, dq = self.grid, self.dq
+        values, exact = [], []
+        for k in ks:
+            t = self.model.terms([g.node_q(k)])
+            values.append(self._flatten(t))
+            exact.append(t.S[:, 0])
+        f = np.array(values)
+        m = len(ks)
+        if g.n_period is not None:             # neighbours across the seam, one turn apart
+            ext = np.concatenate([f[-2:] - self._winding, f, f[:2] + self._winding])
+            d = (ext[:-4] - 8.0 * ext[1:-3] + 8.0 * ext[3:-1] - ext[4:]) / 12.0
+        else:
+            d = np.empty_like(f)
+            d[2:m - 2] = (f[:m - 4] - 8.0 * f[1:m - 3] + 8.0 * f[3:m - 1] - f[4:]) / 12.0
+            ends = np.array([[-25.0, 48.0, -36.0, 16.0, -3.0], [-3.0, -10.0, 18.0, -6.0, 1.0]]) / 12.0
+            d[0], d[1] = ends[0] @ f[:5], ends[1] @ f[:5]
+            d[m - 1], d[m - 2] = -(ends[0] @ f[::-1][:5]), -(ends[1] @ f[::-1][:5])
+        d[:, self._slices["r"][0]] = np.array(exact) * dq     # dq * slope, as stored
+        for j, k in enumerate(ks):
+            self._check_chart(exact[j][self.model.mech.erls_zero_dofs], g.node_q(k))
+            self._store(k, self._node_values(f[j], d[j]))
+        self.freeze()
+
+    def _check_chart(self, s0, q):
+        if np.any(np.sign(s0) != self._s0_sign):
             raise SingularERLSError(
                 f"the ERLS chart is singular between its reference q = "
                 f"{float(self.model.mech.reference_q[0]):.4f} rad and q = {q:.4f} rad: S0 changes sign "
-                f"({self._s0_sign.tolist()} -> {np.sign(deriv[self._zeroed]).tolist()})")
-        value, slope = self._flatten(t0), deriv * self.dq
+                f"({self._s0_sign.tolist()} -> {np.sign(s0).tolist()})")
+
+    def _node_values(self, value, slope):
         # dq * slope in float32: its rounding (6e-8 of a term that is O(dq) of the value) is
         # below the interpolation error, and the tables are a quarter smaller
         angles = np.stack([value[self.angle_index], slope[self.angle_index]])
