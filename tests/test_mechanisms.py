@@ -8,6 +8,7 @@ import pytest
 import scipy.optimize
 
 from flexmech_ros.core.dynamics import FlexibleModel
+from flexmech_ros.core.errors import IntegrationError
 from flexmech_ros.core.mechanism import config_dir, load_description, load_mechanism
 from flexmech_ros.core.modal import modal_analysis
 from flexmech_ros.core.plant import Plant
@@ -92,6 +93,113 @@ def test_single_link_turns_rigidly_under_a_torque_step():
     assert abs(plant.q - q_rigid) < 1e-4 * q_rigid + 1e-7, f"q = {plant.q}, rigid {q_rigid}"
 
 
+#: First flapwise frequency of a uniform cantilever spinning about its root, lambda = omega
+#: sqrt(mu L^4 / EJ) at the spin T = Omega sqrt(mu L^4 / EJ) (Hodges and Rutkowski 1981;
+#: Wright et al. 1982). In the plane of rotation (lead-lag) lambda^2 = lambda_flap^2 - T^2.
+FLAPWISE = {0.0: 3.5160, 2.0: 4.1373, 3.0: 4.7973, 5.0: 6.4495}
+
+
+def _spinning_link(T, stiffening, t_end=2.0):
+    """The shipped single link without its tip mass on a hub of 1e3 kg m^2 (the spin stays
+    constant), started in its steady rotation at ``T`` with a small tip deflection: the first
+    in-plane bending frequency (dimensionless, FFT of the tip's transverse displacement in the
+    rotating frame) and the largest deflection."""
+    from flexmech_ros.core.integration import ExponentialIntegrator
+    from flexmech_ros.core.mechanism import Mechanism
+    from flexmech_ros.core.systems import NonlinearSystem
+    from flexmech_ros.core.tables import Grid, TermTable
+
+    desc = load_description(SINGLE)
+    desc["point_masses"] = []
+    desc["rotary_inertias"][0]["inertia"] = 1.0e3
+    desc["geometric_stiffening"] = stiffening
+    mech = Mechanism(desc)
+    model = FlexibleModel(mech)
+    d = single_link_data()
+    scale = np.sqrt(d["EJ"] / (d["mu"] * d["L"] ** 4))
+    spin = T * scale
+    n, nu = model.n, model.n_u
+    turn = np.zeros((nu, nu))                            # d/dt of a vector fixed to the link
+    for node in range(mech.n_nodes):
+        ix, iy = mech.dofmap[3 * node], mech.dofmap[3 * node + 1]
+        if ix >= 0 and iy >= 0:
+            turn[ix, iy], turn[iy, ix] = -1.0, 1.0
+
+    def state(u):
+        x = model.rest_state([0.0], u)
+        x[:nu], x[nu] = spin * turn @ u, spin
+        return x
+
+    def residual(u):                                     # steady: u fixed in the rotating frame
+        return model.rhs(state(u), np.zeros(1))[:nu] - spin**2 * turn @ turn @ u
+
+    u = np.zeros(nu)
+    for _ in range(4):                                   # Newton (nearly linear in u)
+        r0 = residual(u)
+        jac = np.array([(residual(u + 1e-9 * e) - r0) / 1e-9 for e in np.eye(nu)]).T
+        u = u - np.linalg.solve(jac, r0)
+    tip = mech.n_nodes - 1
+    load = np.zeros(nu)
+    load[mech.dofmap[3 * tip + 1]] = 1e-3
+    x = state(u + np.linalg.solve(model.terms([0.0]).K[:nu], load))
+    integ = ExponentialIntegrator(NonlinearSystem(model, TermTable(model, Grid.periodic(0.01))), 1e-3)
+    ix, iy = mech.dofmap[3 * tip], mech.dofmap[3 * tip + 1]
+    v = []
+    for _ in range(int(round(t_end / 1e-3))):
+        x = integ.step(x, np.zeros(1))
+        q = x[n + nu]
+        v.append(-np.sin(q) * x[n + ix] + np.cos(q) * x[n + iy])
+    v = np.array(v)
+    pad = 16 * len(v)
+    spectrum = np.abs(np.fft.rfft((v - v.mean()) * np.hanning(len(v)), pad))
+    freq = np.fft.rfftfreq(pad, 1e-3)[np.argmax(spectrum)]
+    return 2 * np.pi * freq / scale, np.abs(v).max()
+
+
+def test_spinning_link_softens_without_and_stiffens_with_geometric_stiffening(T=3.0):
+    """The paper's linear elasticity: omega^2 = omega_0^2 - Omega^2 in the plane of rotation
+    (spin softening). With ``geometric_stiffening``: the rotating-beam frequencies of the
+    literature. Measured: T = 2: 2.8914 / 3.6252 (theory 2.8921 / 3.6218); T = 3: 1.8345 /
+    3.7457 (theory 1.8336 / 3.7436)."""
+    soft, _ = _spinning_link(T, False)
+    np.testing.assert_allclose(soft, np.sqrt(FLAPWISE[0.0] ** 2 - T**2), rtol=3e-3)
+    stiff, _ = _spinning_link(T, True)
+    np.testing.assert_allclose(stiff, np.sqrt(FLAPWISE[T] ** 2 - T**2), rtol=3e-3)
+
+
+def test_spinning_link_past_its_frequency_buckles_without_stiffening_only():
+    """T = 5 > lambda_0: the linear model buckles (the classic failure of the spin-up problem);
+    with stiffening the link vibrates at the literature's frequency (4.0825 against 4.0740)."""
+    stiff, peak = _spinning_link(5.0, True)
+    np.testing.assert_allclose(stiff, np.sqrt(FLAPWISE[5.0] ** 2 - 25.0), rtol=5e-3)
+    assert peak < 1e-5
+    with pytest.raises(IntegrationError):
+        _spinning_link(5.0, False, t_end=1.0)
+
+
+def test_geometric_forces_are_the_gradient_of_the_strain_energy():
+    from flexmech_ros.core.mechanism import Mechanism
+
+    desc = load_description(SINGLE)
+    desc["geometric_stiffening"] = True
+    model = FlexibleModel(Mechanism(desc))
+    t = model.terms([0.4])
+    u = np.random.default_rng(0).normal(size=model.n_u) * 1e-3
+    force = model.geometric_force(t.r, t.S, u)[:model.n_u]
+    h = 1e-7
+    grad = np.array([model.geometric_energy(t.r, u + h * e) - model.geometric_energy(t.r, u - h * e)
+                     for e in np.eye(model.n_u)]) / (2 * h)
+    np.testing.assert_allclose(force, -grad, atol=1e-8 * np.abs(force).max())
+
+    def strain_energy(q):                       # U_e + U_G at fixed (world-frame) u
+        return model.energy(model.terms([q]), model.rest_state([q], u))[1]
+
+    dU_dq = (strain_energy(0.4 + 1e-6) - strain_energy(0.4 - 1e-6)) / 2e-6
+    q_row = model.geometric_force(t.r, t.S, u)[model.n_u:]
+    np.testing.assert_allclose(q_row, [-dU_dq], rtol=1e-6)
+    assert not FlexibleModel(load_mechanism(SINGLE)).geometric, "off by default"
+
+
 def _scaled(path, scale):
     """A copy of a mechanism YAML with EJ and EA times ``scale`` (in a temporary file)."""
     import tempfile
@@ -123,7 +231,10 @@ def _spin_up(plant, torque=0.05, turns=1.0):
 
 def test_crank_rocker_coasts_100_revolutions_with_flat_memory():
     # Undamped and coasting after a spin-up (~10-12 rad/s): the energy changes only by the
-    # integrator's error and the paper's dropped terms; measured -3.3 % over the 100 turns.
+    # integrator's error; measured -3.3 % over the 100 turns. It is the 1 ms step's truncation
+    # error at this speed, not the model: over 1 s the Radau reference on the same model holds
+    # the energy to 0.08 %, the fixed step dips by 3.0 % (0.67 % at 0.5 ms, 0.10 % at 0.25 ms);
+    # with geometric stiffening on, -5.1 %.
     plant = Plant(config=CRANK_ROCKER, torque_limit=1.0, command_timeout=1e3)
     assert len(plant.atlas.charts) == 1 and plant.atlas.charts[0].periodic
     _spin_up(plant)

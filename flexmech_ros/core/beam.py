@@ -105,6 +105,17 @@ class BeamElement:
         ])
         return K
 
+    def geometric_matrix(self):
+        r"""``G_g = int_0^L N_w'^T N_w' dx`` on the bending DOFs ``[v_a, theta_a, v_b, theta_b]``.
+
+        ``N G_g`` is the classical geometric stiffness of an element under the axial force ``N``.
+        """
+        L = self.length
+        return np.array([[36.0, 3.0 * L, -36.0, 3.0 * L],
+                         [3.0 * L, 4.0 * L**2, -3.0 * L, -(L**2)],
+                         [-36.0, -3.0 * L, 36.0, -3.0 * L],
+                         [3.0 * L, -(L**2), -3.0 * L, 4.0 * L**2]]) / (30.0 * L)
+
     def integrate(self, integrand):
         """Gauss-Legendre integral of ``integrand(N)`` over the element length.
 

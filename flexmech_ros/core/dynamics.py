@@ -23,6 +23,32 @@ it. The OCR of eqs. (31) and (34)-(35) is garbled (the paper's ``P^T``
 projection of the elastic rows is implicit there); this is the derivation
 used.
 
+Geometric stiffening (option ``geometric_stiffening: true``, off by default so that the
+paper's experiments stay the paper's model): the linear elastic energy misses the stiffening
+of a bending beam under axial load, which matters for links that turn fast (a rotating beam
+without it softens as ``omega^2 = omega_0^2 - Omega^2`` in the plane of rotation and buckles
+once the spin exceeds its first frequency). With the option, each element's strain energy
+gains the cubic term of the von Karman strain ``eps = u' + w'^2 / 2`` (local axial ``u``,
+transverse ``w``):
+
+.. math::
+    U_G = \tfrac12 N \int_0^L w'^2\,dx = \tfrac12 N\,\mathbf w^T \mathbf G_g \mathbf w,
+    \qquad N = \frac{EA}{L}(u_b - u_a),\qquad
+    \mathbf G_g = \int_0^L \mathbf N_w'^T \mathbf N_w'\,dx
+
+(``N`` the element's axial force from its own stretch, ``w = [v_a, theta_a, v_b, theta_b]``),
+whose gradient is the element force: ``-N G_g w`` on the bending DOFs (the classical
+geometric stiffness) and ``-/+ EA / (2L) w^T G_g w`` on the axial ones, expressed in the
+element's ERLS frame like ``K`` and projected with ``P^T``; its energy ``U_G`` joins the
+elastic energy. The option also completes the elastic force on ``q``: the strain energy
+depends on ``q`` at fixed (world-frame) ``u`` through the element angles, and its
+``-dU/dq`` (second order in ``u``, which the paper drops) joins the ``q`` rows, so that the
+elastic forces derive from one potential.
+The centrifugal stretch of a turning link is in ``u`` already (the inertial terms of eq. (31)
+load the axial DOFs), so the stiffening follows from the state with no assumed load. It is
+zero at rest with ``u = 0`` and quadratic in ``u``: the propagators (rest Jacobian) do not
+change, the integrator treats it as part of the non-linear remainder.
+
 Everything that depends on ``q`` only is gathered in :class:`ConfigTerms`,
 computed exactly by :meth:`FlexibleModel.terms`; the fixed-step integrator
 interpolates them from a table instead (:mod:`flexmech_ros.core.tables`).
@@ -90,6 +116,11 @@ class FlexibleModel:
         nf = mech.n_full
         self._flat = (self.edofs[:, :, None] * nf + self.edofs[:, None, :]).ravel()
         self.P = mech.P
+        self.geometric = bool(getattr(mech, "geometric_stiffening", False))
+        if self.geometric:
+            self._ea_l = np.array([e.EA / e.length for e in els])
+            self._Gg = np.array([e.geometric_matrix() for e in els])        # (n_el, 4, 4)
+            self._angle_dofs = 3 * nodes[:, 0] + 2          # ERLS angle of each element's link
         self.state_names = ([f"d/dt {s}" for s in mech.u_names] + [f"d/dt {s}" for s in mech.q_names]
                             + list(mech.u_names) + list(mech.q_names))
 
@@ -191,6 +222,73 @@ class FlexibleModel:
             d[key] = np.stack(d[key], axis=-1)
         return t, d
 
+    # -- geometric stiffening ---------------------------------------------------------------
+    def _geometric(self, r, u):
+        """Element axial forces and bending parts of the von Karman term (see module notes)."""
+        be = (self.P @ u)[self.edofs]                       # (n_el, 6) world frame
+        phi = r[self._angle_dofs]
+        c, s = np.cos(phi), np.sin(phi)
+        ax_a, ax_b = c * be[:, 0] + s * be[:, 1], c * be[:, 3] + s * be[:, 4]
+        w = np.stack([-s * be[:, 0] + c * be[:, 1], be[:, 2], -s * be[:, 3] + c * be[:, 4], be[:, 5]], 1)
+        Gw = np.einsum("eij,ej->ei", self._Gg, w)
+        wGw = np.einsum("ei,ei->e", w, Gw)
+        return c, s, self._ea_l * (ax_b - ax_a), Gw, wGw, ax_a, ax_b, w
+
+    def geometric_force(self, r, S, u):
+        """Generalized force of the second-order elastic terms, shape (n,) (zero when off).
+
+        Rows of ``u``: ``-P^T dU_G/db``. Rows of ``q``: ``-dU/dq`` at fixed ``u`` of the whole
+        strain energy ``U = U_e + U_G``, which changes with the ERLS angles (the paper drops it,
+        and ``W^T`` projects none of it: ``S^T K = 0``). ``r`` and ``S`` are the ERLS positions
+        and sensitivities at ``q``, ``u`` the elastic DOFs.
+        """
+        if not self.geometric:
+            return np.zeros(self.n)
+        c, s, N, Gw, wGw, ax_a, ax_b, w = self._geometric(r, u)
+        fa = 0.5 * self._ea_l * wGw                         # on the axial DOF of node a; -fa on b
+        fw = -N[:, None] * Gw
+        fe = np.stack([c * fa - s * fw[:, 0], s * fa + c * fw[:, 0], fw[:, 1],
+                       -c * fa - s * fw[:, 2], -s * fa + c * fw[:, 2], fw[:, 3]], 1)
+        f = np.bincount(self.edofs.ravel(), weights=fe.ravel(), minlength=self.mech.n_full)
+        # the change of the strain energy with the element angle at fixed world-frame b
+        local = np.stack([ax_a, w[:, 0], w[:, 1], ax_b, w[:, 2], w[:, 3]], 1)
+        grad = np.einsum("eij,ej->ei", self.Kl, local)
+        grad[:, [0, 3]] -= np.stack([fa, -fa], 1)
+        grad[:, [1, 2, 4, 5]] -= fw
+        turn = np.stack([w[:, 0], -ax_a, np.zeros_like(ax_a), w[:, 2], -ax_b, np.zeros_like(ax_a)], 1)
+        dU_dphi = np.einsum("ei,ei->e", grad, turn)
+        return np.concatenate([self.P.T @ f, -(S[self._angle_dofs].T @ dU_dphi)])
+
+    def _geometric_jacobian(self, t, u):
+        """``d f_G / d u`` at ``(q, u)`` by central differences (a prestressed equilibrium)."""
+        h = 1e-7 * max(1.0, float(np.abs(u).max()) * 1e3)
+        cols = []
+        for j in range(self.n_u):
+            e = np.zeros(self.n_u)
+            e[j] = h
+            cols.append((self.geometric_force(t.r, t.S, u + e) - self.geometric_force(t.r, t.S, u - e)) / (2 * h))
+        return np.array(cols).T
+
+    def _geometric_q_column(self, q, u, h=1e-6):
+        """``d f_G / d q`` at ``(q, u)`` (through the ERLS positions and sensitivities)."""
+        q = np.atleast_1d(np.asarray(q, dtype=float))
+        cols = []
+        for k in range(self.n_q):
+            dq = np.zeros(self.n_q)
+            dq[k] = h
+            plus, minus = self.kin.solve(q + dq), self.kin.solve(q - dq)
+            cols.append((self.geometric_force(plus.r, plus.S, u)
+                         - self.geometric_force(minus.r, minus.S, u)) / (2 * h))
+        self.kin.solve(q)
+        return np.array(cols).T
+
+    def geometric_energy(self, r, u):
+        """``U_G`` [J], the strain energy of the von Karman term (zero when off)."""
+        if not self.geometric:
+            return 0.0
+        _, _, N, _, wGw = self._geometric(r, u)[:5]
+        return 0.5 * float(N @ wGw)
+
     # -- equations of motion -----------------------------------------------------------------
     def generalized_force(self, t, x, v):
         """Right-hand side of eq. (31) in reduced form, shape (n,)."""
@@ -198,6 +296,8 @@ class FlexibleModel:
         f = t.g + t.B @ v - t.K @ u - self.velocity_force(t, x)
         if self.mech.alpha or self.mech.beta:
             f -= t.D @ ud
+        if self.geometric:
+            f += self.geometric_force(t.r, t.S, u)
         return f
 
     def energy(self, t, x):
@@ -205,7 +305,7 @@ class FlexibleModel:
 
         .. math::
             T = \tfrac12 \dot{\boldsymbol\xi}^T \mathbf W^T\mathbf M\mathbf W\dot{\boldsymbol\xi},\quad
-            U_e = \tfrac12 \mathbf u^T \mathbf P^T\mathbf K\mathbf P\mathbf u,\quad
+            U_e = \tfrac12 \mathbf u^T \mathbf P^T\mathbf K\mathbf P\mathbf u\ (+\,U_G),\quad
             U_g = -(\mathbf r + \mathbf P\mathbf u)^T \mathbf M\mathbf g
 
         Returns
@@ -217,7 +317,7 @@ class FlexibleModel:
         xi_dot = x[:n]
         u = x[n:n + nu]
         kinetic = 0.5 * float(xi_dot @ np.linalg.solve(t.Minv, xi_dot))
-        elastic = 0.5 * float(u @ (t.K[:nu] @ u))
+        elastic = 0.5 * float(u @ (t.K[:nu] @ u)) + self.geometric_energy(t.r, u)
         potential = -float((t.r + self.P @ u) @ t.Mg) if self.mech.gravity_on else 0.0
         return kinetic, elastic, potential
 
@@ -282,6 +382,9 @@ class FlexibleModel:
         Fx = np.zeros((2 * n, 2 * n))
         Fx[:n, :nu] = -t.Minv @ t.D
         Fx[:n, n:n + nu] = -t.Minv @ t.K
+        if self.geometric and np.any(u):
+            Fx[:n, n:n + nu] += t.Minv @ self._geometric_jacobian(t, u)
+            dq = dq + t.Minv @ self._geometric_q_column(q, u)
         Fx[:n, n + nu:] = dq
         Fx[n:, :n] = np.eye(n)
         Fv = np.zeros((2 * n, self.n_in))

@@ -66,7 +66,8 @@ class ExponentialIntegrator:
     compiled : bool
         Step a tabulated :class:`~flexmech_ros.core.systems.NonlinearSystem` with the compiled
         kernel of :mod:`flexmech_ros.core.kernels` (the same arithmetic, 20-40x faster) when
-        numba is installed; False: always the Python step.
+        numba is installed and the model has no geometric stiffening (the kernel does not
+        compute it: such a model takes the Python step); False: always the Python step.
     """
 
     def __init__(self, system, dt, max_state=1e3, propagators=None, compiled=True):
@@ -84,7 +85,7 @@ class ExponentialIntegrator:
                 system.jacobian, system.table, system.rotation, self.dt)
         self._compiled = self._zoh_kernel = None
         if compiled and isinstance(system, NonlinearSystem) and system.table is not None \
-                and kernels.available():
+                and not system.model.geometric and kernels.available():
             self._compiled = kernels.CompiledStep(system, self.propagators, max_state)
         elif compiled and system.table is None and kernels.available():
             self._zoh_kernel = kernels.zoh_step

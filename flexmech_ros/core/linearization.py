@@ -70,8 +70,11 @@ def static_equilibrium(model, q_e):
     t = model.terms(np.atleast_1d(q_e))
     A = np.hstack([t.K, -t.B])
     sol = np.linalg.solve(A, t.g)
-    for _ in range(2):                       # iterative refinement: the axial stiffness is large
-        sol += np.linalg.solve(A, t.g - A @ sol)
+    # iterative refinement (the axial stiffness is large); with geometric stiffening, the same
+    # iteration converges on its force, which is quadratic in u
+    for _ in range(8 if model.geometric else 2):
+        rhs = t.g + model.geometric_force(t.r, t.S, sol[:model.n_u])
+        sol += np.linalg.solve(A, rhs - A @ sol)
     return sol[:model.n_u], sol[model.n_u:]
 
 

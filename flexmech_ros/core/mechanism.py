@@ -27,7 +27,8 @@ _NODE = ("joint", "link", "end")
 #: Allowed keys of every mapping of a mechanism description (strict: anything else is an error).
 SCHEMA = {
     "mechanism": ("name", "material", "joints", "links", "free_coordinates", "reference_q",
-                  "erls_zero", "point_masses", "rotary_inertias", "inputs", "gravity", "damping"),
+                  "erls_zero", "point_masses", "rotary_inertias", "inputs", "gravity", "damping",
+                  "geometric_stiffening"),
     "material": ("EJ", "EA", "mu"),
     "joints.*": ("ground", "guess", "state"),
     "links[]": ("name", "from", "to", "length", "elements", "EJ", "EA", "mu"),
@@ -118,7 +119,7 @@ def load_description(path=None):
 
 
 def load_mechanism(path=None, *, elements=None, gravity=None, alpha=None, beta=None,
-                   stiffness_scale=None):
+                   stiffness_scale=None, geometric_stiffening=None):
     """Load a :class:`Mechanism` from YAML, optionally overriding a few settings.
 
     Parameters
@@ -133,20 +134,25 @@ def load_mechanism(path=None, *, elements=None, gravity=None, alpha=None, beta=N
         Rayleigh damping coefficients [1/s], [s].
     stiffness_scale : float, optional
         Multiply EJ and EA of every link (the rigid-link limit uses 1e6).
+    geometric_stiffening : bool, optional
+        Switch the axial-bending coupling of :meth:`FlexibleModel.geometric_force` on or off.
     """
     path = path or default_config_path()
     desc = load_description(path)
     try:
         return Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha,
-                                        beta=beta, stiffness_scale=stiffness_scale))
+                                        beta=beta, stiffness_scale=stiffness_scale,
+                                        geometric_stiffening=geometric_stiffening))
     except ConfigurationError as exc:
         raise ConfigurationError(f"{path}: {exc}") from None
 
 
 def with_overrides(desc, *, elements=None, gravity=None, alpha=None, beta=None,
-                   stiffness_scale=None):
+                   stiffness_scale=None, geometric_stiffening=None):
     """Copy of a description dict with the given settings replaced."""
     desc = copy.deepcopy(desc)
+    if geometric_stiffening is not None:
+        desc["geometric_stiffening"] = bool(geometric_stiffening)
     if elements is not None:
         elements = list(elements)
         if len(elements) != len(desc.get("links", [])):
@@ -263,6 +269,10 @@ class Mechanism:
         self.gravity = np.zeros(self.n_full)
         if self.gravity_on:
             self.gravity[1::3] = -self.g
+        stiffening = desc.get("geometric_stiffening", False)
+        if not isinstance(stiffening, bool):
+            raise ConfigurationError(f"geometric_stiffening must be true or false, got {stiffening!r}")
+        self.geometric_stiffening = stiffening
         damp = desc.get("damping", {}) or {}
         self.alpha = require_nonnegative("Rayleigh alpha [1/s]", damp.get("alpha", 0.0))
         self.beta = require_nonnegative("Rayleigh beta [s]", damp.get("beta", 0.0))

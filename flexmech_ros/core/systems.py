@@ -83,7 +83,12 @@ class NonlinearSystem:
         np.multiply(x[:nu], -2.0 * qd, out=z[self._ig])
         np.negative(x[:nu], out=z[self._id])
         out = np.empty(2 * n)
-        out[:n] = Minv @ (F @ z)
+        force = F @ z
+        if self.model.geometric:
+            q = x[self.q_index]
+            force += self.model.geometric_force(self.table.field(q, "r"), self.table.slope(q, "r")[:, None],
+                                                x[n:n + nu])
+        out[:n] = Minv @ force
         out[n:] = x[:n]
         return out
 

@@ -433,6 +433,8 @@ class TermTable(_NodeTable):
         t.g = t.g[:, 0]
         for name in ("r", "Mg"):
             setattr(t, name, flat[self._slices[name][0]])
+        if self.model.geometric:                   # the geometric force projects with S too
+            t.S = self.slope(q, "r")[:, None]
         return t
 
     def prefill(self, q_min, q_max):
