@@ -253,7 +253,7 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
     table = system.table
 
     def positions(q):
-        return table.at(q).r if table is not None else model.kin.solve([q]).r
+        return table.field(q, "r") if table is not None else model.kin.solve([q]).r
 
     rows = []
 
