@@ -87,7 +87,7 @@ def run_r(*, amplitudes, operating_points, gravities, beta, elements, t_end, cac
                 row = {"q_e": q_e, "gravity": g, "amplitude": a}
                 t0 = time.perf_counter()
                 try:
-                    nl = simulate(exp, elements=elements, beta=beta, cache=cache)
+                    nl = simulate(exp, elements=elements, beta=beta, cache=cache, charts=True)
                     li = simulate(exp, model_kind="linear", elements=elements, beta=beta, cache=cache)
                     tail = nl["t"] >= nl["t"][-1] - 0.5
                     q_nl, q_li = nl["q"][tail].mean(), li["q"][tail].mean()
@@ -276,8 +276,9 @@ METHOD = """# How the numbers were obtained
   of the non-linear signal, max |y(t) - y(0)|. Nodes 4 and 7 are the midspans of the coupler and rocker.
 - Overshoot and settling time: of q, relative to the step, with a 2 % band.
 - R: set-point steps 0.1 ... 1.2 rad from q_e = 0 and 0.78, gravity off and on, 6 s runs; steady state =
-  the mean of q over the last 0.5 s; error = |q_lin - q_nl| / step. A run that leaves the assembly range
-  of the mechanism (|q| < 2.838 rad) or meets the singular ERLS is reported as failed.
+  the mean of q over the last 0.5 s; error = |q_lin - q_nl| / step. The non-linear runs step over the
+  chart atlas of the plant: they pass the singularity of the paper's ERLS (s_x(C) at q = 2.56 rad)
+  and the linkage's toggles (|q| = 2.838 rad) as the real linkage does, and report numbers there.
 - Stability: eigenvalues of the linear closed loop (plant F, G with the PID) of E3-E6.
 - Damping: the spec's default is alpha = beta = 0; every experiment is also run with beta = 5e-5 s
   (Rayleigh, stiffness-proportional: 1.3 % of critical at 82 Hz, 0.6 % at 35 Hz), the smallest round

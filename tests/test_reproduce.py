@@ -74,6 +74,26 @@ def test_r_steady_state_error_under_three_percent(gravity):
         assert err < 0.03, f"step {a} rad, gravity {gravity}: {err:.2%}"
 
 
+def test_a_run_over_the_charts_equals_the_single_chart_where_that_is_regular():
+    one = simulate("E4", t_end=0.3)
+    over = simulate("E4", t_end=0.3, charts=True)
+    for name in ("q", "tau", "s_midBC_y", "s_midCD_x"):
+        assert np.abs(one[name] - over[name]).max() <= 1e-7 * np.abs(one[name]).max(), name
+
+
+def test_r_through_the_singular_erls_reports_numbers():
+    """From q_e = 0.78 a 1.2 rad step overshoots past q = 2.56 rad, where the paper's ERLS is
+    singular: over the chart atlas the run goes on (measured: peak 2.591 rad, steady-state
+    error against the linear model 0.85 %; on the single chart it stopped with an error)."""
+    exp = r_experiment(0.78, False, 1.2)
+    nl = simulate(exp, beta=DAMPED_BETA, cache=CACHE, charts=True)
+    li = simulate(exp, model_kind="linear", beta=DAMPED_BETA, cache=CACHE)
+    assert nl["q"].max() > 2.57, "the overshoot passes the singular configuration"
+    tail = nl["t"] >= nl["t"][-1] - 0.5
+    err = abs(nl["q"][tail].mean() - li["q"][tail].mean()) / 1.2
+    assert err < 0.03, f"{err:.2%}"
+
+
 def test_reproduce_quick_writes_report(tmp_path):
     out = tmp_path / "rep"
     r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "reproduce", "--quick", "--out", str(out)],

@@ -83,7 +83,7 @@ def cmd_simulate(args):
     exp = get_experiment(args.experiment)
     res = simulate(exp, model_kind=args.model, feedback=args.feedback,
                    elements=parse_elements(args.elements), dt=args.dt, t_end=args.t_end,
-                   config=args.config, reference=args.reference, energy=args.energy)
+                   config=args.config, reference=args.reference, energy=args.energy, charts=args.charts)
     res.to_csv(args.out)
     print(f"{exp.id} ({exp.description}), {args.model} model: {len(res.data)} rows -> {args.out}")
     return 0

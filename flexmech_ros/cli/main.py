@@ -77,6 +77,9 @@ def build_parser():
     p.add_argument("--dt", type=_float("--dt"), default=1e-3, help="integrator step [s]")
     p.add_argument("--t-end", type=_float("--t-end"), default=None, help="duration [s]")
     p.add_argument("--reference", action="store_true", help="use the accurate Radau reference solver")
+    p.add_argument("--charts", action="store_true",
+                   help="non-linear model over the chart atlas, as the plant: passes the ERLS "
+                        "singularities and the toggles (an experiment's paper chart otherwise)")
     p.add_argument("--out", required=True, help="output CSV")
     _add_model_args(p, gravity=False)
     p.set_defaults(func=commands.cmd_simulate)

@@ -625,3 +625,19 @@ class Atlas:
                 f"no chart holds the configuration at q = {q:.5f} rad of {c.describe()}")
         self.switches += 1
         return best[1], best[2]
+
+
+class LoopAtlas(Atlas):
+    """An atlas whose charts' systems are closed loops around the charts' plants.
+
+    ``make(i, system)`` returns the loop around chart ``i``'s system (its state: the plant's
+    followed by the controller's, which :meth:`Atlas.convert` carries over a change of chart).
+    """
+
+    def __init__(self, atlas, make):
+        from .integration import ExponentialIntegrator
+
+        self.__dict__.update(atlas.__dict__)
+        self.plant_atlas = atlas
+        self.systems = [make(i, system) for i, system in enumerate(atlas.systems)]
+        self.integrators = [ExponentialIntegrator(system, atlas.dt) for system in self.systems]

@@ -15,7 +15,8 @@ from .integration import ExponentialIntegrator, reference_solution
 from .linearization import linearize, static_equilibrium
 from .mechanism import load_mechanism
 from .simulator import Simulator
-from .systems import ClosedLoop, LinearSystem, NonlinearSystem
+from .atlas import Atlas, LoopAtlas
+from .systems import ChartSensor, ClosedLoop, LinearSystem, NonlinearSystem
 
 #: Torque pulse P of the spec: (start [s], end [s], torque [N m]).
 PULSE = ((0.0, 0.1, 0.05), (0.1, 0.2, -0.05))
@@ -119,9 +120,10 @@ class FourBarOutputs:
         self.node_D = mech.link_nodes[names["rocker"].index][-1]
         self.node_A = mech.input_nodes[0]
 
-    def row(self, x, r, tau):
-        """One CSV row (without ``t``) from state ``x`` and ERLS positions ``r``."""
-        q = x[self.n + self.nu]
+    def row(self, x, r, tau, q=None):
+        """One CSV row (without ``t``) from state ``x`` and ERLS positions ``r`` (``q``: the crank
+        angle, when the state's own coordinate is another link's)."""
+        q = x[self.n + self.nu] if q is None else q
         U = self.model.P @ x[self.n:self.n + self.nu]
         b = r + U
         rocker = np.angle(np.exp(1j * (b[3 * self.node_D + 2] + np.pi)))
@@ -222,7 +224,7 @@ def run_fixed_step(integrator, x0, schedule, t_end, on_sample, out_dt=OUTPUT_DT,
 
 def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None, dt=1e-3,
              t_end=None, config=None, alpha=None, beta=None, reference=False, progress=None,
-             stiffness_scale=None, cache=None, energy=False):
+             stiffness_scale=None, cache=None, energy=False, charts=False):
     """Run an experiment and record the CSV columns every 1 ms (and :data:`ENERGY_COLUMNS`).
 
     Parameters
@@ -235,6 +237,12 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
         Fixed step of the exponential integrator [s]; must divide 1 ms.
     reference : bool
         Solve with the accurate Radau reference instead (error-controlled, variable step).
+    charts : bool
+        Non-linear model on the fixed step: over the chart atlas of the mechanism
+        (:class:`~flexmech_ros.core.atlas.Atlas`, the plant's), so that the run passes the ERLS
+        singularities and the linkage's toggles instead of stopping there; the PID measures the
+        crank in every chart (:class:`~flexmech_ros.core.systems.ChartSensor`). Energy columns
+        are not offered then.
 
     Returns
     -------
@@ -247,13 +255,22 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
         raise ConfigurationError(f"t_end must be a positive duration [s], got {t_end}")
     parts = build(experiment, model_kind=model_kind, feedback=feedback, elements=elements,
                   config=config, alpha=alpha, beta=beta, stiffness_scale=stiffness_scale, cache=cache)
+    if charts and model_kind == "nonlinear" and not reference:
+        if energy:
+            raise ConfigurationError("energy columns are not offered for a run over the chart atlas")
+        return _simulate_over_charts(experiment, parts, dt=dt, t_end=t_end, feedback=feedback,
+                                     cache=cache, progress=progress)
     model, system, schedule = parts["model"], parts["system"], parts["schedule"]
     outputs = FourBarOutputs(model)
     n_plant = model.n_state
     table = system.table
 
+    if table is None:                      # the linear model: its positions are linear in q too
+        st_e = model.kin.solve([experiment.q_e])
+        r_e, S_e = st_e.r.copy(), st_e.S[:, 0].copy()
+
     def positions(q):
-        return table.field(q, "r") if table is not None else model.kin.solve([q]).r
+        return table.field(q, "r") if table is not None else r_e + S_e * (q - experiment.q_e)
 
     rows = []
 
@@ -277,3 +294,38 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
     columns = COLUMNS + (ENERGY_COLUMNS if energy else ())
     return SimulationResult(experiment, model_kind, np.array(rows), x_final, parts["tau_e"],
                             columns)
+
+
+def _simulate_over_charts(experiment, parts, *, dt, t_end, feedback, cache, progress):
+    """:func:`simulate` of the non-linear model over the chart atlas (see its ``charts``)."""
+    model, schedule = parts["model"], parts["schedule"]
+    mech = model.mech
+    key = ("atlas", id(model), dt)
+    cache = {} if cache is None else cache
+    if key not in cache:
+        cache[key] = Atlas.of(mech, dt)
+    atlas = cache[key]
+    node = mech.input_nodes[0]
+    closed = experiment.loop == "closed"
+    if closed:
+        system = LoopAtlas(atlas, lambda i, s: ClosedLoop(
+            s, kp=experiment.kp, ki=experiment.ki, kd=experiment.kd, tau_ff=parts["tau_e"],
+            sensor=ChartSensor(s, node, feedback)))
+    else:
+        system = atlas
+    outputs = [FourBarOutputs(c.model) for c in atlas.charts]
+    rows = []
+
+    def on_sample(sim, v):
+        c = sim.chart
+        m = atlas.charts[c].model
+        q = sim.x[m.n + m.n_u]
+        r = atlas.systems[c].table.field(q, "r")
+        crank = float(np.remainder(r[3 * node + 2] + np.pi, 2 * np.pi) - np.pi)
+        tau = system.systems[c].torque(sim.x, v[0]) if closed else v[0]
+        rows.append([sim.t] + outputs[c].row(sim.x[:m.n_state], r, tau, q=crank))
+
+    sim = Simulator(system, parts["x0"], dt)
+    x_final = sim.advance_to(t_end, schedule, on_sample=on_sample, out_dt=OUTPUT_DT,
+                             progress=progress)
+    return SimulationResult(experiment, "nonlinear", np.array(rows), x_final, parts["tau_e"], COLUMNS)

@@ -130,10 +130,11 @@ class ClosedLoop:
 
     with ``y = q`` (``feedback='q'``, the paper) or the shaft angle
     ``y = q + theta_1`` (``feedback='shaft'``). The state is the plant's
-    followed by ``int e dt``; the input is ``[q_ref]``.
+    followed by ``int e dt``; the input is ``[q_ref]``. ``sensor`` (a
+    :class:`ChartSensor`) measures ``y`` in a chart whose ``q`` is another link's angle.
     """
 
-    def __init__(self, plant, *, kp, ki, kd, tau_ff=0.0, feedback="q", model=None):
+    def __init__(self, plant, *, kp, ki, kd, tau_ff=0.0, feedback="q", model=None, sensor=None):
         self.plant = plant
         self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
         self.tau_ff = float(tau_ff)
@@ -153,30 +154,38 @@ class ClosedLoop:
             raise ValueError(f"feedback must be 'q' or 'shaft', got {feedback!r}")
         self.cyd = np.roll(self.cy, -n_half)            # the same DOFs, velocity part
         self.feedback = feedback
+        self.sensor = sensor
+
+    def measure(self, xp):
+        """``(y, y_dot)`` of the plant state ``xp``."""
+        if self.sensor is not None:
+            return self.sensor.measure(xp)
+        return self.cy @ xp, self.cyd @ xp
 
     @property
     def grid_step(self):
         return getattr(self.plant, "grid_step", None)
 
     def torque(self, x, q_ref):
-        xp = x[:-1]
-        e = q_ref - self.cy @ xp
-        return self.tau_ff + self.kp * e + self.ki * x[-1] - self.kd * (self.cyd @ xp)
+        y, y_dot = self.measure(x[:-1])
+        return self.tau_ff + self.kp * (q_ref - y) + self.ki * x[-1] - self.kd * y_dot
 
     def rhs(self, x, v):
         q_ref = v[0]
-        tau = self.torque(x, q_ref)
+        y, y_dot = self.measure(x[:-1])
+        tau = self.tau_ff + self.kp * (q_ref - y) + self.ki * x[-1] - self.kd * y_dot
         dx = self.plant.rhs(x[:-1], np.array([tau]))
-        return np.append(dx, q_ref - self.cy @ x[:-1])
+        return np.append(dx, q_ref - y)
 
     def jacobian(self, q):
         Fx, Fv = self.plant.jacobian(q)
         n = self.n_state
         J = np.zeros((n, n))
-        k = -self.kp * self.cy - self.kd * self.cyd
+        cy, cyd = (self.cy, self.cyd) if self.sensor is None else self.sensor.gradient(q)
+        k = -self.kp * cy - self.kd * cyd
         J[:-1, :-1] = Fx + np.outer(Fv[:, 0], k)
         J[:-1, -1] = Fv[:, 0] * self.ki
-        J[-1, :-1] = -self.cy
+        J[-1, :-1] = -cy
         Jv = np.zeros((n, 1))
         Jv[:-1, 0] = Fv[:, 0] * self.kp
         Jv[-1, 0] = 1.0
@@ -188,3 +197,44 @@ class ClosedLoop:
         J, Jv = self.jacobian(0.0)
         c_aug = np.append(c + Fv[:, 0] * self.tau_ff, 0.0)
         return J, Jv, c_aug
+
+
+class ChartSensor:
+    """The paper's loop measurement in any chart of an atlas: the crank's rigid angle (its ERLS
+    angle at the crank's input node, ``feedback='q'``) or the shaft angle (plus that node's
+    elastic rotation, ``'shaft'``), from the chart's table, wrapped into ``(-pi, pi]`` (the
+    four-bar's crank never turns fully; each chart's table may hold the angle a turn apart).
+
+    Parameters
+    ----------
+    system : NonlinearSystem
+        A chart's system (its table gives ``r(q)`` and ``S(q)``).
+    node : int
+        The crank's input node.
+    feedback : {'q', 'shaft'}
+    """
+
+    def __init__(self, system, node, feedback="q"):
+        self.system, self.table = system, system.table
+        model = system.model
+        self.n, self.nu = model.n, model.n_u
+        self.dof = 3 * int(node) + 2
+        theta = model.mech.dofmap[self.dof] if feedback == "shaft" else -1
+        self.theta = int(theta)                          # -1: the chart zeroes that rotation
+
+    def measure(self, xp):
+        q, qd = xp[self.n + self.nu], xp[self.nu]
+        y = self.table.field(q, "r")[self.dof]
+        y_dot = self.table.slope(q, "r")[self.dof] * qd
+        if self.theta >= 0:
+            y, y_dot = y + xp[self.n + self.theta], y_dot + xp[self.theta]
+        return float(np.remainder(y + np.pi, 2 * np.pi) - np.pi), float(y_dot)
+
+    def gradient(self, q):
+        """``(dy/dx, dy_dot/dx)`` at rest at ``q``, shape (n_state,) each."""
+        cy, cyd = np.zeros(2 * self.n), np.zeros(2 * self.n)
+        s = self.table.slope(float(q), "r")[self.dof]
+        cy[self.n + self.nu], cyd[self.nu] = s, s
+        if self.theta >= 0:
+            cy[self.n + self.theta], cyd[self.theta] = 1.0, 1.0
+        return cy, cyd
