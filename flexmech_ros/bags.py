@@ -371,30 +371,38 @@ class BagWriter:
         self._pos += len(data)
 
     def _open_next(self):
-        # The file becomes the bag's only once its magic and header are on disk: a SIGINT raised
-        # anywhere in here (rclpy's handler runs between any two bytecodes) leaves either the
-        # previous state or the complete new one for close(), never a file without its header.
+        # The file becomes the bag's only once its magic and header are on disk and the writer
+        # holds it: a SIGINT raised anywhere in here (rclpy's handler runs between any two
+        # bytecodes) leaves either the previous state or the complete new one for close(), never
+        # a file without its header nor one on disk that the metadata does not list.
         path = os.path.join(self.path, f"{self._name}_{len(self.files)}.mcap")
         head = MAGIC + _record(Header(profile="ros2", library="flexmech_ros"))
-        fh = _open_file(path, "xb")
+        fh = None
         try:
+            fh = _open_file(path, "xb")
             _write_all(fh, head)
+            pending = bytearray()              # schema/channel records not yet in the file
+            for schema in self._schemas.values():
+                pending += _record(schema)
+            for t in self._topics.values():
+                pending += _record(self._channel(t))
+            self._pending = pending
+            self._chunk, self._index, self._chunk_n = bytearray(), {}, 0
+            self._chunk_start = self._chunk_end = 0
+            self._chunk_indexes, self._n_chunks = bytearray(), 0
+            self._file_counts, self._file_start, self._file_end = {}, None, 0
+            self._fh, self._pos = fh, len(head)
+            self.files.append(path)
+        except FileExistsError:
+            raise                              # not this writer's file: never touched
         except BaseException:
-            fh.close()
-            os.unlink(path)
+            if path not in self.files:         # created here and not joined: remove it
+                self._fh = None
+                if fh is not None:
+                    fh.close()
+                if os.path.exists(path):
+                    os.unlink(path)
             raise
-        pending = bytearray()              # schema/channel records not yet in the file
-        for schema in self._schemas.values():
-            pending += _record(schema)
-        for t in self._topics.values():
-            pending += _record(self._channel(t))
-        self._pending = pending
-        self._chunk, self._index, self._chunk_n = bytearray(), {}, 0
-        self._chunk_start = self._chunk_end = 0
-        self._chunk_indexes, self._n_chunks = bytearray(), 0
-        self._file_counts, self._file_start, self._file_end = {}, None, 0
-        self.files.append(path)
-        self._fh, self._pos = fh, len(head)
 
     def _end_chunk(self):
         raw = bytes(self._chunk)

@@ -211,10 +211,11 @@ def test_metadata_rewritten_at_each_split(tmp_path):
     assert metadata(tmp_path / "b")["relative_file_paths"] == [os.path.basename(f) for f in w.files]
 
 
-@pytest.mark.parametrize("when", ["open", "header"])
+@pytest.mark.parametrize("when", ["open", "header", "after-header"])
 def test_a_signal_inside_a_split_leaves_a_readable_bag(tmp_path, monkeypatch, when):
     """rclpy's SIGINT handler may raise between any two bytecodes: here while the next split file is
-    created (CI once caught the recorder there and left a file without its header)."""
+    created (CI once caught the recorder there and left a file without its header, and once after
+    its header, which left a file the metadata did not list)."""
     real = bags._open_file
 
     class Interrupted:
@@ -234,8 +235,18 @@ def test_a_signal_inside_a_split_leaves_a_readable_bag(tmp_path, monkeypatch, wh
             raise KeyboardInterrupt
         return Interrupted(real(path, mode))
 
-    monkeypatch.setattr(bags, "_open_file", open_file)
+    if when != "after-header":
+        monkeypatch.setattr(bags, "_open_file", open_file)
     w = mixed_writer(tmp_path / "b", split_size=10_000, chunk_size=8 * 1024)
+    if when == "after-header":                   # the header is on disk, the channels not yet
+        channel = w._channel
+
+        def interrupted_channel(topic):
+            if os.path.exists(tmp_path / "b" / "b_1.mcap"):
+                raise KeyboardInterrupt
+            return channel(topic)
+
+        monkeypatch.setattr(w, "_channel", interrupted_channel)
     with pytest.raises(KeyboardInterrupt):
         write_mixed(w, 1200)
     w.close()                                                     # the node's shutdown path
