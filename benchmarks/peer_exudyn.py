@@ -13,7 +13,9 @@ ratio, and the peak-normalised pointwise errors (``compare.py``) over the first 
 seconds. Not part of the tests (Exudyn is not a dependency). Setup of the peer:
 
     python3 -m venv /tmp/exu && /tmp/exu/bin/pip install exudyn==1.13.6 numpy
-    python3 benchmarks/peer_exudyn.py --exudyn-python /tmp/exu/bin/python [--reference-h 3.125e-6]
+    .venv/bin/python benchmarks/peer_exudyn.py --exudyn-python /tmp/exu/bin/python [--reference-h 3.125e-6]
+
+(``.venv/bin/python``: the Python of this package, which runs ``flexmech simulate``.)
 """
 
 import argparse

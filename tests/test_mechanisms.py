@@ -177,6 +177,30 @@ def test_spinning_link_past_its_frequency_buckles_without_stiffening_only():
         _spinning_link(5.0, False, t_end=1.0)
 
 
+def test_geometric_stiffening_leaves_a_slow_motion_alone():
+    """A 0.05 N m pulse on the single link (below 0.4 rad/s): the option's terms are of the
+    order of the slopes squared, so the tip deflection must not change (at a 0.1 ms step: 0.19 %
+    of its peak). The cubic term alone, without the quartic one, made it soften: 67 %."""
+    from flexmech_ros.core.integration import ExponentialIntegrator
+    from flexmech_ros.core.mechanism import Mechanism
+    from flexmech_ros.core.systems import NonlinearSystem
+    from flexmech_ros.core.tables import Grid, TermTable
+
+    tips = []
+    for stiffening in (False, True):
+        desc = load_description(SINGLE)
+        desc["geometric_stiffening"] = stiffening
+        model = FlexibleModel(Mechanism(desc))
+        integ = ExponentialIntegrator(NonlinearSystem(model, TermTable(model, Grid.periodic(0.01))), 1e-4)
+        tip = model.n + model.mech.dofmap[3 * (model.mech.n_nodes - 1) + 1]
+        x, y = model.rest_state([0.0]), []
+        for k in range(3000):
+            x = integ.step(x, np.array([0.05 if k < 2000 else 0.0]))
+            y.append(x[tip])
+        tips.append(np.array(y))
+    assert np.abs(tips[1] - tips[0]).max() < 5e-3 * np.abs(tips[0]).max()
+
+
 def test_geometric_forces_are_the_gradient_of_the_strain_energy():
     from flexmech_ros.core.mechanism import Mechanism
 

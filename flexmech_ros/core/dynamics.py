@@ -27,18 +27,22 @@ Geometric stiffening (option ``geometric_stiffening: true``, off by default so t
 paper's experiments stay the paper's model): the linear elastic energy misses the stiffening
 of a bending beam under axial load, which matters for links that turn fast (a rotating beam
 without it softens as ``omega^2 = omega_0^2 - Omega^2`` in the plane of rotation and buckles
-once the spin exceeds its first frequency). With the option, each element's strain energy
-gains the cubic term of the von Karman strain ``eps = u' + w'^2 / 2`` (local axial ``u``,
-transverse ``w``):
+once the spin exceeds its first frequency). With the option, each element's axial strain is the von Karman strain ``eps = u' + w'^2 / 2`` (local
+axial ``u``, transverse ``w``), taken constant over the element (its mean, the membrane
+strain of the element): ``U = EA L eps^2 / 2`` with ``eps = (u_b - u_a)/L + w^T G_g w / (2L)``,
+beyond the linear ``K`` the terms
 
 .. math::
-    U_G = \tfrac12 N \int_0^L w'^2\,dx = \tfrac12 N\,\mathbf w^T \mathbf G_g \mathbf w,
+    U_G = \tfrac12 N\,\mathbf w^T \mathbf G_g \mathbf w
+        + \tfrac18 \tfrac{EA}{L} (\mathbf w^T \mathbf G_g \mathbf w)^2,
     \qquad N = \frac{EA}{L}(u_b - u_a),\qquad
     \mathbf G_g = \int_0^L \mathbf N_w'^T \mathbf N_w'\,dx
 
-(``N`` the element's axial force from its own stretch, ``w = [v_a, theta_a, v_b, theta_b]``),
-whose gradient is the element force: ``-N G_g w`` on the bending DOFs (the classical
-geometric stiffness) and ``-/+ EA / (2L) w^T G_g w`` on the axial ones, expressed in the
+(``w = [v_a, theta_a, v_b, theta_b]``), whose gradient is the element force: ``-N_m G_g w``
+on the bending DOFs with the membrane force ``N_m = N + EA/(2L) w^T G_g w`` (the classical
+geometric stiffness) and ``-/+ EA / (2L) w^T G_g w`` on the axial ones. The quartic term
+keeps ``U`` a square: without it a link free to shorten would soften (by 3 % of its bending
+energy at slopes of 1e-3) instead of only foreshortening. All of it is expressed in the
 element's ERLS frame like ``K`` and projected with ``P^T``; its energy ``U_G`` joins the
 elastic energy. The option also completes the elastic force on ``q``: the strain energy
 depends on ``q`` at fixed (world-frame) ``u`` through the element angles, and its
@@ -246,7 +250,7 @@ class FlexibleModel:
             return np.zeros(self.n)
         c, s, N, Gw, wGw, ax_a, ax_b, w = self._geometric(r, u)
         fa = 0.5 * self._ea_l * wGw                         # on the axial DOF of node a; -fa on b
-        fw = -N[:, None] * Gw
+        fw = -(N + fa)[:, None] * Gw                        # the membrane force N + EA/(2L) w^T G w
         fe = np.stack([c * fa - s * fw[:, 0], s * fa + c * fw[:, 0], fw[:, 1],
                        -c * fa - s * fw[:, 2], -s * fa + c * fw[:, 2], fw[:, 3]], 1)
         f = np.bincount(self.edofs.ravel(), weights=fe.ravel(), minlength=self.mech.n_full)
@@ -287,7 +291,7 @@ class FlexibleModel:
         if not self.geometric:
             return 0.0
         _, _, N, _, wGw = self._geometric(r, u)[:5]
-        return 0.5 * float(N @ wGw)
+        return float(0.5 * (N @ wGw) + 0.125 * (self._ea_l @ (wGw * wGw)))
 
     # -- equations of motion -----------------------------------------------------------------
     def generalized_force(self, t, x, v):
