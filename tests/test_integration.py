@@ -144,7 +144,20 @@ def test_exponential_phis_by_doubling_against_closed_forms_and_the_block_exponen
     """``e^{hJ}``, ``h phi_1``, ``h phi_2`` of an undamped oscillator (``omega h`` = 60: many
     doublings) against their closed forms, and of the 4,4,4 four-bar against one ``expm`` of
     the 3n block matrix."""
-    from flexmech_ros.core.linearization import _exponential_phis_block, exponential_phis
+    import scipy.linalg
+
+    from flexmech_ros.core.linearization import _balance, exponential_phis
+
+    def block_exponential(J, h):                  # one expm of [[hJ, I, 0], [0, 0, I], [0, 0, 0]]
+        n = J.shape[0]
+        d = _balance(J)
+        aug = np.zeros((3 * n, 3 * n))
+        aug[:n, :n] = J * (h * d[:, None] / d[None, :])
+        aug[:n, n:2 * n] = aug[n:2 * n, 2 * n:] = np.eye(n)
+        X = scipy.linalg.expm(aug)
+        back = d[None, :] / d[:, None]
+        return X[:n, :n] * back, h * X[:n, n:2 * n] * back, h * X[:n, 2 * n:] * back
+
 
     w, h = 6.0e4, 1e-3
     J = np.array([[0.0, -w * w], [1.0, 0.0]])             # velocity first, as the model's state
@@ -157,5 +170,5 @@ def test_exponential_phis_by_doubling_against_closed_forms_and_the_block_exponen
     np.testing.assert_allclose(Q, h * f((np.exp(lam) - 1 - lam) / lam**2), atol=1e-12 * w * h)
     model = FlexibleModel(load_mechanism(elements=[4, 4, 4], beta=5e-5))
     J, _ = model.jacobian_at_rest(np.array([0.9]))
-    for a, b in zip(exponential_phis(J, h), _exponential_phis_block(J, h)):
+    for a, b in zip(exponential_phis(J, h), block_exponential(J, h)):
         assert np.abs(a - b).max() < 1e-10 * np.abs(b).max()

@@ -183,7 +183,8 @@ def exponential_phis(J, h):
 
     (the squares of the block matrix ``exp([[Z, I, 0], [0, 0, I], [0, 0, 0]])``, whose first
     block row is ``[e, phi_1, phi_2]``) on matrices of the state's size: a tenth of the cost
-    of the exponential of that ``3n`` block matrix, the same result to rounding (tested).
+    of the exponential of that ``3n`` block matrix, the same result to rounding (tested
+    against it).
 
     Returns
     -------
@@ -210,19 +211,6 @@ def exponential_phis(J, h):
         e = e @ e
     back = d[None, :] / d[:, None]                      # D^-1 A D elementwise
     return e * back, h * p1 * back, h * p2 * back
-
-
-def _exponential_phis_block(J, h):
-    """The same three functions from one ``expm`` of the ``3n`` block matrix (for the tests)."""
-    n = J.shape[0]
-    d = _balance(J)
-    aug = np.zeros((3 * n, 3 * n))
-    aug[:n, :n] = J * (h * d[:, None] / d[None, :])
-    aug[:n, n:2 * n] = np.eye(n)
-    aug[n:2 * n, 2 * n:] = np.eye(n)
-    X = scipy.linalg.expm(aug)
-    back = d[None, :] / d[:, None]
-    return X[:n, :n] * back, h * X[:n, n:2 * n] * back, h * X[:n, 2 * n:] * back
 
 
 def phi1_step(J, h):

@@ -167,15 +167,17 @@ class ClosedLoop:
         return getattr(self.plant, "grid_step", None)
 
     def torque(self, x, q_ref):
+        return self._law(x, q_ref)[0]
+
+    def _law(self, x, q_ref):
+        """``(tau, e)``: the PID torque and the error of the state ``x``."""
         y, y_dot = self.measure(x[:-1])
-        return self.tau_ff + self.kp * (q_ref - y) + self.ki * x[-1] - self.kd * y_dot
+        e = q_ref - y
+        return self.tau_ff + self.kp * e + self.ki * x[-1] - self.kd * y_dot, e
 
     def rhs(self, x, v):
-        q_ref = v[0]
-        y, y_dot = self.measure(x[:-1])
-        tau = self.tau_ff + self.kp * (q_ref - y) + self.ki * x[-1] - self.kd * y_dot
-        dx = self.plant.rhs(x[:-1], np.array([tau]))
-        return np.append(dx, q_ref - y)
+        tau, e = self._law(x, v[0])
+        return np.append(self.plant.rhs(x[:-1], np.array([tau])), e)
 
     def jacobian(self, q):
         Fx, Fv = self.plant.jacobian(q)
