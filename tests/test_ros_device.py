@@ -83,8 +83,10 @@ def test_ros_time_stamps_any_qos_and_a_wrong_type_publisher_named(env, probe, do
     # while the plant keeps up: publication - stamp (the plant's own figure) and receipt - stamp
     # ROS time close to now() (not simulated time from 0); generous: a slow machine lags ms
     assert float(d["stamp_lag_us_p99"]) < 50_000, d
+    # (a semantic check: simulated time from 0 would be off by decades; the speed itself is
+    # `flexmech ros-bench`'s. 10 ms here failed once on a loaded CI machine: 12.2 ms p50.)
     lag = np.array(lag[100:])
-    assert np.percentile(lag, 50) < 0.01, f"stamps track now(): p50 {np.percentile(lag, 50) * 1e3:.2f} ms"
+    assert np.percentile(lag, 50) < 0.1, f"stamps track now(): p50 {np.percentile(lag, 50) * 1e3:.2f} ms"
 
 
 def test_typed_parameters_with_ranges_at_runtime_and_startup(env, probe):
