@@ -44,8 +44,11 @@ def test_reduced_mass_symmetric_positive_and_erls_is_strain_free(model, q):
                                err_msg="K S = 0: ERLS motion is rigid (eq. 30 has no K)")
 
 
+@pytest.mark.parametrize("stiffening", [False, True], ids=["linear-elastic", "geometric-stiffening"])
 @pytest.mark.parametrize("q", [0.0, 0.78])
-def test_rest_jacobian_against_finite_differences(model, q):
+def test_rest_jacobian_against_finite_differences(model, q, stiffening):
+    if stiffening:                      # the prestressed Jacobian of the option's terms too
+        model = FlexibleModel(load_mechanism(gravity=True, geometric_stiffening=True))
     rng = np.random.default_rng(1)
     u = rng.normal(size=model.n_u) * 1e-5
     v = np.array([0.03])

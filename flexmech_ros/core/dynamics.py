@@ -263,28 +263,18 @@ class FlexibleModel:
         dU_dphi = np.einsum("ei,ei->e", grad, turn)
         return np.concatenate([self.P.T @ f, -(S[self._angle_dofs].T @ dU_dphi)])
 
-    def _geometric_jacobian(self, t, u):
-        """``d f_G / d u`` at ``(q, u)`` by central differences (a prestressed equilibrium)."""
-        h = 1e-7 * max(1.0, float(np.abs(u).max()) * 1e3)
-        cols = []
-        for j in range(self.n_u):
-            e = np.zeros(self.n_u)
-            e[j] = h
-            cols.append((self.geometric_force(t.r, t.S, u + e) - self.geometric_force(t.r, t.S, u - e)) / (2 * h))
-        return np.array(cols).T
-
-    def _geometric_q_column(self, q, u, h=1e-6):
-        """``d f_G / d q`` at ``(q, u)`` (through the ERLS positions and sensitivities)."""
-        q = np.atleast_1d(np.asarray(q, dtype=float))
-        cols = []
-        for k in range(self.n_q):
-            dq = np.zeros(self.n_q)
-            dq[k] = h
-            plus, minus = self.kin.solve(q + dq), self.kin.solve(q - dq)
-            cols.append((self.geometric_force(plus.r, plus.S, u)
-                         - self.geometric_force(minus.r, minus.S, u)) / (2 * h))
-        self.kin.solve(q)
-        return np.array(cols).T
+    def _geometric_jacobian(self, t, q, u):
+        """``(d f_G / d u, d f_G / d q)`` at ``(q, u)`` by central differences (a prestressed
+        equilibrium; ``q`` moves the ERLS positions and sensitivities)."""
+        hu = 1e-7 * max(1.0, float(np.abs(u).max()) * 1e3)
+        du = [self.geometric_force(t.r, t.S, u + e) - self.geometric_force(t.r, t.S, u - e)
+              for e in hu * np.eye(self.n_u)]
+        q, hq, dq = np.atleast_1d(np.asarray(q, dtype=float)), 1e-6, []
+        for e in hq * np.eye(self.n_q):
+            plus, minus = self.kin.solve(q + e), self.kin.solve(q - e)
+            dq.append(self.geometric_force(plus.r, plus.S, u) - self.geometric_force(minus.r, minus.S, u))
+        self.kin.solve(q)                                   # continuation back at q
+        return np.array(du).T / (2 * hu), np.array(dq).T / (2 * hq)
 
     def geometric_energy(self, r, u):
         """``U_G`` [J], the strain energy of the von Karman term (zero when off)."""
@@ -364,7 +354,7 @@ class FlexibleModel:
             \begin{bmatrix} -\mathbf{M}_r^{-1}[\mathbf{D}\ \mathbf 0] &
               \mathbf{M}_r^{-1}[-\mathbf{K}\ \ \partial_q\mathbf h - \partial_q\mathbf{M}_r \mathbf a]\\
               \mathbf I & \mathbf 0\end{bmatrix},\quad
-            \mathbf h = \mathbf g + \mathbf B\mathbf v - \mathbf K\mathbf u,\
+            \mathbf h = \mathbf g + \mathbf B\mathbf v - \mathbf K\mathbf u\ (+\,\mathbf f_G),\
             \mathbf a = \mathbf M_r^{-1}\mathbf h .
 
         At an equilibrium ``a = 0`` and this is eq. (46): ``A^{-1}`` times
@@ -380,6 +370,8 @@ class FlexibleModel:
         v = np.zeros(self.n_in) if v is None else np.asarray(v, dtype=float)
         t, d = self.terms(q, derivatives=True)
         h = t.g + t.B @ v - t.K @ u
+        if self.geometric:
+            h = h + self.geometric_force(t.r, t.S, u)
         a = t.Minv @ h
         dh = d["g"] + np.einsum("ijk,j->ik", d["B"], v) - np.einsum("ijk,j->ik", d["KP"], u)
         dq = t.Minv @ (dh - np.einsum("ijk,j->ik", d["Mr"], a))
@@ -387,8 +379,9 @@ class FlexibleModel:
         Fx[:n, :nu] = -t.Minv @ t.D
         Fx[:n, n:n + nu] = -t.Minv @ t.K
         if self.geometric and np.any(u):
-            Fx[:n, n:n + nu] += t.Minv @ self._geometric_jacobian(t, u)
-            dq = dq + t.Minv @ self._geometric_q_column(q, u)
+            d_u, d_q = self._geometric_jacobian(t, q, u)
+            Fx[:n, n:n + nu] += t.Minv @ d_u
+            dq = dq + t.Minv @ d_q
         Fx[:n, n + nu:] = dq
         Fx[n:, :n] = np.eye(n)
         Fv = np.zeros((2 * n, self.n_in))
