@@ -65,9 +65,14 @@ class RecordedRun:
         if not js:
             raise ValueError(f"{path}: no {name[JOINTS]} messages recorded")
         # The recorder may hear joint_states a moment before ground_truth/erls (topics match one
-        # by one at start-up): the run begins at the first joint state that has its q.
-        first = next((i for i, j in enumerate(js) if j[0] in erls), 0) if erls else 0
-        self.t, self.t_log, self.shaft, self.tau = (np.array(c) for c in zip(*js[first:]))
+        # by one at start-up), and stop between the two publications of a step at the end: the
+        # run spans the joint states from the first to the last that has its q.
+        first, last = 0, len(js)
+        if erls:
+            has_q = [i for i, j in enumerate(js) if j[0] in erls]
+            if has_q:
+                first, last = has_q[0], has_q[-1] + 1
+        self.t, self.t_log, self.shaft, self.tau = (np.array(c) for c in zip(*js[first:last]))
         self.cmd_log_t = np.array(cmd_log)
         # q at the joint-state stamps (same stamps: one publication of both per step)
         self.q = np.array([erls.get(t, np.nan) for t in self.t])

@@ -110,14 +110,17 @@ def test_plant_integrates_exactly_the_model(env, probe):
             pub.publish(Float64MultiArray(data=[float(rng.uniform(-0.05, 0.05))]))
             time.sleep(float(rng.uniform(0.005, 0.03)))
         time.sleep(0.3)
-    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in js])
-    idx = np.round(stamps / 1e-3).astype(int)
-    assert np.all(np.diff(idx) == 1), "one joint state per physics step, no gaps"
-    tau = np.array([m.effort[0] for m in js])
-    assert [m.header.stamp for m in erls[:len(js)]] == [m.header.stamp for m in js[:len(erls)]]
+    for msgs in (js, erls):
+        stamps = np.array([_t(m) for m in msgs])
+        assert np.all(np.diff(np.round(stamps / 1e-3)) == 1), "one message per physics step, no gaps"
     assert list(js[0].name) == ["crank_joint", "coupler_joint", "rocker_joint"] and list(erls[0].name) == ["crank_erls"]
-    n = min(len(js), len(erls))
-    tau, q = tau[:n], np.array([m.position[0] for m in erls[:n]])
+    # The probe's two subscriptions match the plant one by one (either may hear the first
+    # messages alone): pair them by stamp; every stamp both heard is one step of both topics.
+    erls_q = {(m.header.stamp.sec, m.header.stamp.nanosec): m.position[0] for m in erls}
+    pairs = [(m.effort[0], erls_q[(m.header.stamp.sec, m.header.stamp.nanosec)]) for m in js
+             if (m.header.stamp.sec, m.header.stamp.nanosec) in erls_q]
+    assert len(pairs) > 0.9 * min(len(js), len(erls)), "the two topics share their stamps"
+    tau, q = (np.array(c) for c in zip(*pairs))
     assert tau[0] == 0.0 and q[0] == 0.0, "recording starts at rest, before the first command"
     replay = Plant()                      # at rest: the same state whatever the plant's sim time
     err = 0.0
