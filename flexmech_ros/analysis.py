@@ -6,13 +6,9 @@ No rclpy: bags are read with ``rosbags`` (:func:`flexmech_ros.bags.iter_messages
 import numpy as np
 
 from .bags import iter_messages
+from .topics import COMMANDS as CMD, DIAGNOSTICS as DIAG, GT_ELASTIC as ELASTIC, GT_ERLS as ERLS, JOINT_STATES as JOINTS
 
-JOINTS = "joint_states"
-ERLS = "ground_truth/erls"
-ELASTIC = "elastic_displacements"
 CTRL_STATE = "pid_controller_node/controller_state"
-CMD = "effort_controller/commands"
-DIAG = "/diagnostics"
 
 
 def _stamp(msg):

@@ -198,7 +198,7 @@ def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
         assert rec.proc.returncode == 0, rec.output()
     assert "no gaps" in rec.output(), rec.output()[-1500:]
     data = read_topics(bag)
-    for topic in ("/joint_states", "/ground_truth/erls", "/elastic_displacements"):
+    for topic in ("/joint_states", "/ground_truth/erls", "/ground_truth/elastic_displacements"):
         st = np.array([_t(m) for _, m in data[topic]])
         received = np.array([t for t, _ in data[topic]]) * 1e-9
         assert np.diff(received).max() > 4.0, f"{topic}: the stall is inside the recording"

@@ -56,7 +56,7 @@ def test_closed_loop_three_processes_match_offline(env, tmp_path):
         assert rec.proc.returncode == 0, rec.output()
     run = RecordedRun(bag)
     assert missing_stamps(run.t) == 0, "gaps in /joint_states"
-    assert missing_stamps(run.t_el) == 0, "gaps in /elastic_displacements"
+    assert missing_stamps(run.t_el) == 0, "gaps in /ground_truth/elastic_displacements"
     step_idx = np.flatnonzero(run.tau != 0.0)[0]
     t_step = run.t[step_idx]
     assert np.all(run.q[:step_idx] == 0.0), "the bag holds the rest before the step"
@@ -289,7 +289,7 @@ def test_recorder_keeps_what_it_has(env, tmp_path, sig):
     assert rec.proc.returncode == 0, rec.output()
     data = read_topics(bag)
     out = rec.output()
-    for topic in ("/joint_states", "/elastic_displacements"):
+    for topic in ("/joint_states", "/ground_truth/elastic_displacements"):
         assert f"{topic}: {len(data[topic])}" in out, f"counts at exit match the bag ({topic}): {out}"
     st = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in data["/joint_states"]])
     assert missing_stamps(st) == 0, f"{missing_stamps(st)} missing of {len(st)}; {out}"

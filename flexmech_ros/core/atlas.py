@@ -542,13 +542,10 @@ class Atlas:
 
     # -- physical state ---------------------------------------------------------------------
     def nodal_state(self, chart, x):
-        """Deformed nodal positions ``b`` and velocities ``b_dot`` (shape (n_full,) each)."""
-        model, table = self.charts[chart].model, self.systems[chart].table
-        n, nu = model.n, model.n_u
-        q = x[n + nu]
-        r = table.field(q, "r")
-        S = table.slope(q, "r")
-        return r + model.P @ x[n:n + nu], S * x[nu] + model.P @ x[:nu], r
+        """Deformed nodal positions ``b``, velocities ``b_dot`` and ERLS positions ``r`` (shape
+        (n_full,) each), from :meth:`TermTable.nodal`."""
+        kin = self.systems[chart].table.nodal(x)
+        return kin[3], kin[4], kin[0]
 
     def convert(self, x, src, dst):
         """The state of chart ``src`` expressed in chart ``dst``, or None when it is not there.

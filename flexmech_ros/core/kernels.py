@@ -1,5 +1,6 @@
 r"""The compiled real-time step: :meth:`ExponentialIntegrator.step` of a tabulated
-:class:`~flexmech_ros.core.systems.NonlinearSystem` as one numba function.
+:class:`~flexmech_ros.core.systems.NonlinearSystem` as one numba function, and the per-step
+evaluations around it.
 
 The Python step (:mod:`flexmech_ros.core.integration`) makes about 170 small numpy calls
 per step, so its cost (~200 us) hardly depends on the mesh. :func:`etd2rk_step` does the
@@ -10,11 +11,17 @@ the state diverges, it returns a status and the Python step runs instead (it fil
 cell, or raises the error the user sees). ``tests/test_kernels.py`` holds the two steps
 equal. :func:`zoh_step` is the exact step of a linear (affine) system, compiled the same way.
 
+Around the step, each a few dozen numpy calls' work in one call, with the numpy path kept
+beside it (taken when numba is absent or a cell is not filled; ``tests/test_fast_paths.py``
+holds the two equal): the nodal kinematics and the state derivative on a term table
+(:class:`TermKernels`, for :meth:`~flexmech_ros.core.tables.TermTable.nodal` and the plant's
+accelerations), and the sensors' true values and sampling (:mod:`~flexmech_ros.core.sensors`).
+
 numba is imported, and the functions compiled (or loaded from numba's on-disk cache, next to
-this file), when the first :class:`CompiledStep` is made: :func:`available`. Without numba the
-Python step runs. The dot products may be reassociated (``fastmath``: vectorized sums), so the
-two steps agree to rounding (1e-9 relative over 3000 steps), not bit for bit; each is
-deterministic.
+this file), when the first :class:`CompiledStep` or sensor suite is made: :func:`available`.
+Without numba the Python step runs. The dot products may be reassociated (``fastmath``:
+vectorized sums), so the two steps agree to rounding (1e-9 relative over 3000 steps), not
+bit for bit; each is deterministic.
 """
 
 import importlib.util
@@ -106,6 +113,32 @@ def _rhs(x, v, s0, t, values, slopes, n, nu, n_in, cz, ck, cg, cd, width, z, fz,
         out[i] = _cell_dot(values, slopes, s0, w, i * n, n, fz)
     for i in range(n):
         out[n + i] = x[i]
+
+
+@_jit
+def _jet_weights(t, dq):
+    """Weights of a cell's ``(b - a, dq a', dq b')`` giving the cubic Hermite interpolant at ``t``
+    minus ``a`` and its first two ``q``-derivatives (as :func:`.tables._jet_weights`)."""
+    t2 = t * t
+    t3 = t2 * t
+    dq2 = dq * dq
+    return ((3 * t2 - 2 * t3, t3 - 2 * t2 + t, t3 - t2),
+            ((6 * t - 6 * t2) / dq, (3 * t2 - 4 * t + 1) / dq, (3 * t2 - 2 * t) / dq),
+            ((6 - 12 * t) / dq2, (6 * t - 4) / dq2, (6 * t - 2) / dq2))
+
+
+@_jit
+def _cell_jet(values, slopes, s0, t, dq, off, out):
+    """Rows 0-2 of ``out`` (m columns): the interpolant of ``values/slopes[:, off:off + m]`` in the
+    cell at slot ``s0`` and its first two ``q``-derivatives."""
+    w0, w1, w2 = _jet_weights(t, dq)
+    for j in range(out.shape[1]):
+        a = values[s0, off + j]
+        d = values[s0 + 1, off + j] - a
+        da, db = slopes[s0, off + j], slopes[s0 + 1, off + j]
+        out[0, j] = a + (w0[0] * d + w0[1] * da + w0[2] * db)
+        out[1, j] = w1[0] * d + w1[1] * da + w1[2] * db
+        out[2, j] = w2[0] * d + w2[1] * da + w2[2] * db
 
 
 @_jit
@@ -324,15 +357,138 @@ def zoh_step(Ad, Bd, cd, x, v, max2, out):
     return sq <= max2
 
 
+@_jit
+def nodal_kinematics(x, x_dot, values, slopes, filled, grid, dims, dofmap, out):
+    """Nodal kinematics of the state ``x`` from its term table into the rows of ``out``.
+
+    Rows ``r``, ``S``, ``dS/dq``, ``b``, ``b_dot`` and, when ``out`` has six rows, ``b_ddot`` from
+    the state derivative ``x_dot`` (see :meth:`~flexmech_ros.core.tables.TermTable.nodal`).
+    ``grid``, ``dims``: of :class:`TermKernels`; ``dofmap`` (n_full,): the independent elastic
+    DOF of each nodal DOF, -1 for none (``P`` as an index). Returns :data:`OK`, or 1 when the
+    cell of ``q`` is not filled or off the table.
+    """
+    n, nu = dims[4], dims[5]
+    s0, t = _term_cell(x[n + nu], grid[0], grid[1], dims[0], dims[1], dims[2], dims[3], filled)
+    if s0 < 0:
+        return 1
+    _cell_jet(values, slopes, s0, t, grid[1], dims[12], out)
+    qd, qdd = x[nu], x_dot[nu]
+    accelerations = out.shape[0] > 5
+    for i in range(out.shape[1]):
+        d = dofmap[i]
+        u, ud, udd = 0.0, 0.0, 0.0
+        if d >= 0:
+            u, ud, udd = x[n + d], x[d], x_dot[d]
+        out[3, i] = out[0, i] + u
+        out[4, i] = out[1, i] * qd + ud
+        if accelerations:
+            out[5, i] = out[1, i] * qdd + out[2, i] * qd * qd + udd
+    return OK
+
+
+@_jit
+def state_derivative(x, v, values, slopes, filled, grid, dims, out):
+    """``x_dot`` of the tabulated non-linear system (:meth:`NonlinearSystem.rhs` without geometric
+    stiffening) into ``out``; returns :data:`OK`, or 1 when the cell of ``q`` is not filled."""
+    n, nu, width = dims[4], dims[5], dims[11]
+    s0, t = _term_cell(x[n + nu], grid[0], grid[1], dims[0], dims[1], dims[2], dims[3], filled)
+    if s0 < 0:
+        return 1
+    _rhs(x, v, s0, t, values, slopes, n, nu, dims[6], dims[7], dims[8], dims[9], dims[10], width,
+         np.empty(width), np.empty(n), out)
+    return OK
+
+
+@_jit
+def _direction(r, d):
+    """``(cos, sin)`` of the ERLS angle of the element with the DOFs ``d`` (6,)."""
+    dx = r[d[3]] - r[d[0]]
+    dy = r[d[4]] - r[d[1]]
+    h = math.hypot(dx, dy)
+    return dx / h, dy / h
+
+
+@_jit
+def strain_truth(r, u, dofs, weights, out):
+    """Every gauge's ``[cos, sin, 1] @ weights @ u_e`` into ``out`` (n_g, 1) (see
+    :meth:`SensorSuite._strain_truth`)."""
+    for i in range(dofs.shape[0]):
+        d = dofs[i]
+        c, s = _direction(r, d)
+        acc = 0.0
+        for j in range(6):
+            acc += (c * weights[i, 0, j] + s * weights[i, 1, j] + weights[i, 2, j]) * u[d[j]]
+        out[i, 0] = acc
+
+
+@_jit
+def accel_truth(r, u, bdd, bd, dofs, weights, gravity_local, out):
+    """Every accelerometer's ``[a_x, a_y, omega_z]`` into ``out`` (n_a, 3) (see
+    :meth:`SensorSuite._accel_truth`; ``weights`` (n_a, 3, 4, 18) act on
+    ``[u_e, bdd_e, bd_e]``)."""
+    for i in range(dofs.shape[0]):
+        d = dofs[i]
+        c, s = _direction(r, d)
+        q0 = q1 = q2 = q3 = 0.0
+        for j in range(18):
+            src = u if j < 6 else (bdd if j < 12 else bd)
+            e = src[d[j % 6]]
+            q0 += (c * weights[i, 0, 0, j] + s * weights[i, 1, 0, j] + weights[i, 2, 0, j]) * e
+            q1 += (c * weights[i, 0, 1, j] + s * weights[i, 1, 1, j] + weights[i, 2, 1, j]) * e
+            q2 += (c * weights[i, 0, 2, j] + s * weights[i, 1, 2, j] + weights[i, 2, 2, j]) * e
+            q3 += (c * weights[i, 0, 3, j] + s * weights[i, 1, 3, j] + weights[i, 2, 3, j]) * e
+        fx = q0 - (c * gravity_local[0, 0] + s * gravity_local[1, 0])
+        fy = q1 - (c * gravity_local[0, 1] + s * gravity_local[1, 1])
+        cw, sw = math.cos(q2), math.sin(q2)
+        out[i, 0] = cw * fx + sw * fy
+        out[i, 1] = cw * fy - sw * fx
+        out[i, 2] = q3
+
+
+@_jit
+def sample(true, bias, sigma, noise, quantization, out):
+    """``true + bias + sigma noise``, rounded to the nearest multiple of ``quantization`` where it
+    is positive, into ``out`` (all shape (n, width); see :meth:`ChannelGroup.sample`)."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            v = true[i, j] + bias[i, j] + sigma[i, j] * noise[i, j]
+            q = quantization[i, j]
+            out[i, j] = q * np.rint(v / q) if q > 0.0 else v
+
+
+@_jit
+def encoder_post(v, angle0, res, window, span, history, i, out):
+    """Counting encoders' angles and rates from their sampled angles ``v[:, 0]`` into ``out``
+    (n, 2) (see :meth:`_EncoderGroup.post`); the counts go to column ``i`` of the ring
+    ``history``."""
+    m = history.shape[1]
+    for e in range(v.shape[0]):
+        counts = np.floor((v[e, 0] - angle0[e]) / res[e])          # a float: NaN stays NaN
+        history[e, i % m] = counts
+        out[e, 0] = angle0[e] + counts * res[e]
+        out[e, 1] = (counts - history[e, (i - window[e]) % m]) * res[e] / span[e]
+
+
 def _warm_up():
-    """Compile (or load) :func:`etd2rk_step` for the argument types of the tables, on dummies: a
-    plant's first step must not wait for the compiler."""
+    """Compile (or load) the kernels for the argument types of the tables and sensors, on dummies:
+    a plant's first step must not wait for the compiler."""
     f8, i8 = np.float64, np.int64
     one, f4 = np.zeros((1, 1, 1)), np.float32
     etd2rk_step(np.zeros(2), np.zeros(1), one[0], one[0].astype(f4), one, np.zeros(1, np.uint8),
                 one, one.astype(f4), one.astype(f4), np.zeros(1, np.uint8), np.array([0.0, 0.01], f8),
                 np.zeros(13, i8), np.zeros((0, 2), i8), 1.0, np.zeros(2))
     zoh_step(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros(1))
+    cell = (one[0], one[0].astype(f4), np.zeros(1, np.uint8), np.array([0.0, 0.01]),
+            np.zeros(13, i8))
+    nodal_kinematics(np.zeros(2), np.zeros(2), *cell, np.zeros(1, i8), np.zeros((5, 1)))
+    state_derivative(np.zeros(2), np.zeros(1), *cell, np.zeros(2))
+    vec, none = np.zeros(1), np.zeros((0, 6), i8)
+    strain_truth(vec, vec, none, np.zeros((0, 3, 6)), np.zeros((0, 1)))
+    accel_truth(vec, vec, vec, vec, none, np.zeros((0, 3, 4, 18)), np.zeros((2, 2)),
+                np.zeros((0, 3)))
+    sample(*[np.zeros((1, 1))] * 6)
+    encoder_post(np.zeros((0, 2)), vec, vec, np.zeros(1, i8), vec, np.zeros((0, 1)), 1,
+                 np.zeros((0, 2)))
 
 
 class CompiledStep:
@@ -389,3 +545,61 @@ class CompiledStep:
             self.fallbacks += 1
             return None
         return out
+
+
+class TermKernels:
+    """The compiled evaluations on one :class:`~flexmech_ros.core.tables.TermTable`:
+    :func:`nodal_kinematics` and :func:`state_derivative`.
+
+    Each returns None, and the caller takes the numpy path, when the kernels are not compiled
+    (:func:`available` has not run: this class never compiles), when the cell of ``q`` is not
+    filled yet, or (:meth:`rhs`) when the model has geometric stiffening.
+    """
+
+    def __init__(self, table):
+        self.table = table
+        model, cols, g = table.model, table._columns, table.grid
+        self.grid = np.array([g.q0, g.dq])
+        #: ``(k_lo, k_hi, n_period or 0, n_slots, n, n_u, n_in, c_c, c_K, c_Gy, c_D, width,
+        #: offset of r)``.
+        self.dims = np.array([g.k_lo, g.k_hi, g.n_period or 0, table._n_slots, model.n, model.n_u,
+                              model.n_in, cols["c"].start, cols["K"].start, cols["Gy"].start,
+                              cols["D"].start, table.force_width, table._slices["r"][0].start],
+                             dtype=np.int64)
+        self.dofmap = np.ascontiguousarray(model.mech.dofmap, dtype=np.int64)
+        self.geometric = model.geometric
+        self.n_state = 2 * model.n
+        self._bound = None
+
+    def _stores(self):
+        """``(values, slopes, filled)`` of the table, or None (not compiled, nothing filled)."""
+        t, b = self.table, self._bound
+        if not _STATE["compiled"] or t._stores is None:
+            return None
+        if b is None or b[3] is not t._stores:
+            values, slopes = t._stores[:2]
+            if not (values.flags.c_contiguous and slopes.flags.c_contiguous):
+                return None
+            # the fill mask is a view of the table's bytearray: cells filled later are seen
+            b = self._bound = (values, slopes, np.frombuffer(t._filled, dtype=np.uint8), t._stores)
+        return b
+
+    def nodal(self, x, x_dot=None):
+        """:func:`nodal_kinematics`: shape (5, n_full), or (6, n_full) with ``x_dot``; or None."""
+        b = self._stores()
+        if b is None:
+            return None
+        out = np.empty((5 if x_dot is None else 6, len(self.dofmap)))
+        status = nodal_kinematics(x, x if x_dot is None else x_dot, b[0], b[1], b[2], self.grid,
+                                  self.dims, self.dofmap, out)
+        return out if status == OK else None
+
+    def rhs(self, x, v):
+        """:func:`state_derivative`: ``x_dot``, shape (2 n,); or None."""
+        b = self._stores()
+        if b is None or self.geometric:
+            return None
+        out = np.empty(self.n_state)
+        status = state_derivative(x, np.asarray(v, dtype=float), b[0], b[1], b[2], self.grid,
+                                  self.dims, out)
+        return out if status == OK else None

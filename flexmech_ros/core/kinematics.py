@@ -174,12 +174,13 @@ class ErlsKinematics:
             f"closing at joint {self.labels[worst]} leaves a gap of "
             f"{np.hypot(*res[2 * worst:2 * worst + 2]):.3g} m after {max_iter} Newton iterations")
 
-    def solve(self, q):
+    def solve(self, q, check=True):
         """ERLS configuration at ``q``, following the assembly branch continuously.
 
         Starts from the last solution (or the reference configuration) and
         walks towards ``q`` in steps of at most 0.05 rad so that Newton stays
-        on the branch selected by the joint guesses.
+        on the branch selected by the joint guesses. ``check=False`` skips the test of the
+        ERLS choice (:class:`SingularERLSError`): for the rigid configuration alone.
 
         Returns
         -------
@@ -198,9 +199,9 @@ class ErlsKinematics:
         else:
             for k in range(1, n_sub + 1):
                 z = self._newton(z, q_prev + dq * k / n_sub)
-        return self._state(z, q)
+        return self._state(z, q, check)
 
-    def _state(self, z, q):
+    def _state(self, z, q, check=True):
         J = self.jacobian(z)
         rhs = np.zeros((self.n_z, self.n_q))
         rhs[2 * self.n_pairs + np.arange(self.n_q), np.arange(self.n_q)] = 1.0
@@ -235,7 +236,8 @@ class ErlsKinematics:
         st.r, st.S, st.dS = r, S, dS
         st.phi = z[3 * self.el_link + 2]
         st.dphi = dz[3 * self.el_link + 2]
-        self._check_erls(S, q)
+        if check:
+            self._check_erls(S, q)
         return st
 
     def _check_erls(self, S, q):

@@ -27,9 +27,9 @@ The design chain of :func:`design_lqg` at an operating point ``q``:
    the torque and its change per sample (a smooth command keeps its effect when the loop's
    timing jitters).
 5. **Steady-state Kalman filter** (current estimator) of ``xi`` from the measurements a
-   rig would have: the shaft encoder and the elastic displacements of chosen points (the
-   ``elastic_displacements`` topic: no strain-gauge or accelerometer model exists yet),
-   driven by a torque disturbance and a small process noise on every state; the noise
+   design would use: the shaft encoder and the elastic displacements of chosen points
+   (the ``ground_truth/elastic_displacements`` topic; a design on the rig's strain gauges
+   or accelerometers, :mod:`~flexmech_ros.core.sensors`, is not made yet), driven by a torque disturbance and a small process noise on every state; the noise
    levels are in :class:`LqgWeights`.
 
 The control law of :class:`LqgController` per sample (measurement ``y_j``, set-point ``r``)::

@@ -148,9 +148,19 @@ def load_mechanism(path=None, *, elements=None, gravity=None, alpha=None, beta=N
 
 
 def with_overrides(desc, *, elements=None, gravity=None, alpha=None, beta=None,
-                   stiffness_scale=None, geometric_stiffening=None):
-    """Copy of a description dict with the given settings replaced."""
+                   stiffness_scale=None, geometric_stiffening=None, payload=None):
+    """Copy of a description dict with the given settings replaced.
+
+    ``payload``: ``{'joint': name, 'mass': kg}``, a point mass added at a joint (to any there).
+    """
     desc = copy.deepcopy(desc)
+    if payload:
+        if not isinstance(payload, dict) or set(payload) != {"joint", "mass"}:
+            raise ConfigurationError(f"payload must be a mapping with the keys joint and mass, got {payload!r}")
+        if payload["joint"] not in (desc.get("joints") or {}):
+            raise ConfigurationError(f"payload: joint {payload['joint']!r} is not a joint of the mechanism "
+                                     f"(joints: {', '.join(desc.get('joints') or {})})")
+        desc["point_masses"] = list(desc.get("point_masses") or []) + [dict(payload)]
     if geometric_stiffening is not None:
         desc["geometric_stiffening"] = bool(geometric_stiffening)
     if elements is not None:

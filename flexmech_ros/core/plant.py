@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from .drive import Drives
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, require_positive
 from .systems import LinearSystem
@@ -156,15 +157,23 @@ class JointReadout:
 
     def read(self, b, rate):
         """Joint angles [rad] and rates [rad/s] from nodal positions ``b`` and velocities ``rate``."""
-        raw = np.where(self._rel, b[self._b] - b[self._a], b[self._a] + self._off)
         if self._prev is None:
+            # every joint as one product (rows e_b - e_a between links, e_a at a ground pin),
+            # built with the first reading after a reset
+            rows = np.arange(len(self._a))
+            self._gather = np.zeros((len(rows), len(b)))
+            self._gather[rows, self._a] = np.where(self._rel, -1.0, 1.0)
+            self._gather[rows[self._rel], self._b[self._rel]] = 1.0
+            self._offset = np.where(self._rel, 0.0, self._off)
+            raw = self._gather.dot(b) + self._offset
             pos = np.remainder(raw + np.pi, 2 * np.pi) - np.pi
             pos[self._shaft] = raw[self._shaft]         # a motor shaft starts at its own angle
         else:
             prev = self._prev
+            raw = self._gather.dot(b) + self._offset
             pos = prev + np.remainder(raw - prev + np.pi, 2 * np.pi) - np.pi
         self._prev = pos
-        return pos, np.where(self._rel, rate[self._b] - rate[self._a], rate[self._a])
+        return pos, self._gather.dot(rate)
 
 
 class CommandRejected(FlexmechError, ValueError):
@@ -212,12 +221,25 @@ class Plant:
     fault_max_deflection : float
         Overdeflection fault: an elastic nodal displacement beyond this [m] (far outside the
         small-deformation model).
+    sensors : dict or str, optional
+        The sensors of a rig (:mod:`flexmech_ros.core.sensors`): the ``sensors:`` section of a
+        YAML, or the YAML's path. Without them the plant measures its joints exactly.
+    drive : dict or str, optional
+        The motor drives (:mod:`flexmech_ros.core.drive`): the ``drive:`` section or the YAML's
+        path. Without them every input is an ideal torque source.
+    payload : dict, optional
+        ``{'joint': name, 'mass': kg}``: a point mass added at a joint.
+    stiffness_scale : float
+        Factor on every link's EJ and EA (a model uncertainty; 1: the YAML's).
+    seed : int
+        Seed of the sensors' noise (:meth:`reset` restarts the same streams).
     """
 
     def __init__(self, *, model_kind="nonlinear", config=None, mechanism=None, elements=None,
                  gravity=False, alpha=0.0, beta=0.0, dt=1e-3, initial_q=0.0, torque_limit=2.0,
                  command_timeout=0.1, damping_ratio=0.0, fault_max_rate=200.0, fault_max_deflection=0.05,
-                 prebuild=True, progress=None):
+                 prebuild=True, progress=None, sensors=None, drive=None, payload=None, seed=0,
+                 stiffness_scale=1.0):
         if model_kind not in ("nonlinear", "linear"):
             raise ConfigurationError(f"model must be 'nonlinear' or 'linear', got {model_kind!r}")
         self.dt = require_positive("physics step dt [s]", dt)
@@ -239,6 +261,8 @@ class Plant:
             desc = mechanism.description if isinstance(mechanism, Mechanism) else mechanism
         else:
             desc = load_mechanism(config).description
+        desc = with_overrides(desc, payload=payload,
+                              stiffness_scale=None if stiffness_scale == 1.0 else stiffness_scale)
         if zeta > 0:
             alpha, beta = rayleigh_for_damping(
                 Mechanism(with_overrides(desc, elements=elements, gravity=gravity)), float(initial_q), zeta)
@@ -287,9 +311,43 @@ class Plant:
         self.joint_inputs = np.array([[1.0 if mech.input_nodes[k] in (a, b) else 0.0
                                        for k in range(mech.n_in)] for _, a, b, _ in js]).reshape(
                                            len(js), mech.n_in)
+        self.drives = Drives(_section(drive, "drive"), mech.input_names, self.dt)
+        self._B = mech.input_matrix
+        if not self.drives.ideal:
+            self._step_inertia = self._joint_step_inertia()
+        self.sensors = None
+        sensor_config = _section(sensors, "sensors")
+        if sensor_config:
+            from .sensors import SensorSuite
+
+            self.sensors = SensorSuite(sensor_config, mech, self.dt, seed=seed)
+        #: Readings of the sensors released by the steps so far, oldest first; the caller
+        #: takes them (:meth:`take_readings`).
+        self.readings = []
+        self.disturbance = np.zeros(mech.n_in)
         self.t = 0.0
         self.steps = 0
         self.reset()
+
+    def _joint_step_inertia(self):
+        """Each input's step inertia at rest at ``initial_q``: ``dt`` over the change of the
+        input joint's rate in one step under a unit torque [kg m^2] (for the drives' friction)."""
+        out = np.empty(self.mech.n_in)
+        for k in range(self.mech.n_in):
+            x = self.sim.integrator.step(self.x0.copy(), np.eye(self.mech.n_in)[k])
+            model = self.atlas.charts[0].model if self.atlas is not None else self.model
+            S = self.table.slope(x[model.n + model.n_u], "r")
+            bd = S * x[model.n_u] + model.P @ x[:model.n_u]
+            out[k] = self.dt / (self._B[:, k] @ bd)
+        return out
+
+    def set_disturbance(self, torque):
+        """External torque [N m] on each input's joint (a load, a push), held until changed;
+        not part of the drive's reported effort."""
+        v = np.asarray(torque, dtype=float).reshape(-1)
+        if v.shape != (self.mech.n_in,) or not np.all(np.isfinite(v)):
+            raise ConfigurationError(f"disturbance must be {self.mech.n_in} finite torque(s) [N m], got {torque!r}")
+        self.disturbance = v
 
     def set_limits(self, *, torque_limit, command_timeout):
         """Validate and set the drive limits (usable while running)."""
@@ -359,8 +417,11 @@ class Plant:
         self.error = None
         self.tau = np.zeros(n_in)
         self._latched = np.zeros(n_in)
+        self.drives.reset()
         self.readout.reset()
         self._read()
+        if self.sensors is not None:
+            self.sensors.reset(self.kinematics())
 
     def pause(self):
         """Hold the mechanism where it is (velocities zeroed, the deflection kept), torque zero;
@@ -382,6 +443,7 @@ class Plant:
         self.sim.set_state(x, chart=self.sim.chart)
         self.tau = np.zeros(self.model.n_in)
         self._latched = np.zeros(self.model.n_in)
+        self.drives.reset()
         self._read()
 
     def _fault(self, reason):
@@ -402,40 +464,68 @@ class Plant:
         """
         held = self.error is not None or self.paused
         if not held:
-            self.tau = self._latched if torque is None else np.array(torque, dtype=float).reshape(-1)
+            if torque is not None:
+                self.tau = np.array(torque, dtype=float).reshape(-1)
+            elif self.drives.ideal:
+                self.tau = self._latched
+            else:
+                self.tau = self.drives.step(self._latched, self._B.T @ self._kin[1], self._step_inertia)
             self._latched = self.applied_torque()
             x_before, chart_before = self.sim.x.copy(), self.sim.chart
             try:
-                self.sim.step(self.tau)
+                self.sim.step(self.tau + self.disturbance)
             except Exception as exc:  # noqa: BLE001 - any failure of a step is a fault, never an exit
                 self.sim.set_state(x_before, chart=chart_before)
                 self._fault(str(exc) if isinstance(exc, FlexmechError) else f"{type(exc).__name__}: {exc}")
                 held = True
         self.steps += 1
         self.t = self.steps * self.dt
-        if held:
-            return False
-        try:
-            self._read()
-            reason = self._limit_violation()
-        except Exception as exc:  # noqa: BLE001
-            reason = f"{type(exc).__name__}: {exc}"
-        if reason:
-            self.sim.set_state(x_before, chart=chart_before)
-            self._fault(reason)
-            return False
-        return True
+        if not held:
+            try:
+                self._read()
+                reason = self._limit_violation()
+            except Exception as exc:  # noqa: BLE001
+                reason = f"{type(exc).__name__}: {exc}"
+            if reason:
+                self.sim.set_state(x_before, chart=chart_before)
+                self._fault(reason)
+                held = True
+        if self.sensors is not None:
+            try:
+                self.readings.extend(self.sensors.update(self.t, self.kinematics()))
+            except FlexmechError as exc:            # a sensor never stops the plant
+                self._fault(f"sensors: {exc}")
+                held = True
+        return not held
+
+    @property
+    def motor_torque(self):
+        """Torque each drive's motor gives over the last step [N m] (its reported effort: the
+        applied torque before the joint's friction; the applied torque for an ideal source)."""
+        return self.tau if self.drives.ideal else self.drives.motor_torque
+
+    def take_readings(self):
+        """The sensor readings released since the last call (:class:`~flexmech_ros.core.sensors.Reading`)."""
+        out, self.readings = self.readings, []
+        return out
 
     def _read(self):
-        self._pos, self._vel = self.readout.read(*self._nodal()[:2])
+        self._kin = self._nodal()
+        self._pos, self._vel = self.readout.read(*self._kin[:2])
 
     def _limit_violation(self):
         m, x = self._chart_model(), self.sim.x
-        rates = np.concatenate([self._vel, x[m.n_u:m.n]])
+        # no entry exceeds the 2-norm of its vector, nor a nodal translation the 2-norm of u:
+        # within half of each limit (room for rounding) the checks below cannot fail
+        u, qd = x[m.n:m.n + m.n_u], x[m.n_u:m.n]
+        if self._vel.dot(self._vel) + qd.dot(qd) <= 0.25 * self.fault_max_rate ** 2 \
+                and u.dot(u) <= 0.25 * self.fault_max_deflection ** 2:
+            return None
+        rates = np.concatenate([self._vel, qd])
         if not np.all(np.abs(rates) <= self.fault_max_rate):
             return (f"overspeed: a joint rate reached {np.nanmax(np.abs(rates)):.4g} rad/s "
                     f"(fault_max_rate {self.fault_max_rate:g} rad/s)")
-        U = m.P @ x[m.n:m.n + m.n_u]
+        U = m.P @ u
         d = np.hypot(U[0::3], U[1::3])          # nodal translations (not the rotations)
         if not np.all(d <= self.fault_max_deflection):
             return (f"overdeflection: an elastic displacement reached {np.nanmax(d):.4g} m "
@@ -465,11 +555,36 @@ class Plant:
         """``(b, b_dot, r)``: deformed nodal positions and velocities, ERLS positions."""
         if self.atlas is not None:
             return self.atlas.nodal_state(self.sim.chart, self.x)
-        n, nu = self._n, self._nu
-        x = self.x
-        q = x[n + nu]
-        r, S = self.table.field(q, "r"), self.table.slope(q, "r") * x[nu]
-        return r + self.model.P @ x[n:n + nu], S + self.model.P @ x[:nu], r
+        kin = self.table.nodal(self.x)
+        return kin[3], kin[4], kin[0]
+
+    def kinematics(self, accelerations=None):
+        """The nodal kinematics the sensors read: ``r``, ``u``, ``b``, ``bd``, ``bdd`` (full nodal
+        vectors, world frame, node by node ``[s_x, s_y, theta]``: ERLS positions, elastic
+        displacements, deformed positions, their velocities and accelerations) and the joints'
+        ``joint_position``, ``joint_velocity``.
+
+        ``bdd`` is the acceleration at the end of the last step under that step's torque (it
+        costs one evaluation of the model); by default it is computed when the sensors hold an
+        accelerometer.
+        """
+        b, bd, r = self._kin
+        out = {"r": r, "u": b - r, "b": b, "bd": bd, "joint_position": self._pos,
+               "joint_velocity": self._vel}
+        if accelerations is None:
+            accelerations = self.sensors is not None and bool(self.sensors.accelerometers)
+        if accelerations:
+            x, v = self.x, self.tau + self.disturbance
+            if self.atlas is None:
+                table, x_dot = self.table, self.sim.system.rhs(x, v)
+            else:
+                system = self.atlas.systems[self.sim.chart]
+                table = system.table
+                x_dot = table.kernels.rhs(x, v)           # compiled, or None: the numpy rhs
+                if x_dot is None:
+                    x_dot = system.rhs(x, v)
+            out["bdd"] = table.nodal(x, x_dot)[5]
+        return out
 
     def measurements(self):
         """Joint angles [rad], rates [rad/s], elastic displacements and rates, node positions.
@@ -484,10 +599,28 @@ class Plant:
         ``ud`` (shape (n_full,), world frame, node by node), ``r`` and ``b``
         (ERLS and deformed nodal positions, shape (n_full,)).
         """
-        b, _, r = self._nodal()
+        b, _, r = self._kin
         model = self._chart_model()
         n, nu = model.n, model.n_u
         U, Ud = model.P @ self.x[n:n + nu], model.P @ self.x[:nu]
         return {"joint_position": self._pos.copy(), "joint_velocity": self._vel.copy(),
                 "erls_position": np.array([self.q]), "erls_velocity": np.array([self.qd]),
                 "u": U, "ud": Ud, "r": r, "b": b}
+
+
+def _section(spec, key):
+    """A configuration section: ``spec`` itself (a dict), or the ``key:`` section of the YAML at ``spec``."""
+    if spec is None or isinstance(spec, dict):
+        return spec
+    import yaml
+
+    try:
+        with open(spec) as f:
+            doc = yaml.safe_load(f) or {}
+    except OSError as exc:
+        raise ConfigurationError(f"{key} file {spec!r}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigurationError(f"{key} file {spec!r}: not valid YAML ({exc})") from None
+    if not isinstance(doc, dict) or key not in doc:
+        raise ConfigurationError(f"{key} file {spec!r} has no top-level '{key}:' section")
+    return doc[key]

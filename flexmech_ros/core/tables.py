@@ -32,6 +32,7 @@ import math
 
 import numpy as np
 
+from . import kernels
 from .dynamics import FORCE_FIELDS, ConfigTerms
 from .errors import ConfigurationError, OutOfRangeError, SingularERLSError
 from .linearization import exponential_phis
@@ -224,6 +225,16 @@ def _hermite_weights(t, derivative=0):
     return _HERMITE @ powers
 
 
+def _jet_weights(t, dq):
+    """Weights of (b - a, dq a', dq b') giving the value at ``t`` minus ``a`` and its first two
+    ``q``-derivatives, shape (3, 3). The ``1/dq`` and ``1/dq^2`` of the derivatives multiply the
+    difference of the node values, not the values: their rounding stays that of the slopes."""
+    t2, t3, dq2 = t * t, t * t * t, dq * dq
+    return np.array([[3 * t2 - 2 * t3, t3 - 2 * t2 + t, t3 - t2],
+                     [(6 * t - 6 * t2) / dq, (3 * t2 - 4 * t + 1) / dq, (3 * t2 - 2 * t) / dq],
+                     [(6 - 12 * t) / dq2, (6 * t - 4) / dq2, (6 * t - 2) / dq2]])
+
+
 class TermTable(_NodeTable):
     """Cubic-Hermite table of :class:`ConfigTerms` over ``q`` (one free coordinate).
 
@@ -283,6 +294,8 @@ class TermTable(_NodeTable):
             turns = np.zeros_like(r0)
             turns[2::3] = np.round((r1[2::3] - r0[2::3]) / (2 * math.pi))
             self._winding[sl] = 2 * math.pi * turns
+        #: The compiled evaluations on this table (:meth:`nodal`).
+        self.kernels = kernels.TermKernels(self)
 
     def _flatten(self, t):
         n = self.model.n
@@ -392,6 +405,54 @@ class TermTable(_NodeTable):
                        (3 * t2 - 2 * t) / dq],
                       [(12 * t - 6) / dq2, (6 * t - 4) / dq2, (6 - 12 * t) / dq2, (6 * t - 2) / dq2]])
         return W @ cell
+
+    def jet(self, q, name):
+        """The interpolated flat term ``name`` at scalar ``q`` [rad] and its first two
+        ``q``-derivatives (those of the cubic Hermite interpolant), shape (3, size): one cell."""
+        sl = self._slices[name][0]
+        k, t = self._locate(q)
+        values, slopes, _ = self.block(k)
+        a = values[0, sl]
+        out = _jet_weights(t, self.dq) @ np.stack([values[1, sl] - a, slopes[0, sl],
+                                                   slopes[1, sl]])
+        out[0] += a
+        return out
+
+    def nodal(self, x, x_dot=None):
+        r"""Nodal kinematics of the state ``x = [u_dot, q_dot, u, q]`` from one cell of the table.
+
+        .. math::
+            \mathbf b = \mathbf r + \mathbf P\mathbf u,\qquad
+            \dot{\mathbf b} = \mathbf S\dot q + \mathbf P\dot{\mathbf u},\qquad
+            \ddot{\mathbf b} = \mathbf S\ddot q + \frac{d\mathbf S}{dq}\dot q^2
+            + \mathbf P\ddot{\mathbf u}
+
+        (eqs. (1), (10)-(13)), with ``S = dr/dq`` and ``dS/dq`` the derivatives of the
+        interpolated ``r``. Compiled (:class:`~flexmech_ros.core.kernels.TermKernels`) when the
+        kernels are and the cell is filled; numpy otherwise (the two agree to rounding).
+
+        Parameters
+        ----------
+        x : ndarray, shape (2 n,)
+            The state (entries beyond it, a controller's, are ignored).
+        x_dot : ndarray, shape (2 n,), optional
+            Its derivative, for ``b_ddot``.
+
+        Returns
+        -------
+        ndarray, shape (5, n_full) or, with ``x_dot``, (6, n_full)
+            Rows ``r``, ``S``, ``dS/dq``, ``b``, ``b_dot`` (and ``b_ddot``), node by node
+            ``[s_x, s_y, theta]``: [m, rad], per rad (and rad^2) of ``q``, per s (and s^2).
+        """
+        out = self.kernels.nodal(x, x_dot)
+        if out is not None:
+            return out
+        n, nu, P = self.model.n, self.model.n_u, self.model.P
+        r, S, dS = self.jet(x[n + nu], "r")
+        rows = [r, S, dS, r + P @ x[n:n + nu], S * x[nu] + P @ x[:nu]]
+        if x_dot is not None:
+            rows.append(S * x_dot[nu] + dS * x[nu] * x[nu] + P @ x_dot[:nu])
+        return np.array(rows)
 
     def rest_jacobian(self, q):
         """The model's Jacobian at a rest state (:meth:`FlexibleModel.jacobian_at_rest` with

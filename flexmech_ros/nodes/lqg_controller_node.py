@@ -34,7 +34,8 @@ from std_msgs.msg import Float64MultiArray
 from ..core import lqg
 from ..core.errors import ConfigurationError
 from ..core.plant import DeadlineClock
-from .common import (Param, Parameters, SetpointSource, Worker, from_stamp, joint_position,
+from ..parameters import Param
+from .common import (Parameters, SetpointSource, Worker, from_stamp, joint_position,
                      publish_status, run_node)
 
 _W = lqg.LqgWeights()

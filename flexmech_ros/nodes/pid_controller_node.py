@@ -26,7 +26,8 @@ from std_msgs.msg import Float64MultiArray
 
 from ..core.pid import DEFAULT_GAINS, Pid
 from ..core.plant import DeadlineClock
-from .common import Param, Parameters, SetpointSource, Worker, from_stamp, joint_position, run_node
+from ..parameters import Param
+from .common import Parameters, SetpointSource, Worker, from_stamp, joint_position, run_node
 
 PARAMETERS = {
     "kp": Param(DEFAULT_GAINS["kp"], "proportional gain [N m/rad] (the paper: 10)", read_only=False,

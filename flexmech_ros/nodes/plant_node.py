@@ -1,18 +1,32 @@
 """``plant_node``: a flexible mechanism stepped in real time, as a ROS 2 device.
 
-Topics and services are relative (``-r __ns:=/r1`` moves them all):
+Topics and services are relative (``-r __ns:=/r1`` moves them all); the contract is
+:mod:`flexmech_ros.topics`:
 
 - subscribes ``effort_controller/commands`` (``std_msgs/Float64MultiArray``, one torque
   [N m] per input of the mechanism, in YAML order; best effort, keep last: reliable and
   best-effort publishers both match);
-- publishes ``joint_states`` (the physical joints named in the YAML: four-bar
-  ``crank_joint``, ``coupler_joint``, ``rocker_joint``), ``ground_truth/erls``
-  (``sensor_msgs/JointState``: the ERLS coordinate q, a virtual sensor no rig has),
-  ``elastic_displacements`` (``sensor_msgs/JointState``: ``node<i>_s_x/_s_y/_theta`` and
-  rates), ``mechanism_markers``, ``robot_description`` (``std_msgs/String``, transient
-  local: the URDF of :mod:`flexmech_ros.urdf`), and the global ``/diagnostics``, optional
-  ``/clock`` and, where ``tf2_msgs`` is importable, ``/tf`` with the deformed node frames;
+- publishes, as a rig's drives and sensors would: ``joint_states`` (the measured joints:
+  with the ideal sensors every joint named in the YAML, exactly; with a rig's sensors the
+  joints with an encoder, from its latest reading; effort = the motor torque),
+  ``sensors/encoders``, ``sensors/strain`` (``sensor_msgs/JointState``: name = gauge,
+  position = reading) and ``sensors/accel/<name>`` (``sensor_msgs/Imu``), each at its rate,
+  stamped at the sampling instant, after its transport delay;
+- publishes the exact state, which no rig measures: ``ground_truth/joint_states``,
+  ``ground_truth/erls`` (the ERLS coordinate q), ``ground_truth/elastic_displacements``
+  (``node<i>_s_x/_s_y/_theta`` and rates); and ``mechanism_markers``,
+  ``robot_description`` (``std_msgs/String``, transient local: the URDF of
+  :mod:`flexmech_ros.urdf`), the global ``/diagnostics``, optional ``/clock`` and, where
+  ``tf2_msgs`` is importable, ``/tf`` with the deformed node frames;
+- with a ``scenario``: its set-points on ``crank_setpoint`` (``std_msgs/Float64``; one
+  motor) or ``setpoints`` (``Float64MultiArray``; several), its torque pulses and sensor
+  faults, on simulated time;
 - services ``~/reset`` and ``~/start`` (``std_srvs/Trigger``).
+
+``lockstep``: simulated time advances only when the controller has answered the last
+publication (the first command after it; one command per ``joint_states`` message), or after
+``lockstep_timeout`` (counted in the diagnostics); stamps are simulated time, ``/clock`` is
+published. A run is then deterministic: the same stamps and payloads every time.
 
 The device never falls silent: running, watchdog, paused or faulted, the physics thread
 keeps simulated time going and publishes at the configured rates; a fault holds the
@@ -38,65 +52,18 @@ from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ..core.errors import ConfigurationError, FlexmechError
-from ..core.plant import DEFAULT_DAMPING_RATIO, CommandRejected, Pacer, Plant
-from .common import Param, Parameters, Worker, publish_status, run_node, to_stamp
+from .. import topics
+from ..core.errors import ConfigurationError
+from ..core.plant import CommandRejected, Pacer
+from ..parameters import PLANT_PARAMETERS as PARAMETERS, check_plant_parameters, plant_from_parameters
+from .common import Parameters, Worker, publish_status, run_node, to_stamp
 
 COMMAND_TYPE = "std_msgs/msg/Float64MultiArray"
-
-PARAMETERS = {
-    "physics_dt": Param(0.001, "physics step [s]", lo=1e-5, hi=0.01),
-    "publish_rate": Param(500.0, "joint_states and ground_truth/erls rate [Hz] (<= 1/physics_dt)",
-                          lo=0.0, hi=1e5, lo_open=True),
-    "elastic_rate": Param(0.0, "elastic_displacements rate [Hz], a divisor of publish_rate "
-                               "(0: publish_rate)", lo=0.0, hi=1e5),
-    "marker_rate": Param(30.0, "mechanism_markers and /tf rate [Hz] (0: off)", read_only=False,
-                         lo=0.0, hi=1000.0),
-    "diagnostics_rate": Param(1.0, "/diagnostics rate [Hz]", lo=0.0, hi=100.0, lo_open=True),
-    "model": Param("nonlinear", "'nonlinear' or 'linear' (linearized about initial_q)",
-                   choices=("nonlinear", "linear")),
-    "mechanism_config": Param("", "mechanism YAML; empty: the paper's four-bar"),
-    "elements": Param([0], "beam elements per link, in YAML order ([0]: the mesh of the YAML)"),
-    "gravity": Param(False, "gravity along -Y"),
-    "damping_ratio": Param(DEFAULT_DAMPING_RATIO, "structural damping: modal damping ratio of the first two elastic "
-                                 "modes [-] (Rayleigh fit); 0: rayleigh_alpha/beta (the paper: undamped)",
-                           lo=0.0, hi=1.0, hi_open=True),
-    "rayleigh_alpha": Param(0.0, "Rayleigh damping alpha [1/s] (with damping_ratio 0)", lo=0.0, hi=1e6),
-    "rayleigh_beta": Param(0.0, "Rayleigh damping beta [s] (with damping_ratio 0)", lo=0.0, hi=1.0),
-    "initial_q": Param(0.0, "ERLS coordinate at start and after reset [rad]", lo=-1e3, hi=1e3),
-    "torque_limit": Param(2.0, "torque saturation of every input [N m]", read_only=False,
-                          lo=0.0, hi=1e6, lo_open=True),
-    "command_timeout": Param(0.1, "watchdog: zero torque after this long without a command [s]",
-                             read_only=False, lo=0.0, hi=1e6, lo_open=True),
-    "fault_max_rate": Param(200.0, "fault: a joint rate beyond this [rad/s]", lo=0.0, hi=1e6, lo_open=True),
-    "fault_max_deflection": Param(0.05, "fault: an elastic displacement beyond this [m]",
-                                  lo=0.0, hi=10.0, lo_open=True),
-    "start_paused": Param(False, "hold the mechanism at rest (time running) until ~/start is called"),
-    "state_history": Param(3000, "history depth of the state publishers (reliable: a subscriber "
-                                 "stalled this many publications loses nothing)", lo=1, hi=100000),
-    "command_depth": Param(5, "history depth of the command subscription (best effort, keep last)",
-                           lo=1, hi=1000),
-    "publish_clock": Param(False, "publish /clock with simulated time (other nodes: use_sim_time)"),
-    "real_time_factor": Param(1.0, "simulated seconds per wall second (!= 1 only with publish_clock)",
-                              lo=0.0, hi=1000.0, lo_open=True),
-    "overload_policy": Param("stretch", "when the machine cannot keep up: 'stretch' (at most max_burst "
-                                        "steps per wake-up; simulated time drops what lags beyond max_lag) "
-                                        "or 'catch_up' (every missed step, at once)",
-                             choices=("stretch", "catch_up")),
-    "max_burst": Param(3, "stretch: most steps integrated back to back after a late wake-up", lo=1, hi=1000),
-    "max_lag": Param(0.05, "stretch: simulated time behind wall time beyond this [s] is dropped",
-                     lo=0.0, hi=10.0, lo_open=True),
-    "deflection_scale": Param(100.0, "scale of the elastic deflection in the markers [-]",
-                              read_only=False, lo=0.0, hi=1e6),
-    "frame_prefix": Param("<namespace>", "prefix of the TF, URDF and marker frames ('<namespace>': the "
-                                         "node's namespace, e.g. 'r1/' under /r1)"),
-}
-
 
 def _frame_prefix(value, namespace):
     if value != "<namespace>":
@@ -112,30 +79,41 @@ class PlantNode(Node):
         super().__init__("plant_node", **kwargs)
         self.params = Parameters(self, PARAMETERS, apply=self._apply)
         p = dict(self.params.values)
-        self._check(p)
-        self.plant = Plant(model_kind=p["model"], config=p["mechanism_config"] or None,
-                           elements=None if list(p["elements"]) == [0] else list(p["elements"]),
-                           gravity=p["gravity"], damping_ratio=p["damping_ratio"],
-                           alpha=p["rayleigh_alpha"], beta=p["rayleigh_beta"], dt=p["physics_dt"],
-                           initial_q=p["initial_q"], torque_limit=p["torque_limit"],
-                           command_timeout=p["command_timeout"], fault_max_rate=p["fault_max_rate"],
-                           fault_max_deflection=p["fault_max_deflection"])
+        self.plant = plant_from_parameters(p)
+        self.player = None
+        if p["scenario"]:
+            from ..bench.player import ScenarioPlayer
+            from ..bench.scenario import load_scenario
+
+            self.player = ScenarioPlayer(load_scenario(p["scenario"]), self.plant)
         if p["start_paused"]:
             self.plant.pause()
-        self.sim_clock = p["publish_clock"]
+        self.lockstep = p["lockstep"]
+        self.sim_clock = p["publish_clock"] or self.lockstep
         self.frame_prefix = _frame_prefix(p["frame_prefix"], self.get_namespace())
         state_qos = QoSProfile(depth=p["state_history"], reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_joints = self.create_publisher(JointState, "joint_states", state_qos)
-        self.pub_erls = self.create_publisher(JointState, "ground_truth/erls", state_qos)
-        self.pub_elastic = self.create_publisher(JointState, "elastic_displacements", state_qos)
+        self.pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, state_qos)
+        self.pub_gt_joints = self.create_publisher(JointState, topics.GT_JOINTS, state_qos)
+        self.pub_erls = self.create_publisher(JointState, topics.GT_ERLS, state_qos)
+        self.pub_elastic = self.create_publisher(JointState, topics.GT_ELASTIC, state_qos)
+        self._sensor_publishers(state_qos)
+        self.pub_setpoint = None
+        if self.player is not None:
+            one = len(self.player.joint_names) == 1
+            self.pub_setpoint = (self.create_publisher(Float64, topics.SETPOINT, 10) if one else
+                                 self.create_publisher(Float64MultiArray, topics.SETPOINTS, 10))
         self.pub_markers = self.create_publisher(MarkerArray, "mechanism_markers", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.sim_clock else None
         self._publish_robot_description()
         self._tf = self._tf_publisher()
-        self.create_subscription(Float64MultiArray, "effort_controller/commands", self._on_command,
+        self.create_subscription(Float64MultiArray, topics.COMMANDS, self._on_command,
                                  QoSProfile(depth=p["command_depth"], reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.command_topic = self.resolve_topic_name("effort_controller/commands")
+        self.command_topic = self.resolve_topic_name(topics.COMMANDS)
+        self._answered = threading.Event()       # lockstep: the controller answered the last publication
+        self._awaiting = False
+        self.lockstep_timeouts = 0
+        self.lockstep_extra_commands = 0
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/start", self._on_start)
         self._elastic_names = [f"node{i + 1}_{c}" for i in range(self.plant.mech.n_nodes)
@@ -147,6 +125,8 @@ class PlantNode(Node):
         self.wrong_type = []
         self._last_rejection = ""
         self._step_us = np.zeros(10000)
+        self._answer_us = np.zeros(10000)      # lockstep: wait for the controller's answer
+        self._n_answers = 0
         self._stamp_lag_us = np.zeros(10000)
         self._pub_period_us = np.zeros(10000)
         self._n_pub = 0           # stamp-lag samples (real-time mode)
@@ -175,36 +155,46 @@ class PlantNode(Node):
             f"plant {'paused (call ~/start)' if p['start_paused'] else 'running'}: {self.plant.mech.name}, "
             f"{p['model']} model, elements {mesh}, damping alpha {self.plant.mech.alpha:.4g} 1/s beta "
             f"{self.plant.mech.beta:.4g} s, gravity {p['gravity']}, dt {p['physics_dt'] * 1e3:g} ms, "
-            f"publishing at {p['publish_rate']:g} Hz on {self.resolve_topic_name('joint_states')}")
+            f"publishing at {p['publish_rate']:g} Hz on {self.resolve_topic_name(topics.JOINT_STATES)}"
+            + (", lockstep" if self.lockstep else "")
+            + (f", sensors {', '.join(self.plant.sensors.names)}" if self.plant.sensors else "")
+            + (", drive model" if not self.plant.drives.ideal else "")
+            + (f", scenario {self.player.scenario.name}" if self.player else ""))
 
     # -- parameters --------------------------------------------------------------------------
-    @staticmethod
-    def _check(p):
-        """Rules between parameters (each parameter's own rule is in :data:`PARAMETERS`)."""
-        dt = p["physics_dt"]
-        every = 1.0 / (p["publish_rate"] * dt)
-        if every < 1.0 - 1e-9 or abs(every - round(every)) > 1e-6:
-            raise FlexmechError(f"parameter publish_rate = {p['publish_rate']:g} Hz rejected: it must be "
-                                f"1/physics_dt = {1 / dt:g} Hz divided by a whole number")
-        ratio = p["publish_rate"] / (p["elastic_rate"] or p["publish_rate"])
-        if not (ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
-            raise FlexmechError(f"parameter elastic_rate = {p['elastic_rate']:g} Hz rejected: it must divide "
-                                f"publish_rate = {p['publish_rate']:g} Hz")
-        if p["max_lag"] < p["max_burst"] * dt:
-            raise FlexmechError(f"parameter max_lag = {p['max_lag']:g} s rejected: it must be at least "
-                                f"max_burst steps ({p['max_burst'] * dt:g} s)")
-        if p["real_time_factor"] != 1.0 and not p["publish_clock"]:
-            raise FlexmechError(f"parameter real_time_factor = {p['real_time_factor']:g} rejected: "
-                                "it can differ from 1 only with publish_clock:=true")
+    def _sensor_publishers(self, qos):
+        sensors = self.plant.sensors
+        self.pub_encoders = self.pub_strain = None
+        self.pub_accel = {}
+        if sensors is None:
+            return
+        if sensors.encoders:
+            self.pub_encoders = self.create_publisher(JointState, topics.ENCODERS, qos)
+        if sensors.gauges:
+            self.pub_strain = self.create_publisher(JointState, topics.STRAIN, qos)
+        for a in sensors.accelerometers:
+            self.pub_accel[a.name] = self.create_publisher(Imu, topics.ACCEL_PREFIX + a.name, qos)
+        #: The encoders' latest released readings (joint_states carries them): the true angles
+        #: until the first one.
+        m = self.plant.measurements()
+        self._encoder_joints = [self.plant.joint_names.index(e.joint_name) for e in sensors.encoders]
+        self._encoder_latest = {self.plant.joint_names[i]: (m["joint_position"][i], 0.0)
+                                for i in self._encoder_joints}
 
     def _apply(self, new):
-        self._check(new)
+        check_plant_parameters(new)
         self.plant.set_limits(torque_limit=new["torque_limit"], command_timeout=new["command_timeout"])
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_command(self, msg):
         try:
             with self._lock:
+                if self.lockstep:
+                    if not self._awaiting:            # not an answer: one command per publication
+                        self.lockstep_extra_commands += 1
+                        return
+                    self._awaiting = False
+                    self._answered.set()
                 self.plant.command(msg.data)
         except CommandRejected as exc:
             self.commands_rejected += 1
@@ -253,59 +243,142 @@ class PlantNode(Node):
         self.epoch = 0.0 if self.sim_clock else time.time() - pacer.deadlines.lag()
         pub_every = int(round(1.0 / (p["publish_rate"] * plant.dt)))
         el_every = pub_every * int(round(p["publish_rate"] / (p["elastic_rate"] or p["publish_rate"])))
-        last_marker = -1.0
+        self._last_marker = -1.0
+        self._publish_setpoint(plant.t)
         self._publish_state()
+        if self.lockstep:
+            self._await_answer(stopping, pub_every)
         while not stopping.is_set():
-            due = pacer.take()
-            if due == 0:
-                wait = pacer.next_wake() - pacer.deadlines.clock()
-                if wait > 0:
-                    time.sleep(min(wait, 0.01))
-                continue
+            if self.lockstep:
+                due = pub_every                     # to the next publication, as fast as it goes
+            else:
+                due = pacer.take()
+                if due == 0:
+                    wait = pacer.next_wake() - pacer.deadlines.clock()
+                    if wait > 0:
+                        time.sleep(min(wait, 0.01))
+                    continue
             for _ in range(due):
-                t0 = time.perf_counter()
-                with self._lock:
-                    while self._requests:
-                        action, done = self._requests.popleft()
-                        action()
-                        done.set()
-                    plant.step()
-                pacer.done(1)
-                self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
-                self._n_timed += 1
-                if plant.error != self._logged_error:
-                    if plant.error:
-                        self.get_logger().error(f"{plant.error}; state held, torque zero until ~/reset")
-                    self._logged_error = plant.error
+                self._step()
+                if not self.lockstep:
+                    pacer.done(1)
                 if plant.steps % pub_every == 0:
+                    if not self.lockstep:
+                        self._publish_setpoint(plant.t)
                     self._publish_state(elastic=plant.steps % el_every == 0)
-                mr = p["marker_rate"]
-                if mr > 0 and plant.t - last_marker >= 1.0 / mr - 1e-9:
-                    last_marker = plant.t
-                    self._publish_markers()
+                    if self.lockstep:
+                        self._await_answer(stopping, pub_every)
 
-    def _stamp(self):
-        return to_stamp(self.epoch + self.plant.t)
+    def _step(self):
+        """One physics step with the requests, the scenario's events and the sensors' readings."""
+        plant = self.plant
+        t0 = time.perf_counter()
+        with self._lock:
+            while self._requests:
+                action, done = self._requests.popleft()
+                action()
+                done.set()
+            if self.player is not None:
+                self.player.before_step()
+            plant.step()
+            readings = plant.take_readings()
+        self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
+        self._n_timed += 1
+        for r in readings:
+            self._publish_reading(r)
+        if plant.error != self._logged_error:
+            if plant.error:
+                self.get_logger().error(f"{plant.error}; state held, torque zero until ~/reset")
+            self._logged_error = plant.error
+        mr = self.params["marker_rate"]
+        if mr > 0 and plant.t - self._last_marker >= 1.0 / mr - 1e-9:
+            self._last_marker = plant.t
+            self._publish_markers()
+
+    def _await_answer(self, stopping, pub_every):
+        """Lockstep: wait for the controller's command answering the publication just made."""
+        with self._lock:
+            self._answered.clear()
+            self._awaiting = True
+        t0 = time.perf_counter()
+        deadline = t0 + self.params["lockstep_timeout"]
+        while not self._answered.wait(timeout=0.05):
+            if stopping.is_set():
+                return
+            if time.perf_counter() >= deadline:
+                with self._lock:
+                    self._awaiting = False
+                self.lockstep_timeouts += 1
+                break
+        self._answer_us[self._n_answers % self._answer_us.size] = (time.perf_counter() - t0) * 1e6
+        self._n_answers += 1
+        # the next publication's set-point now, well before its joint states
+        self._publish_setpoint(self.plant.t + pub_every * self.plant.dt)
+
+    def _stamp(self, t=None):
+        return to_stamp(self.epoch + (self.plant.t if t is None else t))
+
+    def _publish_setpoint(self, t):
+        if self.pub_setpoint is None:
+            return
+        value = self.player.setpoint(t)
+        if self.pub_setpoint.msg_type is Float64:
+            self.pub_setpoint.publish(Float64(data=float(value[0])))
+        else:
+            self.pub_setpoint.publish(Float64MultiArray(data=value.tolist()))
+
+    def _publish_reading(self, r):
+        stamp = self._stamp(r.stamp)
+        if r.kind == "accel":
+            msg = Imu()
+            msg.header.stamp, msg.header.frame_id = stamp, self.frame_prefix + r.names[0]
+            msg.orientation_covariance[0] = -1.0             # no orientation estimate
+            msg.linear_acceleration.x, msg.linear_acceleration.y = float(r.value[0]), float(r.value[1])
+            if r.angular_rate is None:
+                msg.angular_velocity_covariance[0] = -1.0
+            else:
+                msg.angular_velocity.z = float(r.angular_rate)
+            self.pub_accel[r.names[0]].publish(msg)
+            return
+        msg = JointState()
+        msg.header.stamp, msg.name = stamp, list(r.names)
+        if r.kind == "encoders":
+            msg.position, msg.velocity = r.position.tolist(), r.velocity.tolist()
+            self._encoder_latest.update(zip(r.names, zip(msg.position, msg.velocity)))
+            self.pub_encoders.publish(msg)
+        else:
+            msg.position = r.value.tolist()
+            self.pub_strain.publish(msg)
 
     def _publish_state(self, elastic=True):
         plant = self.plant
         m = plant.measurements()
         stamp = self._stamp()
-        js = JointState()
-        js.header.stamp = stamp
-        js.name = plant.joint_names
-        js.position = m["joint_position"].tolist()
-        js.velocity = m["joint_velocity"].tolist()
-        js.effort = (plant.joint_inputs @ plant.tau).tolist()
         gt = JointState()
         gt.header.stamp = stamp
-        gt.name = plant.erls_names
-        gt.position = m["erls_position"].tolist()
-        gt.velocity = m["erls_velocity"].tolist()
+        gt.name = plant.joint_names
+        gt.position = m["joint_position"].tolist()
+        gt.velocity = m["joint_velocity"].tolist()
+        gt.effort = (plant.joint_inputs @ (plant.tau + plant.disturbance)).tolist()
+        js = JointState()
+        js.header.stamp = stamp
+        effort = plant.joint_inputs @ plant.motor_torque
+        if self.pub_encoders is not None:
+            js.name = list(self._encoder_latest)
+            js.position = [pos for pos, _ in self._encoder_latest.values()]
+            js.velocity = [vel for _, vel in self._encoder_latest.values()]
+            js.effort = effort[self._encoder_joints].tolist()
+        else:
+            js.name, js.position, js.velocity, js.effort = gt.name, gt.position, gt.velocity, effort.tolist()
+        erls = JointState()
+        erls.header.stamp = stamp
+        erls.name = plant.erls_names
+        erls.position = m["erls_position"].tolist()
+        erls.velocity = m["erls_velocity"].tolist()
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=stamp))
-        self.pub_joints.publish(js)
-        self.pub_erls.publish(gt)
+        self.pub_gt_joints.publish(gt)
+        self.pub_erls.publish(erls)
         if elastic:
             el = JointState()
             el.header.stamp = stamp
@@ -313,6 +386,7 @@ class PlantNode(Node):
             el.position = m["u"].tolist()
             el.velocity = m["ud"].tolist()
             self.pub_elastic.publish(el)
+        self.pub_joints.publish(js)          # last: a controller answering it finds the rest there
         now = time.perf_counter()
         if not self.sim_clock:
             self._stamp_lag_us[self._n_pub % self._stamp_lag_us.size] = (
@@ -441,6 +515,11 @@ class PlantNode(Node):
             "catch_up_steps": pacer.caught_up_steps if pacer else 0,
             "stretched_s": pacer.stretched_steps * plant.dt if pacer else 0.0,
             "max_lag_ms": pacer.max_lag * 1e3 if pacer else 0.0,
+            "lockstep": self.lockstep,
+            "lockstep_timeouts": self.lockstep_timeouts,
+            "lockstep_answer_us_p50": pct(self._answer_us, self._n_answers, 50),
+            "lockstep_answer_us_p99": pct(self._answer_us, self._n_answers, 99),
+            "lockstep_extra_commands": self.lockstep_extra_commands,
             "commands_accepted": plant.commands_accepted,
             "commands_rejected": self.commands_rejected,
             "last_rejection": self._last_rejection,

@@ -23,26 +23,18 @@ from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from .. import topics
 from ..bags import BagError, BagFullError, BagWriter, message_definition
 from ..core.errors import ConfigurationError, FlexmechError
-from .common import Param, Parameters, run_node
+from ..parameters import Param
+from .common import Parameters, run_node
 
 #: Types of the project's topics (relative names, in any namespace): subscribed at start-up,
 #: before discovery.
-KNOWN_TYPES = {
-    "joint_states": "sensor_msgs/msg/JointState",
-    "ground_truth/erls": "sensor_msgs/msg/JointState",
-    "elastic_displacements": "sensor_msgs/msg/JointState",
-    "effort_controller/commands": "std_msgs/msg/Float64MultiArray",
-    "pid_controller_node/controller_state": "sensor_msgs/msg/JointState",
-    "crank_setpoint": "std_msgs/msg/Float64",
-    "robot_description": "std_msgs/msg/String",
-    "mechanism_markers": "visualization_msgs/msg/MarkerArray",
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-}
-DEFAULT_TOPICS = ["joint_states", "ground_truth/erls", "elastic_displacements", "effort_controller/commands",
-                  "pid_controller_node/controller_state", "crank_setpoint", "robot_description",
-                  "/diagnostics"]
+KNOWN_TYPES = dict(topics.TYPES)
+DEFAULT_TOPICS = [topics.JOINT_STATES, topics.GT_JOINTS, topics.GT_ERLS, topics.GT_ELASTIC, topics.ENCODERS,
+                  topics.STRAIN, topics.COMMANDS, "pid_controller_node/controller_state", topics.SETPOINT,
+                  topics.SETPOINTS, topics.ACCEL_PREFIX + "*", "robot_description", topics.DIAGNOSTICS]
 LATCHED = {"robot_description"}
 
 
@@ -54,7 +46,8 @@ def known_type(topic):
 
 PARAMETERS = {
     "output": Param("run", "bag directory (must not exist, or be empty)"),
-    "topics": Param(DEFAULT_TOPICS, "topics to record (relative names resolve in the recorder's namespace)"),
+    "topics": Param(DEFAULT_TOPICS, "topics to record (relative names resolve in the recorder's namespace; "
+                                    "'<prefix>/*': every topic under it)"),
     "split_size_mb": Param(0.0, "start a new file of the bag past this size [MB] (0: never)", lo=0.0, hi=1e6),
     "chunk_size_kb": Param(64, "zstd chunk size [kB]; smaller loses less on SIGKILL", lo=1, hi=65536),
     "flush_period": Param(0.2, "how often complete chunks are flushed to the OS [s]", lo=0.0, hi=60.0,
@@ -150,7 +143,10 @@ class RecorderNode(Node):
                                     chunk_size=int(p["chunk_size_kb"] * 1024))
         except BagError as exc:
             raise ConfigurationError(f"parameter output = {out!r} rejected: {exc}") from None
-        self.wanted = {self.resolve_topic_name(t): t for t in p["topics"]}
+        prefixes = [t[:-2] for t in p["topics"] if t.endswith("/*")]
+        #: ``<ns>/sensors/accel/`` for ``sensors/accel/*``: every topic under it, as it appears
+        self.prefixes = [self.resolve_topic_name(t) + "/" for t in prefixes]
+        self.wanted = {self.resolve_topic_name(t): t for t in p["topics"] if not t.endswith("/*")}
         self.subs = {}
         self.types = {}
         self.gaps = {}
@@ -168,6 +164,8 @@ class RecorderNode(Node):
         known = [(full, known_type(full)) for full in self.wanted if known_type(full)]
         graph = [(t, types[0]) for t, types in self.get_topic_names_and_types() if types]
         for topic, type_name in known + graph:
+            if topic not in self.wanted and any(topic.startswith(pre) for pre in self.prefixes):
+                self.wanted[topic] = topic
             if topic in self.wanted and topic not in self.subs:
                 self._subscribe(topic, type_name)
         for topic, sub in list(self.subs.items()):

@@ -1,0 +1,82 @@
+#!/usr/bin/env python
+"""Per-step cost of the real-time plant on the paper's four-bar, in microseconds.
+
+Prints the cost of ``Plant.step`` plain, with the rig's sensors (config/rig.yaml), with the
+rig's sensors and drive, and of the stages those add, alone (``Plant.kinematics`` with
+accelerations, ``SensorSuite.update``, ``Drives.step``). Every figure is the minimum over ``--repeats`` runs
+of ``--steps`` steps under a torque that flips sign every 0.25 s. Usage:
+
+    python benchmarks/step_cost.py [--steps 2000] [--repeats 3]
+"""
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from flexmech_ros.core.mechanism import config_dir
+from flexmech_ros.core.plant import Plant
+from flexmech_ros.core.sensors import SensorSuite
+
+RIG = os.path.join(config_dir(), "rig.yaml")
+#: Torque amplitude [N m] and steps between its sign flips.
+TORQUE, FLIP = 0.1, 250
+
+
+def _per_call(fn, steps, repeats, before=None):
+    """Minimum over ``repeats`` runs of the mean wall time of ``fn(k)``, k = 0..steps-1 [us]."""
+    best = np.inf
+    for _ in range(repeats):
+        if before is not None:
+            before()
+        t0 = time.perf_counter()
+        for k in range(steps):
+            fn(k)
+        best = min(best, (time.perf_counter() - t0) / steps)
+    return 1e6 * best
+
+
+def _stepping(plant):
+    def step(k):
+        if k % FLIP == 0:
+            plant.command([TORQUE if (k // FLIP) % 2 == 0 else -TORQUE])
+        plant.step()
+        plant.take_readings()                 # as the plant node does every step
+    return step
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args(argv)
+    n, r = args.steps, args.repeats
+    plants = {"plain": Plant(command_timeout=1e3),
+              "rig sensors": Plant(command_timeout=1e3, sensors=RIG),
+              "rig sensors + drive": Plant(command_timeout=1e3, sensors=RIG, drive=RIG)}
+    figures = {}
+    for label, plant in plants.items():
+        figures[f"Plant.step, {label}"] = _per_call(_stepping(plant), n, r, plant.reset)
+    plant = plants["rig sensors"]
+    plant.reset()
+    for k in range(FLIP // 2):                # a moving state, not the rest one
+        _stepping(plant)(k)
+    figures["Plant.kinematics (with bdd)"] = _per_call(lambda k: plant.kinematics(), n, r)
+    kin = plant.kinematics()
+    suite = SensorSuite.from_yaml(RIG, plant.mech, plant.dt)
+    figures["SensorSuite.update (rig)"] = _per_call(
+        lambda k: suite.update((k + 1) * plant.dt, kin), n, r, lambda: suite.reset(kin))
+    drives = plants["rig sensors + drive"].drives
+    torque, rate, inertia = np.array([TORQUE]), np.array([1.0]), np.array([1e-3])
+    figures["Drives.step (rig)"] = _per_call(lambda k: drives.step(torque, rate, inertia), n, r)
+    plain = figures["Plant.step, plain"]
+    for label, us in figures.items():
+        extra = "" if not label.startswith("Plant.step") or us == plain \
+            else f"  (+{100 * (us - plain) / plain:.0f} % of plain)"
+        print(f"{label:32s} {us:8.1f} us{extra}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

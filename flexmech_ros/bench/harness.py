@@ -1,0 +1,244 @@
+"""``flexmech test-controller``: a user's controller through a scenario, topic to topic.
+
+The harness starts, each in its own process with DDS on loopback (:mod:`flexmech_ros.launch`):
+
+1. the recorder (every plant and sensor topic, the commands, the set-points, diagnostics);
+2. the controller, the user's command as given plus ``--ros-args -p use_sim_time:=true``
+   (any rclpy or rclcpp node takes it); the harness waits until it has a publisher on
+   ``effort_controller/commands`` (it failed to start otherwise: exit 2);
+3. the plant, with the scenario's plant parameters, sensors, drive and payload, stamps in
+   simulated time (``publish_clock``, ``/clock``), and the scenario itself (``scenario``
+   parameter): the plant publishes the set-points (``crank_setpoint``, or ``setpoints`` for
+   several motors) and applies the torque pulses and sensor faults on simulated time, so
+   the events meet the same physics steps in every run. ``lockstep`` makes the run
+   deterministic (simulated time waits for each answer).
+
+It follows simulated time on ``/clock`` (a progress line), stops the processes once the
+scenario's duration has passed, and judges the bag (:mod:`flexmech_ros.bench.judge`): the
+report goes to ``report.json``, ``report.md``, ``report.png``, ``junit.xml`` in the output
+folder, beside the bag (``run/``) and the processes' logs.
+"""
+
+import os
+import shlex
+import shutil
+import subprocess
+import time
+
+from ..core.errors import ConfigurationError
+from .report import Report, write_report
+
+#: Wall time [s] the controller has to create its command publisher, the plant to publish
+#: its first state, and the controller to send its first command after that.
+START_TIMEOUT = 60.0
+FIRST_COMMAND_TIMEOUT = 10.0
+
+
+class ControllerError(ConfigurationError):
+    """The controller under test did not start, exited early, or never published a command."""
+
+
+def _controller_command(command):
+    argv = shlex.split(command) if isinstance(command, str) else list(command)
+    if not argv:
+        raise ControllerError("the controller command is empty")
+    if shutil.which(argv[0]) is None:
+        raise ControllerError(f"controller command {argv[0]!r}: no such executable (on PATH or as a path)")
+    return argv + ["--ros-args", "-p", "use_sim_time:=true"]
+
+
+def _tail(path, n=1500):
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            return fh.read()[-n:]
+    except OSError:
+        return ""
+
+
+def test_controller(scenario_path, controller, out_dir, *, lockstep=False, domain_id=None, progress=None,
+                    plant_overrides=None, start_timeout=START_TIMEOUT, first_command_timeout=FIRST_COMMAND_TIMEOUT):
+    """Run ``controller`` (a command line) through the scenario at ``scenario_path``; the
+    :class:`~flexmech_ros.bench.report.Report` (also written to ``out_dir``).
+
+    ``start_timeout`` [s]: wall time for the controller to create its command publisher and
+    for the plant to start; ``first_command_timeout`` [s]: for the first command after the
+    plant's first measurement.
+
+    Raises
+    ------
+    ConfigurationError
+        A bad scenario or parameter; :class:`ControllerError` when the controller does not
+        start, exits before the end, or never publishes a command.
+    """
+    from ..launch import NodeGroup, ros_env, wait_for
+    from ..parameters import PLANT_PARAMETERS
+    from .judge import judge, run_from_bag
+    from .offline import scenario_mechanism, scenario_parameters
+    from .scenario import load_scenario
+
+    t_wall0 = time.monotonic()
+    scenario = load_scenario(scenario_path)
+    params = scenario_parameters(scenario, plant_overrides)
+    mech = scenario_mechanism(params)
+    argv = _controller_command(controller)
+    if os.path.exists(out_dir) and os.listdir(out_dir):
+        raise ConfigurationError(f"output folder {out_dir!r} is not empty: give a new one (nothing is overwritten)")
+    os.makedirs(out_dir, exist_ok=True)
+    say = progress or (lambda msg, end="\n": None)
+    domain = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    env = ros_env(domain)
+    bag = os.path.join(out_dir, "run")
+    plant_params = {k: v for k, v in params.items() if v != PLANT_PARAMETERS[k].default}
+    plant_params.update(publish_clock=True, scenario=os.path.abspath(scenario_path), lockstep=bool(lockstep))
+    ctrl_log = os.path.join(out_dir, "controller.log")
+    with NodeGroup(env, log_dir=out_dir) as group, open(ctrl_log, "w") as log, _Probe(env) as probe:
+        rec = group.start("recorder_node", {"output": os.path.abspath(bag)})
+        if not wait_for(lambda: "subscribed to" in rec.output() or not rec.alive(), start_timeout) or not rec.alive():
+            raise ConfigurationError(f"the recorder did not start:\n{rec.output()[-1500:]}")
+        ctrl = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+        group.procs.append(_Adopted(ctrl, "controller", ctrl_log))
+        say(f"controller started: {' '.join(argv)} (ROS_DOMAIN_ID={domain}, DDS on loopback)")
+        if not wait_for(lambda: probe.command_publishers() > 0 or ctrl.poll() is not None, start_timeout) \
+                or ctrl.poll() is not None:
+            raise ControllerError(
+                f"the controller {'exited (code %s)' % ctrl.returncode if ctrl.poll() is not None else 'has no publisher'}"
+                f" on {probe.command_topic} within {start_timeout:g} s; its log ({ctrl_log}):\n{_tail(ctrl_log)}")
+        plant = group.start("plant_node", plant_params)
+        if not wait_for(lambda: probe.sim_time is not None or not plant.alive(), start_timeout) or not plant.alive():
+            raise ConfigurationError(f"the plant did not start:\n{plant.output()[-1500:]}")
+        t_start = time.monotonic()
+        say("plant running; scenario started")
+        last = 0.0
+        while probe.sim_time is None or probe.sim_time < scenario.duration + 0.01:
+            for name, proc in (("controller", ctrl), ("plant", plant.proc), ("recorder", rec.proc)):
+                if proc.poll() is not None:
+                    log_path = ctrl_log if name == "controller" else os.path.join(out_dir, f"{name}_node.log")
+                    raise (ControllerError if name == "controller" else ConfigurationError)(
+                        f"the {name} exited early (code {proc.returncode}) at simulated t = {probe.sim_time:.3f} s; "
+                        f"its log:\n{_tail(log_path)}")
+            if probe.commands == 0 and time.monotonic() - t_start > first_command_timeout:
+                raise ControllerError(f"the controller never published on {probe.command_topic} within "
+                                      f"{first_command_timeout:g} s of the plant's first measurement; its log:\n"
+                                      f"{_tail(ctrl_log)}")
+            now = time.monotonic()
+            if now - last > 0.5:
+                last = now
+                t = probe.sim_time or 0.0
+                say(f"t = {t:6.2f} / {scenario.duration:g} s simulated, {t / max(now - t_start, 1e-9):4.2f}x "
+                    f"real time, {probe.commands} commands", end="\r")
+            time.sleep(0.02)
+        t_run = time.monotonic() - t_start
+        say(f"t = {probe.sim_time:6.2f} / {scenario.duration:g} s simulated, done in {t_run:.1f} s "
+            f"({probe.sim_time / t_run:.2f}x real time), {probe.commands} commands")
+        _stop(ctrl)
+        plant_code = plant.stop()
+        time.sleep(0.3)
+        rec_code = rec.stop()
+    plant_log = os.path.join(out_dir, "plant_node.log")
+    faults = [line.split("]: ", 1)[-1] for line in _tail(plant_log, 10**7).splitlines() if "ERROR" in line
+              and "fault at t" in line]
+    run = run_from_bag(bag, torque_limit=params["torque_limit"])
+    run.faults = faults
+    run = _trim(run, scenario.duration)
+    values, results = judge(scenario, run, mech)
+    wall = time.monotonic() - t_wall0
+    report = Report(scenario=scenario.name, controller=" ".join(argv), mode="lockstep" if lockstep else "real-time",
+                    results=results, path=os.path.abspath(scenario_path),
+                    info={"duration_s": scenario.duration, "wall_time_s": round(wall, 2),
+                          "run_wall_time_s": round(t_run, 2), "overhead_s": round(wall - t_run, 2),
+                          "real_time_factor": round(scenario.duration / t_run, 3), "commands": probe.commands,
+                          "plant_exit_code": plant_code, "recorder_exit_code": rec_code,
+                          "ros_domain_id": domain, "bag": os.path.abspath(bag)})
+    write_report(report, out_dir, run, scenario, mech)
+    report.info["report_s"] = round(time.monotonic() - t_wall0 - wall, 2)
+    return report
+
+
+def _trim(run, duration):
+    """The run's samples up to the scenario's duration (the processes stop a little later)."""
+    import dataclasses
+
+    keep = run.t <= duration + 1e-9
+    keep_el = run.t_el <= duration + 1e-9
+    return dataclasses.replace(run, t=run.t[keep], joints={k: v[keep] for k, v in run.joints.items()},
+                               effort={k: v[keep] for k, v in run.effort.items()}, t_el=run.t_el[keep_el],
+                               q=run.q[keep_el], u=run.u[keep_el],
+                               sensors={k: (t[t <= duration + 1e-9], v[t <= duration + 1e-9])
+                                        for k, (t, v) in run.sensors.items()})
+
+
+def _stop(proc, timeout=10.0):
+    import signal
+
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        except ProcessLookupError:
+            pass
+    return proc.returncode
+
+
+class _Adopted:
+    """A process started outside :class:`NodeGroup`, stopped with it (on errors)."""
+
+    def __init__(self, proc, name, log_path):
+        self.proc, self.name, self.log_path = proc, name, log_path
+
+    def stop(self, timeout=10.0):
+        return _stop(self.proc, timeout)
+
+
+class _Probe:
+    """An rclpy node in the harness: the graph (the controller's publisher), ``/clock``, commands."""
+
+    def __init__(self, env):
+        self.env = env
+        self.sim_time = None
+        self.commands = 0
+
+    def __enter__(self):
+        import threading
+
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Float64MultiArray
+
+        from .. import topics
+
+        for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID"):
+            os.environ[key] = self.env[key]
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=int(self.env["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node("flexmech_test_controller", context=self.context)
+        self.command_topic = "/" + topics.COMMANDS
+        self.node.create_subscription(Clock, topics.CLOCK, self._on_clock, 10)
+        self.node.create_subscription(Float64MultiArray, self.command_topic, self._on_command, 100)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+        return self
+
+    def _on_clock(self, msg):
+        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    def _on_command(self, msg):
+        self.commands += 1
+
+    def command_publishers(self):
+        return sum(1 for i in self.node.get_publishers_info_by_topic(self.command_topic)
+                   if i.node_name != self.node.get_name())
+
+    def __exit__(self, *exc):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        self._thread.join(timeout=5)
+        return False

@@ -1,0 +1,58 @@
+"""A scenario's events on a plant, on simulated time: set-points, torque pulses, sensor faults.
+
+The same player drives the ROS plant node (``plant_node`` parameter ``scenario``) and the
+offline runs of :mod:`flexmech_ros.bench.offline`, so that both see the events at the same
+physics steps.
+"""
+
+import numpy as np
+
+from ..core.errors import ConfigurationError
+from .scenario import Setpoints
+
+
+class ScenarioPlayer:
+    """Applies a :class:`~flexmech_ros.bench.scenario.Scenario` to a
+    :class:`~flexmech_ros.core.plant.Plant`.
+
+    Call :meth:`before_step` before every ``plant.step()``: it sets the disturbance torque
+    that acts over the step and applies the sensor faults whose time has come, both judged at
+    the step's midpoint (a pulse on ``[time, time + duration)`` acts on the steps whose
+    midpoint is inside it: whole steps, whatever the round-off of the times).
+    """
+
+    def __init__(self, scenario, plant):
+        self.scenario, self.plant = scenario, plant
+        self.setpoints = Setpoints(scenario)
+        motors = [name for name, row in zip(plant.joint_names, plant.joint_inputs) if np.any(row)]
+        unknown = [j for j in self.setpoints.joint_names if j not in motors]
+        if unknown:
+            raise ConfigurationError(f"scenario {scenario.name!r}: set-point for {unknown[0]!r}, which is "
+                                     f"not a motor joint of {plant.mech.name} (motor joints: {', '.join(motors)})")
+        self._inputs = plant.mech.input_names
+        scenario.disturbance_torque(0.0, inputs=self._inputs)         # names checked now
+        self._faults = sorted((d for d in scenario.disturbances if d["type"] == "sensor_fault"),
+                              key=lambda d: d["time"])
+        names = plant.sensors.names if plant.sensors is not None else []
+        for d in self._faults:
+            if d["sensor"] not in names:
+                raise ConfigurationError(
+                    f"scenario {scenario.name!r}: sensor fault on {d['sensor']!r}, which is not a sensor "
+                    f"of the plant ({', '.join(names) or 'ideal sensors: none'})")
+        self._next_fault = 0
+
+    def setpoint(self, t):
+        """Set-points [rad] at ``t`` [s], one per joint of :attr:`joint_names`."""
+        return self.setpoints.value(float(t) + 1e-6 * self.plant.dt)    # a step at t counts at t
+
+    @property
+    def joint_names(self):
+        return self.setpoints.joint_names
+
+    def before_step(self):
+        t = (self.plant.steps + 0.5) * self.plant.dt
+        self.plant.set_disturbance(self.scenario.disturbance_torque(t, inputs=self._inputs))
+        while self._next_fault < len(self._faults) and self._faults[self._next_fault]["time"] <= t:
+            d = self._faults[self._next_fault]
+            self.plant.sensors.set_fault(d["sensor"], d["mode"], d.get("value"))
+            self._next_fault += 1

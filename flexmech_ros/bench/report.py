@@ -1,0 +1,167 @@
+"""The verdict of a scenario run, written as ``report.json``, ``report.md``, ``report.png`` and
+``junit.xml`` (one test case per criterion: CI systems show it as a test suite)."""
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from xml.sax.saxutils import quoteattr
+
+from .metrics import METRICS
+
+
+@dataclass
+class Report:
+    """What a run of a scenario gives.
+
+    Attributes
+    ----------
+    scenario : str
+        The scenario's name (``path``: its file).
+    controller : str
+        The controller that ran (a command or a class).
+    mode : str
+        ``'lockstep'``, ``'real-time'`` or ``'offline'``.
+    results : list of :class:`~flexmech_ros.bench.metrics.Result`
+    info : dict
+        Figures of the run (wall time, overhead, the plant's diagnostics, files).
+    """
+
+    scenario: str
+    controller: str
+    mode: str
+    results: list
+    path: str = None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def passed(self):
+        return all(r.passed for r in self.results)
+
+    @property
+    def failed(self):
+        return [r for r in self.results if not r.passed]
+
+    def summary(self):
+        """The one-screen verdict."""
+        lines = [f"scenario {self.scenario} ({self.mode}), controller: {self.controller}"]
+        width = max(len(r.name) for r in self.results)
+        for r in self.results:
+            lines.append(f"  {'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  {_fmt(r.value):>11} "
+                         f"{_unit(r.name):<6} {r.bound}")
+        n_fail = len(self.failed)
+        lines.append(f"{'PASSED' if not n_fail else 'FAILED'}: {len(self.results) - n_fail} of "
+                     f"{len(self.results)} criteria met" + (f"; failed: {', '.join(r.name for r in self.failed)}"
+                                                             if n_fail else ""))
+        return "\n".join(lines)
+
+    def as_dict(self):
+        return {"scenario": self.scenario, "scenario_file": self.path, "controller": self.controller,
+                "mode": self.mode, "passed": self.passed,
+                "criteria": [dict(asdict(r) if hasattr(r, "__dataclass_fields__") else r._asdict(),
+                                  unit=_unit(r.name), definition=_definition(r.name)) for r in self.results],
+                **self.info}
+
+
+def _metric(name):
+    return name.split("[", 1)[0]
+
+
+def _unit(name):
+    """The unit of a criterion's value, by its key (see :attr:`Criterion.key`)."""
+    m = METRICS.get(_metric(name))
+    if m is None:
+        return "-"
+    if m.kind == "vibration":
+        return "m" if "@" in name else "m/s^2" if "[acceleration:" in name else "-|V"
+    return m.unit
+
+
+def _definition(name):
+    m = METRICS.get(_metric(name))
+    return m.definition if m else FAULTS_DEFINITION
+
+
+#: The criterion every run has: the plant latched no fault.
+FAULTS_DEFINITION = "faults the plant latched (overspeed, overdeflection, divergence): none allowed"
+
+
+def _fmt(v):
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "NaN"
+    return f"{v:.4g}"
+
+
+def _json_value(v):
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def write_report(report, out_dir, run=None, scenario=None, mech=None):
+    """``report.json``, ``report.md``, ``junit.xml`` and (with ``run``: the
+    :class:`~flexmech_ros.bench.judge.RunData`, its scenario and mechanism, and matplotlib)
+    ``report.png`` in ``out_dir``."""
+    os.makedirs(out_dir, exist_ok=True)
+    d = report.as_dict()
+    for c in d["criteria"]:
+        c["value"] = _json_value(c["value"])
+    with open(os.path.join(out_dir, "report.json"), "w") as fh:
+        json.dump(d, fh, indent=2, default=str)
+    rows = "\n".join(f"| {r.name} | {_fmt(r.value)} | {_unit(r.name)} | {r.bound} | "
+                     f"{'pass' if r.passed else '**FAIL**'} |" for r in report.results)
+    info = "\n".join(f"- {k}: {v}" for k, v in report.info.items() if not isinstance(v, (dict, list)))
+    with open(os.path.join(out_dir, "report.md"), "w") as fh:
+        fh.write(f"# Scenario `{report.scenario}`: {'PASSED' if report.passed else 'FAILED'}\n\n"
+                 f"Controller: `{report.controller}`, mode: {report.mode}\n\n"
+                 f"| criterion | value | unit | bound | verdict |\n|---|---|---|---|---|\n{rows}\n\n{info}\n")
+    cases = []
+    for r in report.results:
+        body = "" if r.passed else (f"<failure message={quoteattr(f'{_fmt(r.value)} {_unit(r.name)}, bound {r.bound}')}>"
+                                    f"</failure>")
+        cases.append(f'  <testcase classname={quoteattr("flexmech." + report.scenario)} name={quoteattr(r.name)} '
+                     f'time="0">{body}</testcase>')
+    with open(os.path.join(out_dir, "junit.xml"), "w") as fh:
+        fh.write(f'<?xml version="1.0" encoding="utf-8"?>\n<testsuite name={quoteattr("flexmech." + report.scenario)} '
+                 f'tests="{len(report.results)}" failures="{len(report.failed)}" errors="0">\n'
+                 + "\n".join(cases) + "\n</testsuite>\n")
+    if run is not None:
+        plot_run(run, scenario, mech, os.path.join(out_dir, "report.png"),
+                 title=report.summary().splitlines()[-1])
+
+
+def plot_run(run, scenario, mech, path, *, title=""):
+    """Joints and set-points, motor torques, and the judged displacements of a run."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    from .judge import transverse_displacement
+    from .scenario import Setpoints
+
+    sp = Setpoints(scenario)
+    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for i, j in enumerate(sp.joint_names):
+        ax[0].plot(run.t, run.joints[j], label=f"{j}")
+        ax[0].plot(run.t, sp.value(run.t)[:, i], "--", label=f"{j} set-point")
+        ax[1].plot(run.t, run.effort[j], label=f"{j} motor torque")
+    ax[1].axhline(run.torque_limit, color="grey", lw=0.5)
+    ax[1].axhline(-run.torque_limit, color="grey", lw=0.5)
+    points = {(c.link, c.position) for c in scenario.criteria if c.quantity == "displacement"}
+    if points and len(run.t_el):
+        for link, pos in sorted(points):
+            ax[2].plot(run.t_el, transverse_displacement(mech, link, pos, run.q, run.u) * 1e6, label=f"{link}@{pos:g} m")
+    ax[0].set_ylabel("joint [rad]")
+    ax[1].set_ylabel("torque [N m]")
+    ax[2].set_ylabel("transverse elastic\ndisplacement [um]")
+    ax[2].set_xlabel("simulated time [s]")
+    for a in ax:
+        a.grid(True, lw=0.3)
+        if a.lines:
+            a.legend(fontsize=7, loc="best")
+    fig.suptitle(f"{scenario.name}: {title}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,70 @@
+"""``flexmech test-controller``: a controller through a scenario over ROS, with a verdict.
+
+Exit codes: 0 every criterion met, 1 one or more failed, 2 bad input (unknown scenario key,
+a controller that does not start or never publishes).
+"""
+
+import sys
+
+from .common import RunFailed
+
+
+def add_parser(sub):
+    p = sub.add_parser("test-controller", help="run a controller (any ROS 2 node) through a scenario; "
+                                               "report, junit.xml and a verdict (exit 0/1)")
+    p.add_argument("--scenario", required=True, help="scenario YAML (e.g. config/scenarios/step.yaml)")
+    p.add_argument("--controller", required=True,
+                   help="the controller's command line, e.g. \"ros2 run my_pkg my_controller\"; the harness "
+                        "appends --ros-args -p use_sim_time:=true")
+    p.add_argument("--out", required=True, help="output folder (new or empty): bag, logs, report.*, junit.xml")
+    p.add_argument("--lockstep", action="store_true",
+                   help="deterministic lockstep: simulated time waits for each command (one per joint_states)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID of the run (default: the environment's, else 0)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="a plant parameter over the scenario's (repeatable), e.g. --set damping_ratio=0.02")
+    p.add_argument("--start-timeout", type=float, default=60.0,
+                   help="wall time [s] for the controller to create its command publisher (and the plant to start)")
+    p.add_argument("--first-command-timeout", type=float, default=10.0,
+                   help="wall time [s] for the controller's first command after the plant's first measurement")
+    p.set_defaults(func=cmd_test_controller)
+
+
+def parse_assignments(items, table):
+    """``name=value`` strings as typed parameter values of ``table`` (YAML syntax for the value)."""
+    import yaml
+
+    from ..core.errors import ConfigurationError
+
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise ConfigurationError(f"--set {item!r}: expected NAME=VALUE")
+        if name not in table:
+            raise ConfigurationError(f"--set {name}: not a plant parameter (parameters: {', '.join(table)})")
+        out[name] = table[name].check(name, yaml.safe_load(text) if text else "")
+    return out
+
+
+def cmd_test_controller(args):
+    from ..bench.harness import test_controller
+    from ..parameters import PLANT_PARAMETERS
+
+    tty = sys.stderr.isatty()
+
+    def say(msg, end="\n"):
+        if end == "\r" and not tty:           # a progress line: in place on a terminal only
+            return
+        print(msg, end=end, file=sys.stderr, flush=True)
+
+    report = test_controller(args.scenario, args.controller, args.out, lockstep=args.lockstep,
+                             domain_id=args.domain_id, progress=say,
+                             plant_overrides=parse_assignments(args.set, PLANT_PARAMETERS),
+                             start_timeout=args.start_timeout, first_command_timeout=args.first_command_timeout)
+    print(report.summary())
+    print(f"report: {args.out}/report.md, report.json, report.png, junit.xml; overhead "
+          f"{report.info['overhead_s']:.1f} s beyond the run's {report.info['run_wall_time_s']:.1f} s")
+    if not report.passed:
+        raise RunFailed(f"{len(report.failed)} criteria failed: {', '.join(r.name for r in report.failed)}")
+    return 0

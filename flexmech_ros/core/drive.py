@@ -1,0 +1,141 @@
+r"""Motor drives as on a rig: the torque command goes through a current-controlled motor.
+
+Each input of the mechanism has a drive. The command stays a torque [N m]; the drive turns
+it into the torque that reaches the joint, in this order:
+
+1. **command delay** ``command_delay`` [s], rounded up to whole physics steps (bus and
+   drive cycle);
+2. **current reference** ``i_ref = tau_c / k_t`` (``torque_constant`` [N m/A]), clipped at
+   ``+/- current_limit`` [A];
+3. **current loop**, first order with time constant ``T`` (``current_time_constant`` [s]):
+   ``di/dt = (i_ref - i) / T``, solved exactly over each step with ``i_ref`` held (a ``T``
+   of 0 is an ideal loop, ``i = i_ref``). The step applies the step's mean current
+   ``i_ref + (i_k - i_ref) (T/h) (1 - e^{-h/T})``, so that the torque's integral over every
+   step is the ODE's;
+4. **friction** at the joint, viscous ``b omega`` (``viscous_friction`` [N m s/rad]) and Coulomb
+   ``F_c`` (``coulomb_friction`` [N m]) with a stick-slip-safe law (Karnopp's, with a one-step
+   prediction): the Coulomb torque is the torque that would bring the joint to rest within the
+   step, ``J omega / h + tau_m - b omega``, clipped at ``+/- F_c``. A moving joint feels
+   ``F_c sign(omega)``; a joint at rest under a motor torque below ``F_c`` stays at rest;
+   the friction never reverses the joint's motion within a step (no chattering at
+   ``omega = 0``). ``J`` is the joint's step inertia (``h`` over the change of the joint's rate
+   in one step per unit torque, from the plant).
+
+The motor torque ``k_t i`` is what a drive reports (the joint's effort); the joint receives
+``k_t i`` minus the friction. Every key is optional; the defaults are the ideal torque source.
+"""
+
+import math
+
+import numpy as np
+
+from .errors import ConfigurationError
+
+#: Keys of one drive, with their defaults (the ideal source) and meaning.
+DRIVE_KEYS = {
+    "torque_constant": (1.0, "motor torque per current [N m/A]"),
+    "current_limit": (math.inf, "current saturation [A]"),
+    "current_time_constant": (0.0, "first-order current loop time constant [s] (0: ideal)"),
+    "coulomb_friction": (0.0, "Coulomb friction torque at the joint [N m]"),
+    "viscous_friction": (0.0, "viscous friction at the joint [N m s/rad]"),
+    "command_delay": (0.0, "command delay [s], rounded up to whole physics steps"),
+}
+
+
+def _drive_params(where, spec):
+    if not isinstance(spec, dict):
+        raise ConfigurationError(f"{where} must be a mapping, got {type(spec).__name__} {spec!r}")
+    unknown = [k for k in spec if k not in DRIVE_KEYS]
+    if unknown:
+        raise ConfigurationError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(DRIVE_KEYS)})")
+    out = {}
+    for key, (default, meaning) in DRIVE_KEYS.items():
+        v = spec.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or v < 0:
+            raise ConfigurationError(f"{where}.{key} ({meaning}) must be a number >= 0, got {v!r}")
+        if key in ("torque_constant", "current_limit") and v == 0:
+            raise ConfigurationError(f"{where}.{key} ({meaning}) must be > 0, got {v!r}")
+        if key != "current_limit" and not math.isfinite(v):
+            raise ConfigurationError(f"{where}.{key} ({meaning}) must be finite, got {v!r}")
+        out[key] = float(v)
+    return out
+
+
+class Drives:
+    """The drives of all inputs, stepped with the plant.
+
+    Parameters
+    ----------
+    config : dict or None
+        The YAML's ``drive:`` section: either one drive's keys (:data:`DRIVE_KEYS`, for every
+        input) or a mapping ``input name -> keys``; None or empty: ideal torque sources.
+    input_names : sequence of str
+        The mechanism's inputs (YAML order).
+    dt : float
+        Physics step [s].
+    """
+
+    def __init__(self, config, input_names, dt):
+        self.names = list(input_names)
+        self.dt = float(dt)
+        config = config or {}
+        if not isinstance(config, dict):
+            raise ConfigurationError(f"drive must be a mapping, got {type(config).__name__} {config!r}")
+        if config and all(k in self.names for k in config):
+            per = {name: _drive_params(f"drive.{name}", config.get(name, {})) for name in self.names}
+        else:
+            one = _drive_params("drive", config)
+            per = {name: one for name in self.names}
+        col = {key: np.array([per[n][key] for n in self.names]) for key in DRIVE_KEYS}
+        self.k_t, self.i_max = col["torque_constant"], col["current_limit"]
+        self.coulomb, self.viscous = col["coulomb_friction"], col["viscous_friction"]
+        T = col["current_time_constant"]
+        h = self.dt
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self._decay = np.where(T > 0, np.exp(-h / np.where(T > 0, T, 1.0)), 0.0)
+            # mean over the step of e^{-s/T}, s in [0, h]
+            self._mean = np.where(T > 0, (T / h) * (1.0 - self._decay), 0.0)
+        self._delay_each = np.ceil(col["command_delay"] / h - 1e-9).astype(int)
+        self.delay_steps = int(self._delay_each.max(initial=0))
+        self.ideal = (not np.any(col["current_time_constant"]) and not np.any(self.coulomb)
+                      and not np.any(self.viscous) and self.delay_steps == 0
+                      and not np.any(np.isfinite(self.i_max)))
+        self.reset()
+
+    def reset(self):
+        """Zero current, empty delay line."""
+        n = len(self.names)
+        self.current = np.zeros(n)
+        self.motor_torque = np.zeros(n)
+        self.friction = np.zeros(n)
+        self._line = np.zeros((self.delay_steps + 1, n))
+        self._k = 0
+
+    def step(self, command, omega, inertia):
+        """Torque on the joints over the next step [N m], shape (n_in,).
+
+        Parameters
+        ----------
+        command : (n_in,) torque command [N m] latched for this step.
+        omega : (n_in,) joint rates [rad/s] at the step's start.
+        inertia : (n_in,) step inertia of each joint [kg m^2] (see the module docstring).
+        """
+        command = np.asarray(command, dtype=float)
+        if self.ideal:
+            self.motor_torque = command.copy()
+            return self.motor_torque
+        k, line = self._k, self._line
+        line[k % len(line)] = command
+        src = k - self._delay_each
+        delayed = np.where(src >= 0, line[src % len(line), np.arange(len(self.names))], 0.0)
+        self._k += 1
+        i_ref = np.clip(delayed / self.k_t, -self.i_max, self.i_max)
+        i_mean = i_ref + (self.current - i_ref) * self._mean
+        self.current = i_ref + (self.current - i_ref) * self._decay
+        tau_m = self.k_t * i_mean
+        omega = np.asarray(omega, dtype=float)
+        drive_side = tau_m - self.viscous * omega
+        stop = np.asarray(inertia, dtype=float) * omega / self.dt + drive_side
+        self.friction = self.viscous * omega + np.clip(stop, -self.coulomb, self.coulomb)
+        self.motor_torque = tau_m
+        return tau_m - self.friction

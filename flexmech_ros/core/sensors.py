@@ -1,0 +1,579 @@
+r"""Sensors of a rig: incremental encoders, strain gauges, accelerometers (with a gyro).
+
+A :class:`SensorSuite` reads the kinematic state of the mechanism after every physics step
+and returns what the rig's sensors report: each samples at its own rate on the physics step
+grid, adds a constant bias and white noise, quantizes, and releases the reading a transport
+delay later, stamped with its sampling instant. Faults can be injected by sensor name.
+
+The kinematic state ``kin`` is a dict of full nodal vectors (shape (n_full,), node by node
+``[s_x, s_y, theta]``, world frame, as in :mod:`~flexmech_ros.core.dynamics`): ``r`` (ERLS
+positions, the theta entries the rigid link angles), ``u`` (elastic displacements), ``bd``
+and ``bdd`` (nodal velocities and accelerations, d/dt of ``b = r + u``), and
+``joint_position``, ``joint_velocity`` (over ``mech.joint_states``, continuous over turns).
+A suite asks only for the entries its sensors use.
+
+Conventions
+-----------
+- Element frame: the axis from the element's first to its second ERLS node (``r``), the
+  transverse direction 90 degrees counter-clockwise of it (:func:`~.beam.rotation`).
+- A point given by ``position`` [m] from the link's start joint that falls on an interior
+  node belongs to the element on the link's start side (at its ``xi = 1``).
+- Strain: the gauge sits on the +transverse face at ``half_height`` ``c`` off the neutral
+  axis and reads :math:`\varepsilon = -c\,w''` (positive curvature bends towards
+  +transverse and compresses that face).
+- Accelerometer frame: x along the deformed tangent (element angle plus the elastic slope
+  ``w'`` there), y 90 degrees counter-clockwise; it reads specific force, the acceleration
+  minus gravity (at rest with gravity along -Y it reads +g upwards). One :class:`Reading`
+  per accelerometer and instant, as one ``sensor_msgs/Imu`` per IMU frame.
+- Noise streams: sensor ``name`` draws from ``SeedSequence(seed, spawn_key=utf-8 bytes of
+  name)``, so adding, removing or reordering sensors leaves the others' noise unchanged.
+"""
+
+import dataclasses
+import heapq
+import itertools
+import math
+
+import numpy as np
+
+from . import kernels
+from .beam import shape_functions
+from .errors import (ConfigurationError, FlexmechError, NonFiniteError, require_nonnegative,
+                     require_positive)
+from .mechanism import _check_keys
+from .sampling import (TOL, Channel, ChannelGroup, grouped, per_component, real_number,
+                       whole_number)
+
+#: Reading kinds, in the order readings of one instant are returned.
+KINDS = ("encoders", "strain", "accel")
+#: Top-level sections of a rig file: ``sensors`` (read here) and ``drive`` (its own loader).
+RIG_SECTIONS = ("sensors", "drive")
+_COMMON = ("name", "rate", "noise", "bias", "delay")
+#: Allowed keys of every mapping of a ``sensors:`` section.
+SCHEMA = {
+    "sensors": ("encoders", "strain_gauges", "accelerometers", "links"),
+    "encoders[]": _COMMON + ("joint", "counts_per_rev", "velocity_window"),
+    "strain_gauges[]": _COMMON + ("quantization", "link", "position", "half_height",
+                                  "gauge_factor", "bridge"),
+    "strain_gauges[].bridge": ("excitation", "type"),
+    "accelerometers[]": _COMMON + ("quantization", "link", "position", "gyro"),
+    "accelerometers[].gyro": ("noise", "bias", "quantization"),
+    "links.*": ("half_height",),
+}
+#: ``beam.rotation(phi) = cos(phi) ROTATION_PARTS[0] + sin(phi) ROTATION_PARTS[1]
+#: + ROTATION_PARTS[2]``, shape (3, 6, 6): a sensor's weights on world DOFs are linear in these.
+ROTATION_PARTS = np.array([np.kron(np.eye(2), m) for m in (
+    np.diag([1.0, 1.0, 0.0]), [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+    np.diag([0.0, 0.0, 1.0]))])
+
+
+class SensorUsageError(FlexmechError, RuntimeError):
+    """The suite was updated before :meth:`SensorSuite.reset`, or twice at one step."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Reading:
+    """Readings of one kind taken at one instant.
+
+    Attributes
+    ----------
+    kind : {'encoders', 'strain', 'accel'}
+    stamp : float
+        Sampling instant [s]; the reading was released ``delay`` later.
+    names : list of str
+        The sensors, in configuration order (one for ``'accel'``).
+    position, velocity : ndarray, shape (n,)
+        Encoders: joint angle [rad] and rate [rad/s].
+    value : ndarray
+        Strain: shape (n,), strain [-] or bridge output [V] per gauge (its ``unit``).
+        Accel: shape (2,), specific force ``(a_x, a_y)`` [m/s^2] in the sensor frame, as
+        ``sensor_msgs/Imu.linear_acceleration`` with ``frame_id`` the sensor's name.
+    angular_rate : float or None
+        Accel with a gyro: rate about z [rad/s] (``Imu.angular_velocity.z``).
+    """
+
+    kind: str
+    stamp: float
+    names: list
+    position: np.ndarray = None
+    velocity: np.ndarray = None
+    value: np.ndarray = None
+    angular_rate: float = None
+
+
+def hermite_derivatives(xi, length):
+    """Slope and curvature rows of the transverse shape functions (:func:`~.beam.shape_functions`).
+
+    Parameters
+    ----------
+    xi : float
+        Position along the element, 0 at node a and 1 at node b [-].
+    length : float
+        Element length ``L`` [m].
+
+    Returns
+    -------
+    ndarray, shape (2, 6)
+        Row 0 gives ``dw/dx`` [-], row 1 ``d2w/dx2`` [1/m] from the local element DOFs.
+    """
+    L = length
+    d = np.zeros((2, 6))
+    d[0, [1, 2, 4, 5]] = [6.0 * (xi**2 - xi) / L, 1.0 - 4.0 * xi + 3.0 * xi**2,
+                          6.0 * (xi - xi**2) / L, 3.0 * xi**2 - 2.0 * xi]
+    d[1, [1, 2, 4, 5]] = [(12.0 * xi - 6.0) / L**2, (6.0 * xi - 4.0) / L,
+                          (6.0 - 12.0 * xi) / L**2, (6.0 * xi - 2.0) / L]
+    return d
+
+
+def _items(config, key):
+    items = config.get(key) or []
+    if not isinstance(items, list):
+        raise ConfigurationError(f"sensors.{key} must be a list, got {type(items).__name__}")
+    for i, item in enumerate(items):
+        _check_keys(f"sensors.{key}[{i}]", item, SCHEMA[f"{key}[]"])
+    return [(f"sensors.{key}[{i}]", item) for i, item in enumerate(items)]
+
+
+def _directions(r, dofs, out):
+    """``[cos, sin, 1]`` of the ERLS angle of each sensor's element into ``out`` (n, 3)."""
+    d = r[dofs[:, 3:5]] - r[dofs[:, 0:2]]
+    np.divide(d, np.hypot(d[:, 0], d[:, 1])[:, None], out=out[:, :2])
+    return out
+
+
+class Encoder(Channel):
+    """Incremental encoder on a joint, decoded by a drive: components ``[angle, rate]``.
+
+    It counts ``floor((angle - angle0) / res)`` from the angle ``angle0`` at the suite's reset
+    (``res = 2 pi / counts_per_rev``) and reports ``angle0 + counts res`` [rad]; as velocity
+    the count difference over ``velocity_window`` samples over that window's time [rad/s]
+    (the window starts filled with the reset count: at rest). Noise and bias act on the angle
+    before counting. Without ``counts_per_rev`` it reports the angle with its noise and bias,
+    and the true rate.
+    """
+
+    width = 2
+
+    def __init__(self, where, spec, dt, joints):
+        if spec.get("joint") not in joints:
+            raise ConfigurationError(f"{where}.joint: unknown joint {spec.get('joint')!r} "
+                                     f"(joint states: {', '.join(joints)})")
+        super().__init__(where, spec, dt, spec["joint"])
+        self.joint_name = spec["joint"]
+        self.joint = joints.index(self.joint_name)
+        cpr = spec.get("counts_per_rev")
+        self.counts_per_rev = None if cpr is None else whole_number(f"{where}.counts_per_rev", cpr)
+        window = spec.get("velocity_window")
+        if window is not None and cpr is None:
+            raise ConfigurationError(f"{where}.velocity_window needs counts_per_rev (without "
+                                     "counts the encoder reads the true rate)")
+        self.window = 1 if window is None else whole_number(f"{where}.velocity_window", window)
+        self.resolution = None if cpr is None else 2.0 * np.pi / self.counts_per_rev
+        self.period = self.every * dt
+        self.group_key += (cpr is not None,)
+
+
+class _OnLink(Channel):
+    """A sensor at a point of a link: its element and ``xi``, the element's DOFs."""
+
+    def __init__(self, where, spec, dt, mech, stem):
+        links = {link.name: link for link in mech.links}
+        if spec.get("link") not in links:
+            raise ConfigurationError(f"{where}.link: unknown link {spec.get('link')!r} "
+                                     f"(links: {', '.join(links)})")
+        self.link = links[spec["link"]]
+        super().__init__(where, spec, dt, f"{self.link.name}_{stem}")
+        if "position" not in spec:
+            raise ConfigurationError(f"{where}.position [m] is required")
+        self.position = real_number(f"{where}.position [m]", spec["position"])
+        L, n_el = self.link.length, self.link.n_elements
+        if not 0.0 <= self.position <= L:
+            raise ConfigurationError(f"{where}.position = {self.position:g} m is outside the "
+                                     f"link {self.link.name}: [0, {L:g}] m")
+        k = self.position / L * n_el
+        e = min(max(math.ceil(k - TOL) - 1, 0), n_el - 1)
+        self.xi = min(max(k - e, 0.0), 1.0)
+        self.element_length = L / n_el
+        self.element = int(np.flatnonzero(mech.element_link == self.link.index)[e])
+        a, b = mech.elements[self.element]
+        self.dofs = np.r_[3 * a:3 * a + 3, 3 * b:3 * b + 3]
+        self.slope, self.curvature = hermite_derivatives(self.xi, self.element_length)
+
+    @staticmethod
+    def _world(rows):
+        """Weights ``rows`` (m, 6) on local DOFs as ``[cos, sin, 1]`` parts on world DOFs."""
+        return np.asarray(rows) @ ROTATION_PARTS
+
+
+class StrainGauge(_OnLink):
+    r"""Surface strain gauge: :math:`\varepsilon = -c\,w''` on the +transverse face.
+
+    With ``gauge_factor`` and a quarter ``bridge`` it reports the linearized bridge output
+    :math:`V = V_{ex}\,GF\,\varepsilon / 4` [V] (:attr:`sensitivity` [V], :attr:`unit`);
+    noise, bias and quantization are in the unit of the reading.
+    """
+
+    def __init__(self, where, spec, dt, mech, index, half_heights):
+        super().__init__(where, spec, dt, mech, f"gauge{index}")
+        link = self.link
+        c = spec.get("half_height", half_heights.get(link.name, math.sqrt(3 * link.EJ / link.EA)))
+        self.half_height = require_positive(f"{where}.half_height [m]", c)
+        self.quantization[:] = require_nonnegative(f"{where}.quantization",
+                                                   spec.get("quantization", 0.0))
+        gf, bridge = spec.get("gauge_factor"), spec.get("bridge")
+        if (gf is None) != (bridge is None):
+            raise ConfigurationError(f"{where}: gauge_factor and bridge go together (both: the "
+                                     "bridge output [V]; neither: strain [-])")
+        self.sensitivity, self.unit = 1.0, "strain"
+        if bridge is not None:
+            _check_keys(f"{where}.bridge", bridge, SCHEMA["strain_gauges[].bridge"])
+            if bridge.get("type", "quarter") != "quarter":
+                raise ConfigurationError(f"{where}.bridge.type: only 'quarter' is modelled, "
+                                         f"got {bridge['type']!r}")
+            gf = real_number(f"{where}.gauge_factor", gf)
+            if gf == 0.0:
+                raise ConfigurationError(f"{where}.gauge_factor must not be 0")
+            ex = require_positive(f"{where}.bridge.excitation [V]", bridge.get("excitation"))
+            self.sensitivity, self.unit = ex * gf / 4.0, "V"
+        #: ``reading = [cos, sin, 1] @ weights @ u_e``, shape (3, 6).
+        self.weights = -self.half_height * self.sensitivity * self._world(self.curvature)
+
+
+class Accelerometer(_OnLink):
+    """Planar accelerometer at a point of a link: components ``[a_x, a_y, omega_z]``.
+
+    ``noise`` and ``bias`` are a number or a list per axis [m/s^2]; the gyro (``gyro: true``
+    or a mapping of its ``noise``, ``bias``, ``quantization`` [rad/s]) reports ``omega_z``.
+    """
+
+    width, primary = 3, 2
+
+    def __init__(self, where, spec, dt, mech, index):
+        gyro = spec.get("gyro", False)
+        if not isinstance(gyro, (bool, dict)):
+            raise ConfigurationError(f"{where}.gyro must be true, false or a mapping, "
+                                     f"got {gyro!r}")
+        if isinstance(gyro, dict):
+            _check_keys(f"{where}.gyro", gyro, SCHEMA["accelerometers[].gyro"])
+        self.gyro = gyro is not False
+        super().__init__(where, spec, dt, mech, f"accel{index}")
+        self.quantization[:2] = require_nonnegative(f"{where}.quantization",
+                                                    spec.get("quantization", 0.0))
+        g = gyro if isinstance(gyro, dict) else {}
+        self.noise[2] = require_nonnegative(f"{where}.gyro.noise", g.get("noise", 0.0))
+        self.bias[2] = real_number(f"{where}.gyro.bias", g.get("bias", 0.0))
+        self.quantization[2] = require_nonnegative(f"{where}.gyro.quantization",
+                                                   g.get("quantization", 0.0))
+        #: ``[a_x, a_y, w', omega]`` in the element frame ``= [cos, sin, 1] @ weights @ x``
+        #: with ``x = [u_e, bdd_e, bd_e]``, shape (3, 4, 18).
+        self.weights = np.zeros((3, 4, 18))
+        self.weights[:, :2, 6:12] = self._world(shape_functions(self.xi, self.element_length))
+        self.weights[:, 2, 0:6] = self.weights[:, 3, 12:18] = self._world(self.slope)
+
+
+class _EncoderGroup(ChannelGroup):
+    """Encoders sampled together, all counting or all ideal: their counts since the reset."""
+
+    def __init__(self, kind, sensors, order, n_kind, compiled=False):
+        super().__init__(kind, sensors, order, n_kind, compiled)
+        self.counted = sensors[0].resolution is not None
+        self.joints = np.array([s.joint for s in sensors], dtype=int)
+        self.res = np.array([s.resolution or 1.0 for s in sensors])
+        self.window = np.array([s.window for s in sensors], dtype=int)
+        #: The last ``max(window) + 1`` counts of each encoder, a ring (sample ``i``: column
+        #: ``i mod`` its width).
+        self.history = np.zeros((len(sensors), self.window.max() + 1))
+        self.rows, self.span = np.arange(len(sensors)), self.window * sensors[0].period
+
+    def reset(self, angles):
+        self.angle0 = angles[self.joints]
+        self.history[:] = 0.0
+        self.i = 0
+
+    def post(self, v):
+        """Reported angles and rates from the sampled angles ``v[:, 0]``, shape (n, 2)."""
+        if not self.counted:
+            return v
+        self.i += 1
+        out = np.empty_like(v)
+        if self.compiled:
+            kernels.encoder_post(v, self.angle0, self.res, self.window, self.span, self.history,
+                                 self.i, out)
+            return out
+        counts = np.floor((v[:, 0] - self.angle0) / self.res)
+        h = self.history
+        h[:, self.i % h.shape[1]] = counts
+        old = h[self.rows, (self.i - self.window) % h.shape[1]]
+        out[:, 0] = self.angle0 + counts * self.res
+        out[:, 1] = (counts - old) * self.res / self.span
+        return out
+
+
+class SensorSuite:
+    """The sensors of a rig on a mechanism stepped at ``dt``.
+
+    Parameters
+    ----------
+    config : dict or None
+        The mapping under ``sensors:`` (see ``config/rig.yaml``): lists ``encoders``,
+        ``strain_gauges``, ``accelerometers`` and a mapping ``links`` of per-link
+        ``half_height`` [m]. Without ``encoders`` (or with ``config`` None) an ideal encoder
+        sits on each motor joint (a joint state at an input's node).
+    mech : Mechanism
+    dt : float
+        Physics step [s]; a sensor's ``1 / (rate dt)`` must be a whole number.
+    seed : int
+        Seed of the noise streams (one per sensor, from its name).
+    gravity : array_like, shape (2,), optional
+        Gravitational acceleration [m/s^2]; by default ``(0, -g)`` when the mechanism's
+        gravity is enabled, else zero.
+    compiled : bool
+        Compute the true values and the samples with the compiled kernels of
+        :mod:`~flexmech_ros.core.kernels` when numba is installed (the same arithmetic, to
+        rounding); False: numpy.
+
+    Attributes
+    ----------
+    encoders, gauges, accelerometers : list
+        :class:`Encoder`, :class:`StrainGauge`, :class:`Accelerometer`, in config order.
+    """
+
+    def __init__(self, config, mech, dt, *, seed=0, gravity=None, compiled=True):
+        self.mech = mech
+        self.compiled = compiled and kernels.available()
+        self.dt = require_positive("physics step dt [s]", dt)
+        cfg = {} if config is None else config
+        _check_keys("sensors", cfg, SCHEMA["sensors"])
+        joints = [js[0] for js in mech.joint_states]
+        motors = [js[0] for js in mech.joint_states if {js[1], js[2]} & set(mech.input_nodes)]
+        enc = _items(cfg, "encoders") if "encoders" in cfg else [
+            (f"motor joint {name}", {"joint": name}) for name in motors]
+        self.encoders = [Encoder(w, s, dt, joints) for w, s in enc]
+        heights = self._half_heights(cfg.get("links") or {})
+        self.gauges = [StrainGauge(w, s, dt, mech, i, heights)
+                       for i, (w, s) in enumerate(_items(cfg, "strain_gauges"))]
+        self.accelerometers = [Accelerometer(w, s, dt, mech, i)
+                               for i, (w, s) in enumerate(_items(cfg, "accelerometers"))]
+        names = [s.name for s in self.encoders + self.gauges + self.accelerometers]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ConfigurationError(f"sensors: the name {twice[0]!r} is used twice; sensor "
+                                     "names must be unique")
+        g = (0.0, -mech.g if mech.gravity_on else 0.0) if gravity is None else gravity
+        self.gravity = per_component("gravity [m/s^2]", g, 2)
+        c = self.compiled
+        self._groups = (grouped(0, self.encoders, _EncoderGroup, c)
+                        + grouped(1, self.gauges, compiled=c)
+                        + grouped(2, self.accelerometers, compiled=c))
+        self._where = {name: (g, i) for g in self._groups for i, name in enumerate(g.names)}
+        self._truth = [self._encoder_truth, self._strain_truth, self._accel_truth]
+        self._prepare()
+        self._seed(seed)
+        self._pending, self._step, self._ready = [], None, False
+
+    @property
+    def names(self):
+        """Every sensor's name: encoders (their joints), gauges, accelerometers."""
+        return list(self._where)
+
+    def _prepare(self):
+        """Arrays of the per-step computations and the ``kin`` entries they need."""
+        nf, e, g, a = self.mech.n_full, self.encoders, self.gauges, self.accelerometers
+        n_js = len(self.mech.joint_states)
+        #: Each encoder's joint in ``[joint_position, joint_velocity]``, shape (n_enc, 2).
+        self._joints = np.array([[s.joint, n_js + s.joint] for s in e], dtype=int).reshape(-1, 2)
+        self._g_dofs = np.array([s.dofs for s in g], dtype=int).reshape(-1, 6)
+        self._g_weights = np.array([s.weights for s in g]).reshape(-1, 3, 6)
+        self._a_dofs = np.array([s.dofs for s in a], dtype=int).reshape(-1, 6)
+        self._a_x = np.hstack([self._a_dofs, self._a_dofs + nf, self._a_dofs + 2 * nf])
+        self._a_weights = np.array([s.weights for s in a]).reshape(-1, 3, 4, 18)
+        self._g_cs1, self._a_cs1 = np.ones((len(g), 3)), np.ones((len(a), 3))
+        gx, gy = self.gravity
+        self._gravity_local = np.array([[gx, gy], [gy, -gx]])  # [cos, sin] @ it: element frame
+        self._no_rate = np.zeros(nf)
+        self._needs = {"joint_position": n_js, "joint_velocity": n_js} if e else {}
+        self._needs.update({"r": nf, "u": nf} if g or a else {})
+        self._needs.update({"bdd": nf} if a else {})
+        self._needs.update({"bd": nf} if any(s.gyro for s in a) else {})
+
+    @classmethod
+    def from_yaml(cls, path, mech, dt, **kw):
+        """A suite from the ``sensors:`` section of a rig file (sections: :data:`RIG_SECTIONS`)."""
+        import yaml
+
+        try:
+            with open(path, encoding="utf-8") as fh:
+                data = yaml.safe_load(fh)
+        except OSError as exc:
+            raise ConfigurationError(f"cannot read rig config {path}: {exc}") from None
+        except yaml.YAMLError as exc:
+            flat = " ".join(str(exc).split())
+            raise ConfigurationError(f"rig config {path} is not valid YAML: {flat}") from None
+        if not isinstance(data, dict) or "sensors" not in data:
+            raise ConfigurationError(f"{path}: expected a top-level 'sensors:' mapping")
+        extra = [k for k in data if k not in RIG_SECTIONS]
+        if extra:
+            raise ConfigurationError(f"{path}: unknown top-level key {extra[0]!r} "
+                                     f"(allowed: {', '.join(RIG_SECTIONS)})")
+        try:
+            return cls(data["sensors"], mech, dt, **kw)
+        except ConfigurationError as exc:
+            raise ConfigurationError(f"{path}: {exc}") from None
+
+    def _half_heights(self, links):
+        _check_keys("sensors.links", links, [link.name for link in self.mech.links])
+        out = {}
+        for name, spec in links.items():
+            _check_keys(f"sensors.links.{name}", spec, SCHEMA["links.*"])
+            if "half_height" in spec:
+                out[name] = require_positive(f"sensors.links.{name}.half_height [m]",
+                                             spec["half_height"])
+        return out
+
+    def _seed(self, seed):
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ConfigurationError(f"seed must be an integer >= 0, got {seed!r}")
+        for g in self._groups:
+            g.seed(int(seed))
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self, kin, seed=None):
+        """At the plant's reset: encoders count from zero at ``kin``'s joint angles, pending
+        readings are dropped. Faults stay; ``seed`` restarts the noise streams (None: they go on).
+        """
+        if seed is not None:
+            self._seed(seed)
+        angles = self._kin(kin, "joint_position", len(self.mech.joint_states)) \
+            if self.encoders else None
+        for g in self._groups:
+            g.last = None
+            if g.kind == 0:
+                g.reset(angles)
+        self._pending, self._step, self._ready = [], None, True
+
+    def set_fault(self, sensor_name, mode, value=None):
+        """Inject a fault into a sensor, from its next sample (``noisy``) or release on.
+
+        Parameters
+        ----------
+        sensor_name : str
+        mode : {'dead', 'stuck', 'offset', 'noisy'} or None
+            ``'dead'`` reads 0, ``'stuck'`` holds the last released value, ``'offset'`` adds
+            ``value`` (a number or one per component it acts on: the encoder's position, the
+            gauge's value, the accelerometer's ``a_x, a_y``), ``'noisy'`` multiplies the
+            noise by ``value`` >= 0; None clears the fault.
+        """
+        if sensor_name not in self._where:
+            raise ConfigurationError(f"set_fault: no sensor named {sensor_name!r} "
+                                     f"(sensors: {', '.join(self._where)})")
+        g, i = self._where[sensor_name]
+        g.set_fault(i, mode, value, f"set_fault on {sensor_name}")
+
+    # -- stepping ------------------------------------------------------------------------
+    def update(self, t, kin):
+        """Sample the sensors due at the end ``t`` [s] of a physics step; release what is due.
+
+        Returns
+        -------
+        list of Reading
+            In stamp order, kinds in :data:`KINDS` order at one stamp; the sensors of one kind
+            sampled at one instant share a Reading (in config order), except accelerometers.
+        """
+        if not self._ready:
+            raise SensorUsageError("SensorSuite.update before reset: call reset(kin) first")
+        k = round(t / self.dt)
+        if abs(t / self.dt - k) > 1e-6:
+            raise SensorUsageError(f"t = {t!r} s is not at a physics step (dt = {self.dt:g} s)")
+        if self._step is not None and k <= self._step:
+            raise SensorUsageError(f"update at t = {t:g} s: step {k} follows step {self._step}; "
+                                   "call update once per physics step")
+        self._step = k
+        arrays = {key: self._kin(kin, key, n) for key, n in self._needs.items()}
+        truth = [None] * len(KINDS)
+        for gi, g in enumerate(self._groups):
+            if k % g.every:
+                continue
+            if truth[g.kind] is None:
+                truth[g.kind] = self._truth[g.kind](arrays)
+            v = g.post(g.sample(truth[g.kind]))
+            if not g.finite(v):
+                raise NonFiniteError(f"{KINDS[g.kind]} at t = {t:g} s: non-finite readings "
+                                     f"{v.tolist()} from kin {sorted(arrays)}")
+            heapq.heappush(self._pending, (k + g.lag, k, g.kind, gi, v))
+        due = []
+        while self._pending and self._pending[0][0] <= k:
+            due.append(heapq.heappop(self._pending))
+        due.sort(key=lambda item: item[1:4])
+        return [r for (step, kind), items in itertools.groupby(due, key=lambda it: it[1:3])
+                for r in self._readings(step * self.dt, kind, [
+                    (self._groups[gi], self._groups[gi].release(v)) for *_, gi, v in items])]
+
+    def _readings(self, stamp, kind, released):
+        """The Readings of one kind at one stamp from ``[(group, values)]``."""
+        names = [n for g, _ in released for n in g.names]
+        sensors = [s for g, _ in released for s in g.channels]
+        v = released[0][1]
+        if len(released) > 1:             # groups of several rates met: one Reading, config order
+            order = np.argsort(np.concatenate([g.order for g, _ in released]))
+            names, sensors = [names[i] for i in order], [sensors[i] for i in order]
+            v = np.concatenate([v for _, v in released])[order]
+        if kind == 0:
+            return [Reading("encoders", stamp, names, position=v[:, 0], velocity=v[:, 1])]
+        if kind == 1:
+            return [Reading("strain", stamp, names, value=v[:, 0])]
+        return [Reading("accel", stamp, [s.name], value=row[:2],
+                        angular_rate=float(row[2]) if s.gyro else None)
+                for s, row in zip(sensors, v)]
+
+    # -- the true values, every sensor of a kind at once ----------------------------------
+    def _kin(self, kin, key, n):
+        if key not in kin:
+            raise ConfigurationError(f"kin has no {key!r} (the sensors need it; "
+                                     f"got {', '.join(kin)})")
+        v = np.ascontiguousarray(kin[key], dtype=float)        # the kernels' layout
+        if v.shape != (n,):
+            raise ConfigurationError(f"kin[{key!r}] must have shape ({n},), got {v.shape}")
+        return v
+
+    def _encoder_truth(self, kin):
+        """Joint angle [rad] and rate [rad/s] at each encoder, shape (n_enc, 2)."""
+        return np.concatenate((kin["joint_position"], kin["joint_velocity"]))[self._joints]
+
+    def _strain_truth(self, kin):
+        """Surface strain ``-c w''`` (or bridge output) of every gauge, shape (n_g, 1)."""
+        d = self._g_dofs
+        if self.compiled:
+            out = np.empty((len(d), 1))
+            kernels.strain_truth(kin["r"], kin["u"], d, self._g_weights, out)
+            return out
+        cs1 = _directions(kin["r"], d, self._g_cs1)
+        return np.einsum("nk,nkj,nj->n", cs1, self._g_weights, kin["u"][d])[:, None]
+
+    def _accel_truth(self, kin):
+        r"""Specific force in the sensor frame and rate, ``[a_x, a_y, omega_z]``, shape (n_a, 3).
+
+        The nodal accelerations ``bdd`` in the element frame, interpolated with the shape
+        functions (exact for rigid motion: a rigid element's accelerations form a linear field
+        whose transverse part Hermite interpolation reproduces with the angular acceleration
+        as slope; exact at nodes; between nodes it omits the frame-rotation terms of order
+        rate x elastic displacement), minus gravity, turned by the elastic slope ``w'``:
+
+        .. math::
+            \mathbf a = \mathbf R(-w')\big(\mathbf N\mathbf T\ddot{\mathbf b}_e
+            - \mathbf R(\varphi)^T\mathbf g\big),\qquad
+            \omega_z = \mathbf N_w'\mathbf T\dot{\mathbf b}_e
+
+        (``omega_z`` is the rate of the tangent angle ``phi + w'``, to first order in ``u``.)
+        """
+        nf = self.mech.n_full
+        if self.compiled:
+            out = np.empty((len(self._a_dofs), 3))
+            kernels.accel_truth(kin["r"], kin["u"], kin["bdd"], kin.get("bd", self._no_rate),
+                                self._a_dofs, self._a_weights, self._gravity_local, out)
+            return out
+        cs1 = _directions(kin["r"], self._a_dofs, self._a_cs1)
+        x = np.concatenate([kin["u"], kin["bdd"], kin.get("bd", np.zeros(nf))])[self._a_x]
+        q = np.einsum("nk,nkoj,nj->no", cs1, self._a_weights, x)
+        f = q[:, :2] - cs1[:, :2] @ self._gravity_local
+        cw, sw = np.cos(q[:, 2]), np.sin(q[:, 2])
+        return np.array([cw * f[:, 0] + sw * f[:, 1], cw * f[:, 1] - sw * f[:, 0], q[:, 3]]).T

@@ -1,0 +1,210 @@
+"""Bench metrics against responses whose figures are known in closed form."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flexmech_ros.bench import (METRICS, Criterion, evaluate, reach_time, residual_vibration,
+                                step_response, torque_usage, tracking)
+from flexmech_ros.core import ConfigurationError, NonFiniteError
+
+T = 0.2  # time constant of the first-order response [s]
+T_STEP = 0.5  # [s]
+
+
+def first_order(t, *, y_start=0.0, y_target=1.0):
+    """y = y_start + (y_target - y_start) (1 - exp(-(t - t_step)/T)) after the step."""
+    s = np.clip(t - T_STEP, 0.0, None)
+    return y_start + (y_target - y_start) * (1.0 - np.exp(-s / T))
+
+
+def second_order(t, zeta, wn):
+    """Unit step response of wn^2 / (s^2 + 2 zeta wn s + wn^2), stepped at T_STEP."""
+    s = np.clip(t - T_STEP, 0.0, None)
+    wd = wn * math.sqrt(1.0 - zeta**2)
+    decay = np.exp(-zeta * wn * s) / math.sqrt(1.0 - zeta**2)
+    return 1.0 - decay * np.sin(wd * s + math.acos(zeta))
+
+
+@pytest.mark.parametrize("y_start, y_target", [(0.0, 1.0), (0.2, -0.1)], ids=["unit", "negative"])
+def test_first_order_step(y_start, y_target):
+    # Rise 10-90 %: T ln 9; 2 % settling: T ln 50; no overshoot; IAE = |step| T (1 - exp(-L/T)).
+    t = np.arange(0.0, 4.0 + 1e-12, 1e-3)
+    y = first_order(t, y_start=y_start, y_target=y_target)
+    m = step_response(t, y, t_step=T_STEP, y_start=y_start, y_target=y_target)
+    size, window = abs(y_target - y_start), 4.0 - T_STEP
+    np.testing.assert_allclose(m["rise_time"], T * math.log(9.0), rtol=1e-5, err_msg="rise time")
+    np.testing.assert_allclose(m["settling_time"], T * math.log(50.0), rtol=1e-5,
+                               err_msg="settling time")
+    assert m["overshoot"] == 0.0
+    iae = size * T * (1.0 - math.exp(-window / T))
+    np.testing.assert_allclose(m["iae"], iae, rtol=1e-5, err_msg="IAE")
+    # Steady-state error: |mean of the exponential tail over the last 10 % of the window|.
+    a, b = 4.0 - 0.1 * window - T_STEP, window
+    sse = size * T * (math.exp(-a / T) - math.exp(-b / T)) / (b - a)
+    np.testing.assert_allclose(m["steady_state_error"], sse, rtol=1e-3,
+                               err_msg="steady-state error")
+    np.testing.assert_allclose(reach_time(t, y, t_step=T_STEP, y_start=y_start, y_target=y_target),
+                               T_STEP + T * math.log(50.0), rtol=1e-6, err_msg="reach time")
+
+
+def test_unit_step_iae_is_the_time_constant():
+    # int_0^inf exp(-t/T) dt = T over a long window; the trapezoidal rule's relative error
+    # is (dt/T)^2 / 12 = 2.1e-6 at dt = 1 ms.
+    dt = 1e-3
+    t = np.arange(0.0, T_STEP + 30 * T, dt)
+    m = step_response(t, first_order(t), t_step=T_STEP, y_start=0.0, y_target=1.0)
+    np.testing.assert_allclose(m["iae"], T, rtol=2 * (dt / T) ** 2 / 12,
+                               err_msg="IAE of a unit first-order step")
+
+
+@pytest.mark.parametrize("zeta", [0.1, 0.3, 0.6], ids=["zeta0.1", "zeta0.3", "zeta0.6"])
+def test_second_order_overshoot(zeta):
+    # Overshoot: 100 exp(-pi zeta / sqrt(1 - zeta^2)) %.
+    t = np.arange(0.0, 6.0, 1e-4)
+    m = step_response(t, second_order(t, zeta, 2 * np.pi * 2.0), t_step=T_STEP, y_start=0.0,
+                      y_target=1.0)
+    expected = 100.0 * math.exp(-math.pi * zeta / math.sqrt(1.0 - zeta**2))
+    np.testing.assert_allclose(m["overshoot"], expected, rtol=1e-3, err_msg=f"zeta {zeta}")
+
+
+def test_settling_time_of_an_underdamped_response_is_its_last_band_exit():
+    # Envelope 1 + exp(-zeta wn s)/sqrt(1 - zeta^2) bounds it; the true settling time lies in
+    # the last half period before the envelope enters the band.
+    zeta, wn = 0.2, 2 * np.pi
+    t = np.arange(0.0, 12.0, 1e-4)
+    y = second_order(t, zeta, wn)
+    settle = step_response(t, y, t_step=T_STEP, y_start=0.0, y_target=1.0)["settling_time"]
+    envelope = -math.log(0.02 * math.sqrt(1 - zeta**2)) / (zeta * wn)
+    half_period = math.pi / (wn * math.sqrt(1 - zeta**2))
+    assert envelope - half_period <= settle <= envelope, (settle, envelope)
+    after = t >= T_STEP + settle + 1e-3
+    assert np.all(np.abs(y[after] - 1.0) <= 0.02)
+    assert np.abs(y[(t > T_STEP + settle - 2e-3) & (t < T_STEP + settle)] - 1.0).max() > 0.02
+
+
+def test_never_settling_and_never_rising_give_nan():
+    t = np.linspace(0.0, 3.0, 3001)
+    oscillating = 1.0 + 0.1 * np.cos(2 * np.pi * 3 * t) * (t >= T_STEP)  # 1.1 at the end
+    m = step_response(t, oscillating, t_step=T_STEP, y_start=0.0, y_target=1.0)
+    assert math.isnan(m["settling_time"])
+    stuck = np.full_like(t, 0.5) * (t >= T_STEP)
+    m = step_response(t, stuck, t_step=T_STEP, y_start=0.0, y_target=1.0)
+    assert math.isnan(m["rise_time"]) and math.isnan(m["settling_time"])
+    assert math.isnan(reach_time(t, stuck, t_step=T_STEP, y_start=0.0, y_target=1.0))
+
+
+def test_uneven_sampling():
+    # Random sample times: interpolated crossings and trapezoidal integrals stay accurate.
+    rng = np.random.default_rng(1)
+    t = np.sort(np.concatenate([[0.0, T_STEP, 6.0], rng.uniform(0.0, 6.0, 20000)]))
+    m = step_response(t, first_order(t), t_step=T_STEP, y_start=0.0, y_target=1.0)
+    np.testing.assert_allclose(m["rise_time"], T * math.log(9.0), rtol=1e-4, err_msg="rise")
+    np.testing.assert_allclose(m["settling_time"], T * math.log(50.0), rtol=1e-4, err_msg="settle")
+    np.testing.assert_allclose(m["iae"], T * (1 - math.exp(-5.5 / T)), rtol=1e-4, err_msg="IAE")
+
+
+def test_t_end_limits_the_window():
+    # A second step at 2 s back to 0: the first step's figures ignore it.
+    t = np.arange(0.0, 4.0, 1e-3)
+    y = first_order(t) - first_order(t + T_STEP - 2.0) * (t >= 2.0)
+    m = step_response(t, y, t_step=T_STEP, y_start=0.0, y_target=1.0, t_end=2.0)
+    np.testing.assert_allclose(m["settling_time"], T * math.log(50.0), rtol=1e-5)
+    np.testing.assert_allclose(m["iae"], T * (1 - math.exp(-1.5 / T)), rtol=1e-5)
+
+
+def test_tracking_errors_of_a_sinusoidal_error():
+    # e = 0.1 sin(2 pi t) over 3 periods: RMS 0.1/sqrt 2, max 0.1, IAE 0.1 * 3 * 2/pi.
+    t = np.linspace(0.0, 3.0, 30001)
+    ref = 0.3 * t
+    m = tracking(t, ref - 0.1 * np.sin(2 * np.pi * t), ref)
+    np.testing.assert_allclose(m["rms_error"], 0.1 / math.sqrt(2), rtol=1e-6, err_msg="RMS")
+    np.testing.assert_allclose(m["max_error"], 0.1, rtol=1e-6, err_msg="max")
+    np.testing.assert_allclose(m["iae"], 0.1 * 3 * 2 / math.pi, rtol=1e-6, err_msg="IAE")
+
+
+def test_saturation_time_of_a_square_wave():
+    # At the limit for the first quarter of each 1 s period, 4 periods: 1.0 s in saturation.
+    limit, t = 2.0, np.arange(0.0, 4.0 + 1e-9, 0.01)
+    tau = np.where(np.round(t * 100) % 100 < 25, -limit, 0.5 * limit)
+    m = torque_usage(t, tau, limit=limit)
+    assert m["peak_torque"] == limit
+    np.testing.assert_allclose(m["time_in_saturation"], 1.0, rtol=1e-9, err_msg="saturated time")
+
+
+def test_saturation_counts_each_interval_by_its_left_sample():
+    limit = 1.0
+    t = np.array([0.0, 1.0, 3.0, 3.5, 6.0])
+    tau = np.array([0.0, limit * (1 - 1e-12), 0.999 * limit, -limit, limit])
+    # [1, 3) and [3.5, 6) count; the last sample opens no interval.
+    assert torque_usage(t, tau, limit=limit)["time_in_saturation"] == 4.5
+
+
+def test_residual_vibration_of_a_sine():
+    # A sin over whole periods after t_from, about an offset: RMS A/sqrt 2, peak A; the transient
+    # before and the offset (a static deflection) are not vibration.
+    A, t = 3e-4, np.linspace(0.0, 5.0, 50001)
+    s = np.where(t < 1.0, 1e-2, 5e-3 + A * np.sin(2 * np.pi * 4.0 * t))   # about a static offset
+    m = residual_vibration(t, s, t_from=1.0)
+    np.testing.assert_allclose(m["rms"], A / math.sqrt(2), rtol=1e-6, err_msg="RMS")
+    np.testing.assert_allclose(m["peak"], A, rtol=1e-6, err_msg="peak")
+
+
+def test_rms_is_a_time_average_under_uneven_sampling():
+    # A sin on [0, 2), 2A sin on [2, 4] sampled 10 times coarser: RMS sqrt((A^2/2 + 2 A^2)/2)
+    # = A sqrt(5)/2 = 1.12 A by time (weighting by sample count would give 0.80 A).
+    A = 1e-3
+    t = np.concatenate([np.arange(0.0, 2.0, 1e-4), np.arange(2.0, 4.0 + 1e-9, 1e-3)])
+    s = np.where(t < 2.0, A, 2 * A) * np.sin(2 * np.pi * 4.0 * t)
+    expected = A * math.sqrt(5.0) / 2.0
+    rms = residual_vibration(t, s, t_from=0.0)["rms"]
+    np.testing.assert_allclose(rms, expected, rtol=1e-4, err_msg="residual RMS by time")
+    np.testing.assert_allclose(tracking(t, np.zeros_like(t), s)["rms_error"], expected, rtol=1e-4,
+                               err_msg="tracking RMS by time")
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda: step_response([0, 1], [0, 1], t_step=0, y_start=1, y_target=1), "step of size 0"),
+    (lambda: step_response([0, 1, 1], [0, 1, 1], t_step=0, y_start=0, y_target=1),
+     "t must increase strictly"),
+    (lambda: tracking([0, 1], [0, np.nan], [0, 0]), "y[1] is nan"),
+    (lambda: tracking([0, 1], [0, 1], [0]), "ref must have the shape of t"),
+    (lambda: torque_usage([0, 1], [0, 1], limit=0), "limit [N m] must be finite and > 0"),
+    (lambda: residual_vibration([0, 1], [0, 1], t_from=1.0), "holds 1 sample"),
+], ids=["zero-step", "time-order", "nan", "shape", "limit", "window"])
+def test_bad_signals_are_rejected(call, message):
+    with pytest.raises((ValueError, NonFiniteError, ConfigurationError)) as exc:
+        call()
+    assert message in str(exc.value)
+
+
+def test_evaluate():
+    criteria = [Criterion("overshoot", max=10.0, joint="crank_joint", step=0),
+                Criterion("overshoot", max=5.0, joint="crank_joint", step=1),
+                Criterion("settling_time", min=0.1, max=1.5, joint="crank_joint", step=0),
+                Criterion("peak_torque", min=0.5, joint="crank_joint"),
+                Criterion("residual_vibration_rms", max=2e-4, quantity="displacement",
+                          link="coupler", position=0.264, t_from=2.0)]
+    keys = [c.key for c in criteria]
+    assert keys == ["overshoot[crank_joint,step0]", "overshoot[crank_joint,step1]",
+                    "settling_time[crank_joint,step0]", "peak_torque[crank_joint]",
+                    "residual_vibration_rms[coupler@0.264]"]
+    values = dict(zip(keys, [10.0, 5.1, math.nan, 0.4, 1e-4]))
+    results = evaluate(criteria, values)
+    assert [r.passed for r in results] == [True, False, False, False, True]
+    assert [r.bound for r in results[:4]] == ["<= 10", "<= 5", "in [0.1, 1.5]", ">= 0.5"]
+    assert results[2].name == "settling_time[crank_joint,step0]" and math.isnan(results[2].value)
+    assert not criteria[3].passes(math.inf), "a non-finite value never passes"
+    with pytest.raises(KeyError, match=r"peak_torque\[crank_joint\]"):
+        evaluate(criteria, {k: v for k, v in values.items() if not k.startswith("peak")})
+
+
+def test_every_metric_has_a_kind_unit_and_definition():
+    assert set(METRICS) == {"rise_time", "overshoot", "settling_time", "steady_state_error", "iae",
+                            "peak_torque", "time_in_saturation", "tracking_rms_error",
+                            "tracking_max_error", "residual_vibration_rms",
+                            "residual_vibration_peak"}
+    for name, metric in METRICS.items():
+        assert metric.kind in ("step", "joint", "vibration") and metric.unit, name
+        assert len(metric.definition) > 20, name

@@ -1,0 +1,140 @@
+"""The controller test bench over ROS: lockstep determinism, verdicts, controllers that fail."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from flexmech_ros.launch import ros_env
+
+pytest.importorskip("rclpy")
+pytestmark = pytest.mark.ros
+
+PID = f"{sys.executable} -m flexmech_ros.nodes.pid_controller_node"
+SHORT = {"scenario": {
+    "name": "short_step", "duration": 1.0,
+    "setpoints": {"crank_joint": {"segments": [{"type": "step", "time": 0.2, "value": 0.1}]}},
+    "disturbances": [{"type": "torque_pulse", "time": 0.7, "duration": 0.01, "torque": 0.3}],
+    "criteria": {"rise_time": {"max": 0.2}, "overshoot": {"max": 60.0}, "peak_torque": {"max": 2.0},
+                 "residual_vibration_rms": {"point": {"link": "coupler", "position": 0.264}, "max": 1e-4}}}}
+
+
+@pytest.fixture
+def short(tmp_path):
+    path = tmp_path / "short_step.yaml"
+    path.write_text(yaml.safe_dump(SHORT))
+    return str(path)
+
+
+def _plant_topics(bag):
+    """Payloads and stamps of the plant's state topics and the commands (not diagnostics or logs)."""
+    from flexmech_ros.bags import iter_messages
+
+    keep = {"/joint_states", "/ground_truth/joint_states", "/ground_truth/erls",
+            "/ground_truth/elastic_displacements", "/effort_controller/commands", "/crank_setpoint"}
+    out = {}
+    for topic, _, m in iter_messages(bag):
+        if topic in keep:
+            out.setdefault(topic, []).append(repr(m))
+    return out
+
+
+def test_lockstep_is_bit_identical_twice_and_equals_the_offline_run(flexmech_scenario, short):
+    from flexmech_ros.bench.judge import measure
+    from flexmech_ros.bench.offline import PidController, run_offline
+    from flexmech_ros.bench.scenario import load_scenario
+
+    a = flexmech_scenario(short, PID)
+    b = flexmech_scenario(short, PID)
+    assert a.info["real_time_factor"] > 0 and a.info["commands"] >= 500
+    ta, tb = _plant_topics(a.info["bag"]), _plant_topics(b.info["bag"])
+    assert sorted(ta) == sorted(tb) and len(ta["/joint_states"]) >= 500
+    for topic in ta:
+        assert ta[topic] == tb[topic], f"{topic} differs between two lockstep runs"
+    # the offline loop is the lockstep loop: the same physics steps, the same commands
+    run, values, _ = run_offline(load_scenario(short), PidController())
+    for r in a.results[:-1]:
+        assert r.value == pytest.approx(values[r.name], rel=1e-9, abs=1e-12), r.name
+    assert a.results[-1].name == "plant_faults" and a.results[-1].passed
+
+
+def test_a_bad_controller_fails_with_exit_1_and_the_failing_criteria_named(short, tmp_path, domain_id):
+    out = tmp_path / "bad"
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller", "--scenario", short,
+                        "--controller", PID + " --ros-args -p kp:=0.3", "--out", str(out), "--lockstep",
+                        "--domain-id", str(domain_id)], env=ros_env(domain_id), capture_output=True, text=True,
+                       timeout=240)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "FAIL  rise_time[crank_joint,step0]" in r.stdout and "FAILED:" in r.stdout, r.stdout
+    assert "criteria failed: rise_time[crank_joint,step0]" in r.stderr
+    report = yaml.safe_load((out / "report.json").read_text())
+    assert report["passed"] is False and [c["passed"] for c in report["criteria"]].count(False) >= 1
+    junit = (out / "junit.xml").read_text()
+    assert junit.count("<testcase") == len(report["criteria"]) and "<failure" in junit
+    assert (out / "report.png").stat().st_size > 10_000 and (out / "run" / "metadata.yaml").exists()
+
+
+@pytest.mark.parametrize("controller, message", [
+    ("no-such-controller-executable --x", "no such executable"),
+    (f"{sys.executable} -c 'import sys; sys.exit(3)'", "the controller exited (code 3)"),
+    (f"{sys.executable} -c 'import time; time.sleep(60)'", "has no publisher on /effort_controller/commands"),
+])
+def test_a_controller_that_does_not_start_is_bad_input(short, tmp_path, domain_id, controller, message):
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller", "--scenario", short,
+                        "--controller", controller, "--out", str(tmp_path / "o"), "--start-timeout", "8",
+                        "--domain-id", str(domain_id)], env=ros_env(domain_id), capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
+SILENT = """
+import rclpy, time
+from std_msgs.msg import Float64MultiArray
+rclpy.init()
+node = rclpy.create_node("silent_controller")
+node.create_publisher(Float64MultiArray, "effort_controller/commands", 10)
+time.sleep(60)
+"""
+
+
+def test_a_controller_that_never_publishes_is_bad_input(short, tmp_path, domain_id):
+    script = tmp_path / "silent.py"
+    script.write_text(SILENT)
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller", "--scenario", short,
+                        "--controller", f"{sys.executable} {script}", "--out", str(tmp_path / "o"),
+                        "--first-command-timeout", "3", "--domain-id", str(domain_id)],
+                       env=ros_env(domain_id), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "never published on /effort_controller/commands" in r.stderr, r.stderr
+    assert not subprocess.run(["pgrep", "-f", str(script)], capture_output=True).stdout, "controller left running"
+
+
+def test_the_rig_sensors_over_topics(tmp_path, domain_id):
+    """Encoders, gauges, accelerometers at their rates and sampling stamps; joint_states from the encoder."""
+    from sensor_msgs.msg import Imu, JointState
+
+    from flexmech_ros.launch import NodeGroup
+    from rosprobe import RosProbe, stamp_s
+
+    probe = RosProbe(domain_id)
+    try:
+        got = {t: probe.subscribe(JointState, t, depth=5000) for t in
+               ("/joint_states", "/ground_truth/joint_states", "/sensors/encoders", "/sensors/strain")}
+        imu = probe.subscribe(Imu, "/sensors/accel/coupler_imu", depth=5000)
+        with NodeGroup(ros_env(domain_id), log_dir=str(tmp_path)) as group:
+            plant = group.start("plant_node", {"sensors": "rig", "drive": "rig", "publish_clock": True})
+            assert probe.wait_for(lambda: len(imu) > 300 and len(got["/sensors/strain"]) > 300, 60), plant.output()
+    finally:
+        probe.close()
+    enc, strain, js = got["/sensors/encoders"], got["/sensors/strain"], got["/joint_states"]
+    t_enc = np.array([stamp_s(m) for m in enc])
+    assert np.allclose(np.diff(t_enc), 1e-3, atol=1e-9), "1 kHz, stamped at the sampling instants"
+    assert list(strain[0].name) == ["crank_root_gauge", "coupler_mid_gauge", "rocker_mid_gauge"]
+    assert list(js[0].name) == ["crank_joint"], "joint_states: the joints with an encoder"
+    assert list(got["/ground_truth/joint_states"][0].name) == ["crank_joint", "coupler_joint", "rocker_joint"]
+    counts = np.array([m.position[0] for m in enc]) / (2 * np.pi / 4096)
+    assert np.allclose(counts, np.round(counts), atol=1e-6), "encoder positions are whole counts"
+    assert imu[0].header.frame_id == "coupler_imu" and imu[0].orientation_covariance[0] == -1.0
+    assert all(np.isfinite(m.linear_acceleration.x) for m in imu)

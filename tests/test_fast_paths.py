@@ -1,0 +1,187 @@
+"""The compiled per-step paths (nodal kinematics, accelerations, sensors) equal the numpy ones."""
+
+import os
+
+import numpy as np
+import pytest
+import yaml
+
+from flexmech_ros.core import kernels
+from flexmech_ros.core.atlas import Atlas
+from flexmech_ros.core.mechanism import config_dir, load_mechanism
+from flexmech_ros.core.plant import JointReadout, Plant
+from flexmech_ros.core.sampling import NOISE_BLOCK
+from flexmech_ros.core.sensors import SensorSuite
+
+pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba is not installed")
+
+RIG = os.path.join(config_dir(), "rig.yaml")
+ROWS = ("r", "S", "dS/dq", "b", "b_dot", "b_ddot")
+
+
+@pytest.mark.parametrize("config,label", [(None, "yaml"), (None, "hub:crank"),
+                                          (None, "hub:coupler"), ("crank_rocker.yaml", None)],
+                         ids=["fourbar chart 0", "fourbar hub:crank", "fourbar hub:coupler",
+                              "crank-rocker periodic chart"])
+def test_nodal_kinematics_compiled_equal_numpy_and_the_old_lookups(config, label):
+    # a lazily filled atlas: the first lookup in a cell takes the numpy path and fills it
+    atlas = Atlas.of(load_mechanism(config and os.path.join(config_dir(), config)), 1e-3)
+    i = next(i for i, c in enumerate(atlas.charts) if (c.label == label if label else c.periodic))
+    chart, table = atlas.charts[i], atlas.systems[i].table
+    model = chart.model
+    n, nu = model.n, model.n_u
+    lo, hi = (0.0, 3 * np.pi) if chart.periodic else (chart.q_lo, chart.q_hi)   # a turn and more
+    rng = np.random.default_rng(1)
+    for q in np.linspace(lo, hi, 5)[1:-1] + 0.003:        # off the nodes: inside cells
+        x = np.concatenate([rng.normal(0, 0.01, nu), [rng.normal(0, 3.0)],
+                            rng.normal(0, 1e-4, nu), [q]])
+        x_dot = rng.normal(0, 1.0, 2 * n)
+        assert table.kernels.nodal(x) is None, "a fresh cell: the numpy path runs (and fills it)"
+        slow = table.nodal(x, x_dot)
+        fast = table.kernels.nodal(x, x_dot)
+        assert fast is not None, "the filled cell: the compiled path"
+        for row, name in enumerate(ROWS):
+            scale = np.max(np.abs(slow[row]))
+            np.testing.assert_allclose(fast[row], slow[row], rtol=0, atol=1e-12 * scale,
+                                       err_msg=f"{name} at q = {q:.3f}, chart {i}")
+        # the lookups the plant made before: value and slope of the interpolant, P as a matrix
+        r, S = table.field(q, "r"), table.slope(q, "r")
+        expected = [r, S, None, r + model.P @ x[n:n + nu], S * x[nu] + model.P @ x[:nu]]
+        for row, ref in enumerate(expected):
+            if ref is not None:
+                np.testing.assert_allclose(fast[row], ref, rtol=0,
+                                           atol=1e-13 * np.max(np.abs(ref)),
+                                           err_msg=f"{ROWS[row]} at q = {q:.3f}, chart {i}")
+        # dS/dq is the derivative of the interpolated S (a quadratic in the cell: the central
+        # difference is exact but for rounding, eps |S| / h)
+        h = 1e-5
+        dS = (table.jet(q + h, "r")[1] - table.jet(q - h, "r")[1]) / (2 * h)
+        np.testing.assert_allclose(fast[2], dS, rtol=0, atol=1e-8 * np.max(np.abs(dS)),
+                                   err_msg=f"dS/dq at q = {q:.3f}, chart {i}")
+
+
+@pytest.fixture(scope="module")
+def crossing():
+    """A plant swinging from q = 2.3 rad through a change of chart: (plant, [kinematics, x,
+    chart, input]) at steps before and after the change."""
+    plant = Plant(initial_q=2.3, prebuild=False, command_timeout=1e3)
+    plant.command([0.1])
+    states = []
+    for k in range(600):
+        assert plant.step(), plant.error
+        if k % 50 == 25:
+            states.append((plant.kinematics(accelerations=True), plant.x.copy(), plant.sim.chart,
+                           plant.tau + plant.disturbance))
+    assert {s[2] for s in states} >= {0} and len({s[2] for s in states}) > 1, "no change of chart"
+    return plant, states
+
+
+def test_plant_accelerations_equal_the_numpy_path_and_the_rate_of_the_velocities(crossing):
+    plant, states = crossing
+    for kin, x, chart, v in states:
+        system = plant.atlas.systems[chart]
+        table, model = system.table, system.model
+        n, nu = model.n, model.n_u
+        slow = system.rhs(x, v)                         # NonlinearSystem.rhs: numpy
+        fast = table.kernels.rhs(x, v)
+        assert fast is not None
+        # reassociated sums (as the compiled step's): the generalized forces are sums whose
+        # terms (K u above all) are ~5e3 times the result, so rounding is ~eps 5e3 per sum
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-10 * np.max(np.abs(slow)),
+                                   err_msg=f"state derivative, chart {chart}")
+        r, S, dS = table.jet(x[n + nu], "r")
+        bdd = S * slow[nu] + dS * x[nu] ** 2 + model.P @ slow[:nu]
+        scale = np.max(np.abs(bdd))
+        np.testing.assert_allclose(kin["bdd"], bdd, rtol=0, atol=1e-10 * scale,
+                                   err_msg=f"bdd, chart {chart}")
+        # independent: b_dot along the flow, d/dt b_dot = (b_dot(x + h f) - b_dot(x - h f)) / 2h
+        # to O(h^2) (2e-12 relative measured at h = 1e-6 s; rounding eps |b_dot| / h)
+        h = 1e-6
+        fd = (table.nodal(x + h * slow)[4] - table.nodal(x - h * slow)[4]) / (2 * h)
+        np.testing.assert_allclose(kin["bdd"], fd, rtol=0, atol=1e-9 * scale,
+                                   err_msg=f"bdd against the rate of b_dot, chart {chart}")
+        np.testing.assert_allclose(kin["bd"], S * x[nu] + model.P @ x[:nu], rtol=0,
+                                   atol=1e-13 * np.max(np.abs(kin["bd"])), err_msg="bd")
+        np.testing.assert_allclose(kin["u"], model.P @ x[n:n + nu], rtol=0, atol=1e-15,
+                                   err_msg="u")
+
+
+def test_sensor_kernels_equal_numpy(crossing):
+    _, states = crossing
+    kins = [kin for kin, *_ in states]
+    gauges = (("crank", 0.0), ("crank", 0.02), ("coupler", 0.264), ("rocker", 0.5))
+    imus = (("coupler", 0.0), ("coupler", 0.1), ("rocker", 0.318))
+    ideal = {"strain_gauges": [{"link": link, "position": pos} for link, pos in gauges],
+             "accelerometers": [{"link": link, "position": pos, "gyro": True}
+                                for link, pos in imus]}
+    mech = load_mechanism()
+    with open(RIG) as f:
+        rig = yaml.safe_load(f)["sensors"]
+    for config in (ideal, rig):
+        got = []
+        for compiled in (True, False):
+            suite = SensorSuite(config, mech, 1e-3, seed=2, gravity=(0.0, -9.81),
+                                compiled=compiled)
+            assert suite.compiled == compiled
+            suite.reset(kins[0])
+            got.append([r for k, kin in enumerate(kins[1:], 1)
+                        for r in suite.update(k * 1e-3, kin)])
+        assert len(got[0]) == len(got[1]) > 0
+        for a, b in zip(*got):
+            assert (a.kind, a.stamp, a.names, a.angular_rate is None) == \
+                (b.kind, b.stamp, b.names, b.angular_rate is None)
+            for field in ("position", "velocity", "value", "angular_rate"):
+                x, y = getattr(a, field), getattr(b, field)
+                if x is not None:
+                    np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15,
+                                               err_msg=f"{a.kind} {field} at {a.stamp}")
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
+def test_each_channel_draws_its_own_stream_across_noise_blocks(compiled):
+    # a gauge and an IMU at rest without gravity read their noise alone (true value 0, no bias,
+    # no quantization); the stream is SeedSequence(seed, spawn_key=name's utf-8 bytes)
+    mech = load_mechanism(os.path.join(config_dir(), "single_link.yaml"))
+    at = {"link": "link", "position": 0.3, "noise": 1.0}
+    suite = SensorSuite({"encoders": [], "strain_gauges": [{"name": "g", **at}],
+                         "accelerometers": [{"name": "imu", **at, "gyro": {"noise": 1.0}}]},
+                        mech, 1e-3, seed=11, compiled=compiled)
+    kin = {key: np.zeros(mech.n_full) for key in ("r", "u", "bd", "bdd")}
+    kin["r"][0::3] = np.linspace(0.0, 0.6, mech.n_nodes)      # the link along x
+    suite.reset(kin)
+    steps = NOISE_BLOCK + 300
+    out = [suite.update(k * 1e-3, kin) for k in range(1, steps + 1)]
+
+    def stream(name, width):
+        seq = np.random.SeedSequence(11, spawn_key=tuple(name.encode("utf-8")))
+        return np.random.default_rng(seq).standard_normal((steps, width))
+
+    np.testing.assert_array_equal([r[0].value[0] for r in out], stream("g", 1)[:, 0])
+    np.testing.assert_array_equal([[*r[1].value, r[1].angular_rate] for r in out],
+                                  stream("imu", 3))
+
+
+def test_joint_readout_equals_the_selection_it_replaced():
+    mech = load_mechanism()
+    readout = JointReadout(mech)
+    js = mech.joint_states
+    a = np.array([3 * j[1] + 2 for j in js])
+    b = np.array([3 * j[2] + 2 if j[2] is not None else 3 * j[1] + 2 for j in js])
+    rel = np.array([j[2] is not None for j in js])
+    off = np.array([j[3] for j in js])
+    rng = np.random.default_rng(4)
+    angles = np.cumsum(rng.normal(0.0, 1.0, (200, mech.n_full)), axis=0)   # turning, many turns
+    prev = None
+    for k, nodal in enumerate(angles):
+        rate = rng.normal(0.0, 5.0, mech.n_full)
+        pos, vel = readout.read(nodal, rate)
+        raw = np.where(rel, nodal[b] - nodal[a], nodal[a] + off)
+        if prev is None:
+            ref = np.remainder(raw + np.pi, 2 * np.pi) - np.pi
+            ref[~rel & (off == 0)] = raw[~rel & (off == 0)]
+        else:
+            ref = prev + np.remainder(raw - prev + np.pi, 2 * np.pi) - np.pi
+        prev = ref
+        np.testing.assert_array_equal(pos, ref, err_msg=f"joint angles at sample {k}")
+        np.testing.assert_array_equal(vel, np.where(rel, rate[b] - rate[a], rate[a]),
+                                      err_msg=f"joint rates at sample {k}")

@@ -1,0 +1,256 @@
+"""Scenario files: the shipped ones load, bad ones are rejected by name, profiles by hand."""
+
+import copy
+import glob
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from flexmech_ros.bench import Setpoints, load_scenario, resolve_path
+from flexmech_ros.bench import scenario as scenario_module
+from flexmech_ros.core import ConfigurationError
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SCENARIOS = sorted(glob.glob(os.path.join(HERE, "..", "config", "scenarios", "*.yaml")))
+
+BASE = {"scenario": {
+    "name": "base",
+    "duration": 8.0,
+    "setpoints": {"crank_joint": {"initial": 0.1, "segments": [
+        {"type": "step", "time": 0.5, "value": 0.3},
+        {"type": "ramp", "start": 2.0, "end": 3.0, "value": 0.05},
+        {"type": "sine_sweep", "start": 3.0, "end": 6.0, "amplitude": 0.05, "f0": 0.5, "f1": 5.0},
+        {"type": "step", "time": 7.0, "value": -0.2},
+    ]}},
+    "disturbances": [
+        {"type": "torque_pulse", "time": 2.0, "duration": 0.01, "torque": 0.5},
+        {"type": "torque_pulse", "time": 2.005, "duration": 0.01, "torque": 0.25},
+        {"type": "sensor_fault", "time": 1.0, "sensor": "crank_root", "mode": "offset",
+         "value": 0.01},
+    ],
+    "criteria": {
+        "overshoot": [{"max": 10.0}, {"step": 1, "max": 5.0}],
+        "residual_vibration_rms": {"point": {"link": "coupler", "position": 0.264}, "max": 2e-4},
+        "residual_vibration_peak": {"quantity": "strain", "sensor": "crank_root", "from": 7.5,
+                                    "max": 1e-4},
+    },
+}}
+SEG = ("scenario", "setpoints", "crank_joint", "segments")
+DELETE = object()
+
+
+def edited(path, value):
+    """BASE with the item at ``path`` (keys and list indices) replaced; DELETE removes it."""
+    doc = copy.deepcopy(BASE)
+    node = doc
+    for key in path[:-1]:
+        node = node[key]
+    if value is DELETE:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return doc
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=os.path.basename)
+def test_shipped_scenarios_load(path):
+    scenario = load_scenario(path)
+    assert scenario.name == os.path.splitext(os.path.basename(path))[0]
+    assert scenario.criteria and scenario.joint_names == ["crank_joint"]
+    assert scenario.path == path
+
+
+def test_shipped_scenarios_are_the_four_of_the_bench():
+    assert [os.path.basename(p) for p in SCENARIOS] == ["disturbance.yaml", "payload.yaml",
+                                                         "step.yaml", "tracking.yaml"]
+    assert load_scenario(SCENARIOS[1]).payload == {"joint": "B", "mass": 0.05}
+
+
+def test_parsed_values_and_defaults():
+    s = load_scenario(BASE)
+    assert (s.sensors, s.drive, s.plant, s.payload, s.description) == ("ideal", "ideal", {},
+                                                                       None, "")
+    sweep = s.setpoints["crank_joint"]["segments"][2]
+    assert sweep["offset"] == 0.05, "a sweep's offset defaults to the value before it"
+    assert [c.key for c in s.criteria] == ["overshoot[crank_joint,step0]",
+                                           "overshoot[crank_joint,step1]",
+                                           "residual_vibration_rms[coupler@0.264]",
+                                           "residual_vibration_peak[strain:crank_root]"]
+    # A vibration criterion judges from the last event unless told: here a step (None: from
+    # the instant the joint reaches 98 % of it); a ramp or a pulse last: from its end.
+    assert [c.t_from for c in s.criteria[2:]] == [None, 7.5]
+    no_last_step = edited(SEG, BASE["scenario"]["setpoints"]["crank_joint"]["segments"][:3])
+    no_last_step["scenario"]["criteria"]["overshoot"] = {"max": 10.0}
+    assert load_scenario(no_last_step).criteria[1].t_from == 6.0
+    plant = {"damping_ratio": 0.02, "elements": [2, 2, 2], "mechanism_config": "", "gravity": True}
+    assert load_scenario(edited(("scenario", "plant"), plant)).plant == plant
+
+
+def test_setpoint_profile_by_hand():
+    sp = Setpoints(load_scenario(BASE))
+    assert sp.joint_names == ["crank_joint"]
+
+    def value(t):
+        return float(sp.value(t)[0])
+
+    assert value(0.0) == 0.1 and value(0.4999) == 0.1, "initial before the first step"
+    assert value(0.5) == 0.3 and value(1.9) == 0.3, "the step's value from its time on"
+    np.testing.assert_allclose(value(2.5), 0.175, err_msg="ramp midpoint: (0.3 + 0.05) / 2")
+    # Sweep at start + s: offset + A sin(2 pi (f0 s + (f1 - f0) s^2 / (2 (end - start)))),
+    # offset 0.05 (the ramp's end value), A 0.05, f0 0.5 Hz, f1 5 Hz, end - start 3 s.
+    for s in (0.0, 0.37, 1.5, 2.9):
+        expected = 0.05 + 0.05 * math.sin(2 * math.pi * (0.5 * s + 4.5 * s**2 / 6.0))
+        np.testing.assert_allclose(value(3.0 + s), expected, atol=1e-15, err_msg=f"sweep s={s}")
+    assert value(6.0) == 0.05 and value(6.9) == 0.05, "the sweep's offset after it"
+    assert value(7.0) == -0.2 and value(100.0) == -0.2
+    t = np.array([0.0, 0.5, 2.5, 7.5])
+    table = sp.value(t)
+    assert table.shape == (4, 1) and sp.value(1.0).shape == (1,)
+    np.testing.assert_allclose(table[:, 0], [0.1, 0.3, 0.175, -0.2], err_msg="vectorised")
+    assert sp.steps("crank_joint") == [(0.5, 0.1, 0.3), (7.0, 0.05, -0.2)]
+    assert sp.step_window("crank_joint", 0) == (0.5, 2.0)
+    assert sp.step_window("crank_joint", 1) == (7.0, 8.0)
+
+
+def test_two_joints_in_yaml_order():
+    doc = edited(("scenario", "setpoints"), {
+        "rocker_joint": {"initial": 1.0},
+        "crank_joint": {"segments": [{"type": "step", "time": 1.0, "value": 0.5}]}})
+    doc["scenario"]["criteria"] = {"rise_time": {"joint": "crank_joint", "max": 1.0}}
+    sp = Setpoints(load_scenario(doc))
+    assert sp.joint_names == ["rocker_joint", "crank_joint"]
+    np.testing.assert_allclose(sp.value([0.0, 2.0]), [[1.0, 0.0], [1.0, 0.5]])
+    del doc["scenario"]["criteria"]["rise_time"]["joint"]
+    with pytest.raises(ConfigurationError, match="name the joint"):
+        load_scenario(doc)
+
+
+def test_disturbance_torque():
+    s = load_scenario(BASE)
+    # Pulses overlap on [2.005, 2.01): 0.5 + 0.25; each acts on [time, time + duration).
+    tau = s.disturbance_torque([1.99, 2.0, 2.007, 2.01, 2.015], inputs=["tau"])
+    np.testing.assert_allclose(tau[:, 0], [0.0, 0.5, 0.75, 0.25, 0.0], err_msg="pulse sum")
+    assert s.disturbance_torque(2.0, inputs=["tau"]).shape == (1,)
+    with pytest.raises(ConfigurationError, match=r"disturbances\[0\] names no input"):
+        s.disturbance_torque(2.0, inputs=["tau", "tau2"])
+    named = edited(("scenario", "disturbances"), [
+        {"type": "torque_pulse", "time": 1.0, "duration": 0.1, "torque": 1.0, "input": "tau2"}])
+    np.testing.assert_allclose(
+        load_scenario(named).disturbance_torque(1.05, inputs=["tau", "tau2"]), [0.0, 1.0])
+    with pytest.raises(ConfigurationError, match="'tau2' is not an input of the mechanism"):
+        load_scenario(named).disturbance_torque(1.05, inputs=["tau"])
+
+
+CRIT = ("scenario", "criteria")
+DIST = ("scenario", "disturbances")
+VIB = CRIT + ("residual_vibration_rms",)
+TWO_STEPS = [{"type": "step", "time": 1.0, "value": 0.1},
+             {"type": "step", "time": 1.0, "value": 0.2}]
+#: (id, path of the edit, new value, text the error must contain)
+BAD = [
+    ("segment-key", SEG + (1, "vale"), 0.0,
+     "scenario.setpoints.crank_joint.segments[1]: unknown key 'vale' "
+     "(allowed: type, start, end, value)"),
+    ("scenario-key", ("scenario", "extra"), 1, "scenario: unknown key 'extra' (allowed: name,"),
+    ("top-level-key", ("mechanism",), {}, "unknown top-level key 'mechanism' (allowed: scenario)"),
+    ("name", ("scenario", "name"), "step 0.3", "scenario.name must be a string matching"),
+    ("duration", ("scenario", "duration"), -4.0, "scenario.duration must be > 0 [s], got -4.0"),
+    ("yaml-1e-3", ("scenario", "duration"), "1e-3", "got '1e-3' (YAML reads it as a string"),
+    ("no-duration", ("scenario", "duration"), DELETE, "scenario: missing key 'duration'"),
+    ("nan", SEG + (0, "value"), math.nan, "crank_joint.segments[0].value must be finite"),
+    ("bool", SEG + (0, "value"), True, "segments[0].value must be a number [rad], got True"),
+    ("ramp-before-step", SEG + (1, "start"), 0.4,
+     "segments[1] (ramp) starts at 0.4 s, before segments[0] (step) ends at 0.5 s"),
+    ("sweep-in-ramp", SEG + (2, "start"), 2.5,
+     "segments[2] (sine_sweep) starts at 2.5 s, before segments[1] (ramp) ends at 3 s"),
+    ("step-back", SEG + (3, "time"), 0.5,
+     "segments[3] (step) starts at 0.5 s, before segments[2]"),
+    ("same-instant", SEG, TWO_STEPS, "segments[1]: a second step at 1 s, the time of segments[0]"),
+    ("ramp-backwards", SEG + (1, "end"), 1.5,
+     "segments[1]: end (1.5 s) must be after start (2 s)"),
+    ("after-duration", SEG + (3, "time"), 8.0,
+     "segments[3].time must be < the scenario's duration 8 s, got 8 s"),
+    ("segment-type", SEG + (0, "type"), "hold",
+     "segments[0].type: unknown type 'hold' (allowed: step, ramp, sine_sweep)"),
+    ("metric", CRIT + ("overshot",), {"max": 1},
+     "scenario.criteria: unknown metric 'overshot' (allowed: rise_time,"),
+    ("bound", CRIT + ("overshoot",), {"maximum": 1},
+     "scenario.criteria.overshoot: unknown key 'maximum' (allowed: joint, step, max, min)"),
+    ("no-bound", CRIT + ("overshoot",), {"joint": "crank_joint"},
+     "scenario.criteria.overshoot: needs a bound"),
+    ("min-above-max", CRIT + ("overshoot",), {"min": 2.0, "max": 1.0}, "min (2) is above max (1)"),
+    ("step-index", CRIT + ("overshoot",), {"step": 2, "max": 1.0},
+     "overshoot: judges step 2 of crank_joint, which has 2 step segment(s)"),
+    ("duplicate", CRIT + ("overshoot",), [{"max": 1.0}, {"step": 0, "max": 2.0}],
+     "scenario.criteria.overshoot[1]: a second criterion on overshoot[crank_joint,step0]"),
+    ("joint", CRIT + ("rise_time",), {"joint": "rocker_joint", "max": 1.0},
+     "scenario.criteria.rise_time.joint: 'rocker_joint' has no set-point"),
+    ("joint-type", CRIT + ("rise_time",), {"joint": ["crank_joint"], "max": 1.0},
+     "scenario.criteria.rise_time.joint: ['crank_joint'] has no set-point"),
+    ("position", VIB + ("point", "position"), -0.1,
+     "residual_vibration_rms.point.position must be >= 0 [m], got -0.1"),
+    ("point-key", VIB + ("point", "lnk"), "crank",
+     "residual_vibration_rms.point: unknown key 'lnk' (allowed: link, position)"),
+    ("strain-at-point", CRIT + ("residual_vibration_peak", "point"), {},
+     "residual_vibration_peak: a strain is measured by a 'sensor', not at a 'point'"),
+    ("quantity", VIB + ("quantity",), "velocity",
+     "unknown quantity 'velocity' (allowed: displacement, strain, acceleration)"),
+    ("no-criteria", CRIT, {}, "scenario.criteria must be a non-empty mapping"),
+    ("disturbance-type", DIST + (0, "type"), "kick",
+     "scenario.disturbances[0].type: unknown type 'kick' (allowed: torque_pulse, sensor_fault)"),
+    ("fault-mode", DIST + (2, "mode"), "broken",
+     "disturbances[2].mode: unknown mode 'broken' (allowed: dead, stuck, offset, noisy)"),
+    ("dead-with-value", DIST + (2, "mode"), "dead",
+     "scenario.disturbances[2]: mode 'dead' takes no 'value'"),
+    ("pulse-duration", DIST + (1, "duration"), 0.0,
+     "scenario.disturbances[1].duration must be > 0 [s], got 0.0"),
+    ("payload-mass", ("scenario", "payload"), {"joint": "B", "mass": -0.1},
+     "scenario.payload.mass must be > 0 [kg], got -0.1"),
+    ("plant-mapping", ("scenario", "plant"), {"damping_ratio": {"a": 1}},
+     "scenario.plant.damping_ratio must be a scalar or a list of scalars"),
+    ("plant-inf", ("scenario", "plant"), {"elements": [1, math.inf]},
+     "scenario.plant.elements must be finite"),
+    ("sensors", ("scenario", "sensors"), None, "scenario.sensors must be a string"),
+]
+
+
+@pytest.mark.parametrize("path, value, message", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
+def test_bad_scenarios_are_rejected_by_name(path, value, message):
+    with pytest.raises(ConfigurationError) as exc:
+        load_scenario(edited(path, value))
+    assert message in str(exc.value)
+
+
+def test_file_errors_name_the_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("scenario:\n  name: x\n  duration: 1.0\n  setpoint: {}\n")
+    with pytest.raises(ConfigurationError, match=f"{bad}: scenario: unknown key 'setpoint'"):
+        load_scenario(bad)
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("scenario: [\n")
+    with pytest.raises(ConfigurationError, match=f"scenario {broken} is not valid YAML"):
+        load_scenario(broken)
+    with pytest.raises(ConfigurationError, match="cannot read scenario .*missing.yaml"):
+        load_scenario(tmp_path / "missing.yaml")
+
+
+def test_resolve_path(tmp_path, monkeypatch):
+    assert resolve_path("", "sensors") is None and resolve_path("ideal", "drive") is None
+    (tmp_path / "rig.yaml").write_text("{}\n")
+    monkeypatch.setattr(scenario_module, "config_dir", lambda: str(tmp_path))
+    assert resolve_path("rig", "sensors") == str(tmp_path / "rig.yaml")
+    assert resolve_path("rig.yaml", "drive", base=str(tmp_path)) == str(tmp_path / "rig.yaml")
+    with pytest.raises(ConfigurationError, match="scenario.drive: 'other.yaml' names "
+                                                 ".*other.yaml, which is not a file"):
+        resolve_path("other.yaml", "drive", base=str(tmp_path))
+    with pytest.raises(ConfigurationError, match="kind must be 'sensors' or 'drive'"):
+        resolve_path("rig", "plant")
+
+
+def test_bench_does_not_import_rclpy():
+    code = "import sys, flexmech_ros.bench; assert 'rclpy' not in sys.modules, 'rclpy imported'"
+    subprocess.run([sys.executable, "-c", code], check=True)
