@@ -14,15 +14,17 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob.glob("config/*.yaml") + glob.glob("config/*.xml")),
+        (f"share/{PACKAGE}/config/scenarios", glob.glob("config/scenarios/*.yaml")),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "numba"],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces", "mcap",
                 "rosbags", "zstandard"],
         "plots": ["matplotlib"],
+        "sweep": ["dask[distributed]"],
         "test": ["pytest", "rosbags", "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces",
                  "mcap", "zstandard", "matplotlib", "colcon-core", "colcon-ros",
-                 "colcon-python-setup-py", "yourdfpy"],
+                 "colcon-python-setup-py", "yourdfpy", "dask[distributed]"],
     },
     zip_safe=True,
     maintainer="flexmech_ros developers",
@@ -37,5 +39,7 @@ setup(
             "lqg_controller_node = flexmech_ros.nodes.lqg_controller_node:main",
             "recorder_node = flexmech_ros.nodes.recorder_node:main",
         ],
+        # the fixture flexmech_scenario in any project that installs this package
+        "pytest11": ["flexmech = flexmech_ros.testing"],
     },
 )

@@ -8,7 +8,7 @@ Installed with flexmech_ros (entry point ``pytest11``), it gives the fixture
         assert report.passed, report.summary()
 
 ``flexmech_scenario(scenario, controller, *, lockstep=True, plant=None)`` runs
-:func:`flexmech_ros.bench.harness.test_controller` (what ``flexmech test-controller`` does)
+:func:`flexmech_ros.bench.harness.run_controller` (what ``flexmech test-controller`` does)
 in a fresh folder under the test's ``tmp_path``, on a ROS_DOMAIN_ID of its own (DDS on
 loopback), and returns the :class:`~flexmech_ros.bench.report.Report`: ``passed``,
 ``results`` (name, value, bound, passed per criterion), ``summary()``, ``info``. A scenario
@@ -56,7 +56,7 @@ def free_domain_id():
 @pytest.fixture
 def flexmech_scenario(tmp_path):
     """``run(scenario, controller, *, lockstep=True, plant=None) -> Report`` (see the module)."""
-    from .bench.harness import test_controller
+    from .bench.harness import run_controller
 
     domain, lock = free_domain_id()
     count = [0]
@@ -64,7 +64,7 @@ def flexmech_scenario(tmp_path):
     def run(scenario, controller, *, lockstep=True, plant=None):
         count[0] += 1
         out = tmp_path / f"flexmech_run{count[0]}"
-        return test_controller(_scenario_path(str(scenario)), controller, str(out), lockstep=lockstep,
+        return run_controller(_scenario_path(str(scenario)), controller, str(out), lockstep=lockstep,
                                domain_id=domain, plant_overrides=plant)
 
     yield run

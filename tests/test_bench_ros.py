@@ -29,16 +29,21 @@ def short(tmp_path):
     return str(path)
 
 
-def _plant_topics(bag):
-    """Payloads and stamps of the plant's state topics and the commands (not diagnostics or logs)."""
+def _plant_topics(bag, duration):
+    """Payloads and stamps of the plant's state topics and the commands (the PID's controller
+    state: each command with its measurement's stamp; the recorder may miss a controller's
+    first unstamped commands while discovery matches it) over the scenario's duration (the
+    processes stop a little later, at a wall time); not diagnostics or logs."""
     from flexmech_ros.bags import iter_messages
 
     keep = {"/joint_states", "/ground_truth/joint_states", "/ground_truth/erls",
-            "/ground_truth/elastic_displacements", "/effort_controller/commands", "/crank_setpoint"}
+            "/ground_truth/elastic_displacements", "/pid_controller_node/controller_state", "/crank_setpoint"}
     out = {}
     for topic, _, m in iter_messages(bag):
-        if topic in keep:
+        if topic in keep and (not hasattr(m, "header") or m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                              <= duration + 1e-9):
             out.setdefault(topic, []).append(repr(m))
+    out["/crank_setpoint"] = out["/crank_setpoint"][:int(round(duration * 500)) + 1]   # one per publication
     return out
 
 
@@ -47,11 +52,14 @@ def test_lockstep_is_bit_identical_twice_and_equals_the_offline_run(flexmech_sce
     from flexmech_ros.bench.offline import PidController, run_offline
     from flexmech_ros.bench.scenario import load_scenario
 
-    a = flexmech_scenario(short, PID)
-    b = flexmech_scenario(short, PID)
+    pid = PID + " --ros-args -p publish_state:=true"
+    a = flexmech_scenario(short, pid)
+    b = flexmech_scenario(short, pid)
     assert a.info["real_time_factor"] > 0 and a.info["commands"] >= 500
-    ta, tb = _plant_topics(a.info["bag"]), _plant_topics(b.info["bag"])
-    assert sorted(ta) == sorted(tb) and len(ta["/joint_states"]) >= 500
+    ta, tb = _plant_topics(a.info["bag"], 1.0), _plant_topics(b.info["bag"], 1.0)
+    assert sorted(ta) == sorted(tb) and len(ta["/joint_states"]) == 501 and len(ta["/crank_setpoint"]) == 501
+    assert len(ta["/pid_controller_node/controller_state"]) == 501
+    assert a.info["lockstep_timeouts"] == 0
     for topic in ta:
         assert ta[topic] == tb[topic], f"{topic} differs between two lockstep runs"
     # the offline loop is the lockstep loop: the same physics steps, the same commands

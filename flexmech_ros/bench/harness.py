@@ -19,6 +19,7 @@ report goes to ``report.json``, ``report.md``, ``report.png``, ``junit.xml`` in 
 folder, beside the bag (``run/``) and the processes' logs.
 """
 
+import json
 import os
 import shlex
 import shutil
@@ -55,7 +56,7 @@ def _tail(path, n=1500):
         return ""
 
 
-def test_controller(scenario_path, controller, out_dir, *, lockstep=False, domain_id=None, progress=None,
+def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain_id=None, progress=None,
                     plant_overrides=None, start_timeout=START_TIMEOUT, first_command_timeout=FIRST_COMMAND_TIMEOUT):
     """Run ``controller`` (a command line) through the scenario at ``scenario_path``; the
     :class:`~flexmech_ros.bench.report.Report` (also written to ``out_dir``).
@@ -117,10 +118,11 @@ def test_controller(scenario_path, controller, out_dir, *, lockstep=False, domai
                     raise (ControllerError if name == "controller" else ConfigurationError)(
                         f"the {name} exited early (code {proc.returncode}) at simulated t = {probe.sim_time:.3f} s; "
                         f"its log:\n{_tail(log_path)}")
-            if probe.commands == 0 and time.monotonic() - t_start > first_command_timeout:
-                raise ControllerError(f"the controller never published on {probe.command_topic} within "
-                                      f"{first_command_timeout:g} s of the plant's first measurement; its log:\n"
-                                      f"{_tail(ctrl_log)}")
+            if probe.commands == 0 and (time.monotonic() - t_start > first_command_timeout
+                                        or (probe.sim_time or 0.0) >= scenario.duration):
+                raise ControllerError(f"the controller never published on {probe.command_topic} (within "
+                                      f"{first_command_timeout:g} s of the plant's first measurement, or the "
+                                      f"run); its log:\n{_tail(ctrl_log)}")
             now = time.monotonic()
             if now - last > 0.5:
                 last = now
@@ -134,10 +136,11 @@ def test_controller(scenario_path, controller, out_dir, *, lockstep=False, domai
         _stop(ctrl)
         plant_code = plant.stop()
         time.sleep(0.3)
-        rec_code = rec.stop()
-    plant_log = os.path.join(out_dir, "plant_node.log")
-    faults = [line.split("]: ", 1)[-1] for line in _tail(plant_log, 10**7).splitlines() if "ERROR" in line
-              and "fault at t" in line]
+        rec_code = rec.stop(timeout=40.0)      # it first records what it still holds (drain)
+    plant_log = _tail(os.path.join(out_dir, "plant_node.log"), 10**8).splitlines()
+    faults = [line.split("]: ", 1)[-1] for line in plant_log if "ERROR" in line and "fault at t" in line]
+    summary = next((json.loads(line.split("summary: ", 1)[1]) for line in plant_log
+                    if line.startswith("plant_node summary: ")), {})
     run = run_from_bag(bag, torque_limit=params["torque_limit"])
     run.faults = faults
     run = _trim(run, scenario.duration)
@@ -149,6 +152,7 @@ def test_controller(scenario_path, controller, out_dir, *, lockstep=False, domai
                           "run_wall_time_s": round(t_run, 2), "overhead_s": round(wall - t_run, 2),
                           "real_time_factor": round(scenario.duration / t_run, 3), "commands": probe.commands,
                           "plant_exit_code": plant_code, "recorder_exit_code": rec_code,
+                          **{f"plant_{k}" if not k.startswith("lockstep") else k: v for k, v in summary.items()},
                           "ros_domain_id": domain, "bag": os.path.abspath(bag)})
     write_report(report, out_dir, run, scenario, mech)
     report.info["report_s"] = round(time.monotonic() - t_wall0 - wall, 2)

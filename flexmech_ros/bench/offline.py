@@ -142,13 +142,15 @@ def _relative(spec, scenario):
 def run_offline(scenario, controller, *, plant_overrides=None, plant=None):
     """Run ``scenario`` with ``controller``; returns ``(RunData, values, results)``.
 
-    ``plant`` (optional) is a plant made by :func:`scenario_plant` to reuse (it is reset).
+    ``plant`` (optional) is a plant made by :func:`scenario_plant` with the same scenario and
+    overrides, to reuse: it is restarted (:meth:`Plant.restart`, the sensors' noise from the
+    overrides' ``sensor_seed``), so that a run never depends on the runs before it.
     """
+    p = scenario_parameters(scenario, plant_overrides)
     if plant is None:
-        plant, p = scenario_plant(scenario, plant_overrides)
+        plant = plant_from_parameters(p)
     else:
-        p = check_parameters(PLANT_PARAMETERS, {**scenario.plant, **(plant_overrides or {})}, "plant")
-        plant.reset()
+        plant.restart(seed=p["sensor_seed"])
     player = ScenarioPlayer(scenario, plant)
     pub_every = int(round(1.0 / (p["publish_rate"] * plant.dt)))
     n_pub = int(math.floor(scenario.duration / (pub_every * plant.dt) + 1e-9))

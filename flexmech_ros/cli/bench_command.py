@@ -48,7 +48,7 @@ def parse_assignments(items, table):
 
 
 def cmd_test_controller(args):
-    from ..bench.harness import test_controller
+    from ..bench.harness import run_controller
     from ..parameters import PLANT_PARAMETERS
 
     tty = sys.stderr.isatty()
@@ -58,7 +58,7 @@ def cmd_test_controller(args):
             return
         print(msg, end=end, file=sys.stderr, flush=True)
 
-    report = test_controller(args.scenario, args.controller, args.out, lockstep=args.lockstep,
+    report = run_controller(args.scenario, args.controller, args.out, lockstep=args.lockstep,
                              domain_id=args.domain_id, progress=say,
                              plant_overrides=parse_assignments(args.set, PLANT_PARAMETERS),
                              start_timeout=args.start_timeout, first_command_timeout=args.first_command_timeout)

@@ -38,7 +38,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
-    from . import commands, loop_commands, lqg_command, ros_commands, urdf_command
+    from . import bench_command, commands, loop_commands, lqg_command, ros_commands, sweep_command, urdf_command
 
     parser = _Parser(
         prog="flexmech", description="Flexible four-bar (Gasparetto 2001): model, experiments E1-E6/R, ROS tools.")
@@ -103,6 +103,8 @@ def build_parser():
     urdf_command.add_parser(sub)
     loop_commands.add_parser(sub)
     lqg_command.add_parser(sub)
+    sweep_command.add_parser(sub)
+    bench_command.add_parser(sub)
     return parser
 
 

@@ -6,7 +6,9 @@ non-linear model, eqs. 29-31 and 35-36), ``linearization`` (eqs. 37-47, ZOH),
 ``tables`` (tabulated configuration terms and co-rotated propagators), ``systems``
 (the System protocol and its kinds), ``integration`` (exponential integrator, Radau
 reference), ``atlas`` (regular ERLS charts over the configuration curve), ``simulator``
-(stepping a system or an atlas to a time), ``kernels`` (the compiled step), ``modal``, ``pid``,
+(stepping a system or an atlas to a time), ``kernels`` (the compiled step), ``sensors`` and
+``sampling`` (a rig's encoders, strain gauges, accelerometers), ``drive`` (motor drives),
+``modal``, ``pid``,
 ``lqg`` (reduced models, LQR, Kalman, gain schedule), ``plant`` (drive behaviour and
 deadlines), ``experiments`` (E1-E6, R), ``driven`` (any mechanism under a table of torques),
 ``metrics``, ``errors``. The names below are the public API::
@@ -17,6 +19,7 @@ deadlines), ``experiments`` (E1-E6, R), ``driven`` (any mechanism under a table 
 from .atlas import Atlas, Chart, build_atlas
 from .beam import BeamElement
 from .driven import InputTable, simulate_inputs
+from .drive import Drives
 from .dynamics import ConfigTerms, FlexibleModel
 from .errors import (AssemblyError, ConfigurationError, FlexmechError, IntegrationError,
                      NonFiniteError, OutOfRangeError, SingularERLSError)
@@ -32,12 +35,13 @@ from .metrics import normalised_difference, step_metrics
 from .modal import Modes, modal_analysis
 from .pid import Pid
 from .plant import CommandRejected, DeadlineClock, JointReadout, Plant
+from .sensors import Reading, SensorSuite
 from .simulator import Simulator
 from .systems import ClosedLoop, LinearSystem, NonlinearSystem, System
 
 __all__ = [
     "AssemblyError", "Atlas", "BeamElement", "Chart", "ClosedLoop", "CommandRejected",
-    "ConfigTerms", "ConfigurationError", "DeadlineClock", "EXPERIMENTS", "ErlsKinematics",
+    "ConfigTerms", "ConfigurationError", "DeadlineClock", "Drives", "Reading", "SensorSuite", "EXPERIMENTS", "ErlsKinematics",
     "ErlsState", "ExponentialIntegrator", "FlexibleModel", "FlexmechError", "InputTable",
     "IntegrationError", "JointReadout", "LinearModel", "LinearSystem", "LqgController", "LqgDesign",
     "LqgWeights", "Mechanism", "Modes", "ReducedModel", "Schedule", "closed_loop_poles", "design_lqg",

@@ -108,8 +108,12 @@ class Drives:
         self.current = np.zeros(n)
         self.motor_torque = np.zeros(n)
         self.friction = np.zeros(n)
-        self._line = np.zeros((self.delay_steps + 1, n))
+        self._line = [[0.0] * n for _ in range(self.delay_steps + 1)]
         self._k = 0
+        # per input, as floats: a drive's step is a few scalar operations (numpy calls on
+        # arrays of one or two inputs would cost more than the arithmetic)
+        self._params = [tuple(float(v[j]) for v in (self.k_t, self.i_max, self._mean, self._decay, self.viscous,
+                                                    self.coulomb)) + (int(self._delay_each[j]),) for j in range(n)]
 
     def step(self, command, omega, inertia):
         """Torque on the joints over the next step [N m], shape (n_in,).
@@ -120,22 +124,26 @@ class Drives:
         omega : (n_in,) joint rates [rad/s] at the step's start.
         inertia : (n_in,) step inertia of each joint [kg m^2] (see the module docstring).
         """
-        command = np.asarray(command, dtype=float)
         if self.ideal:
-            self.motor_torque = command.copy()
+            self.motor_torque = np.array(command, dtype=float)
             return self.motor_torque
-        k, line = self._k, self._line
-        line[k % len(line)] = command
-        src = k - self._delay_each
-        delayed = np.where(src >= 0, line[src % len(line), np.arange(len(self.names))], 0.0)
+        k, line, h = self._k, self._line, self.dt
+        n_line = len(line)
+        line[k % n_line] = [float(c) for c in command]
         self._k += 1
-        i_ref = np.clip(delayed / self.k_t, -self.i_max, self.i_max)
-        i_mean = i_ref + (self.current - i_ref) * self._mean
-        self.current = i_ref + (self.current - i_ref) * self._decay
-        tau_m = self.k_t * i_mean
-        omega = np.asarray(omega, dtype=float)
-        drive_side = tau_m - self.viscous * omega
-        stop = np.asarray(inertia, dtype=float) * omega / self.dt + drive_side
-        self.friction = self.viscous * omega + np.clip(stop, -self.coulomb, self.coulomb)
-        self.motor_torque = tau_m
-        return tau_m - self.friction
+        out, tau_ms, frictions = [], [], []
+        for j, (kt, i_max, mean, decay, b, fc, d) in enumerate(self._params):
+            delayed = line[(k - d) % n_line][j] if k >= d else 0.0
+            i_ref = min(max(delayed / kt, -i_max), i_max)
+            i = self.current[j]
+            self.current[j] = i_ref + (i - i_ref) * decay
+            tau_m = kt * (i_ref + (i - i_ref) * mean)
+            w = float(omega[j])
+            stop = float(inertia[j]) * w / h + tau_m - b * w
+            friction = b * w + min(max(stop, -fc), fc)
+            tau_ms.append(tau_m)
+            frictions.append(friction)
+            out.append(tau_m - friction)
+        self.motor_torque = np.array(tau_ms)
+        self.friction = np.array(frictions)
+        return np.array(out)

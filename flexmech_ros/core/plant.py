@@ -232,7 +232,8 @@ class Plant:
     stiffness_scale : float
         Factor on every link's EJ and EA (a model uncertainty; 1: the YAML's).
     seed : int
-        Seed of the sensors' noise (:meth:`reset` restarts the same streams).
+        Seed of the sensors' noise (:meth:`restart` restarts the streams; :meth:`reset` lets
+        them go on).
     """
 
     def __init__(self, *, model_kind="nonlinear", config=None, mechanism=None, elements=None,
@@ -321,6 +322,7 @@ class Plant:
             from .sensors import SensorSuite
 
             self.sensors = SensorSuite(sensor_config, mech, self.dt, seed=seed)
+        self.seed = seed
         #: Readings of the sensors released by the steps so far, oldest first; the caller
         #: takes them (:meth:`take_readings`).
         self.readings = []
@@ -422,6 +424,19 @@ class Plant:
         self._read()
         if self.sensors is not None:
             self.sensors.reset(self.kinematics())
+
+    def restart(self, seed=None):
+        """As built: time 0, at rest at ``initial_q``, no latched fault, no disturbance, no sensor
+        fault, the sensors' noise restarted from ``seed`` (None: the construction's). For a new
+        offline run on the same plant (the node's :meth:`reset` keeps time going)."""
+        self.t, self.steps = 0.0, 0
+        self.disturbance = np.zeros(self.mech.n_in)
+        self.reset()
+        self.readings = []
+        if self.sensors is not None:
+            for name in self.sensors.names:
+                self.sensors.set_fault(name, None)
+            self.sensors.reset(self.kinematics(), seed=self.seed if seed is None else seed)
 
     def pause(self):
         """Hold the mechanism where it is (velocities zeroed, the deflection kept), torque zero;

@@ -3,6 +3,7 @@
 import math
 import sys
 import threading
+import time
 import traceback
 
 import rclpy
@@ -170,15 +171,51 @@ class Worker:
             self.thread.join(timeout=timeout)
 
 
-def run_node(factory, name, args=None):
+#: A draining node ends once no message arrived for this long after SIGINT/SIGTERM [s] ...
+DRAIN_IDLE = 0.5
+#: ... or after this long at most [s].
+DRAIN_MAX = 30.0
+
+
+def _spin_then_drain(node):
+    """Spin until SIGINT/SIGTERM, then on until the node's ``activity()`` (a count of messages
+    taken) stays the same for :data:`DRAIN_IDLE`: what the publishers sent before they stopped
+    and still waits in the subscriptions' queues is taken, not lost."""
+    import signal
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    while not stop.is_set() and node.context.ok():
+        executor.spin_once(timeout_sec=0.1)
+    t_stop = last_change = time.monotonic()
+    seen = node.activity()
+    while time.monotonic() - last_change < DRAIN_IDLE and time.monotonic() - t_stop < DRAIN_MAX:
+        executor.spin_once(timeout_sec=0.05)
+        if node.activity() != seen:
+            seen, last_change = node.activity(), time.monotonic()
+
+
+def run_node(factory, name, args=None, drain=False):
     """``rclpy.init``, spin the node made by ``factory()``, clean up; returns the exit code.
 
     Bad parameters (the node's own validation or rclpy's type checks) end the
     process with one ``<name>: error: ...`` line and exit code 2; a fatal fault of the
-    node's own (an error with an ``exit_code``) with that code.
+    node's own (an error with an ``exit_code``) with that code. ``drain``: at SIGINT/SIGTERM
+    the node first takes what its subscriptions still hold (:func:`_spin_then_drain`; the
+    node has ``activity()``).
     """
     try:
-        rclpy.init(args=args if args is not None else sys.argv)
+        if drain:
+            from rclpy.signals import SignalHandlerOptions
+
+            rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+        else:
+            rclpy.init(args=args if args is not None else sys.argv)
     except RuntimeError as exc:           # rcl's RCLError: bad --ros-args
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
@@ -186,7 +223,10 @@ def run_node(factory, name, args=None):
     code = 0
     try:
         node = factory()
-        rclpy.spin(node)
+        if drain:
+            _spin_then_drain(node)
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:

@@ -41,7 +41,9 @@ step at once.
 """
 
 import collections
+import json
 import math
+import sys
 import threading
 import time
 
@@ -64,6 +66,15 @@ from ..parameters import PLANT_PARAMETERS as PARAMETERS, check_plant_parameters,
 from .common import Parameters, Worker, publish_status, run_node, to_stamp
 
 COMMAND_TYPE = "std_msgs/msg/Float64MultiArray"
+#: Lockstep: wall time [s] between a changed set-point and the next joint states (two topics
+#: are delivered in no fixed order; the controller, idle, takes the set-point first).
+LOCKSTEP_SETPOINT_LEAD = 2e-3
+#: Lockstep: wall time [s] the first publication waits for its topics' subscribers.
+LOCKSTEP_MATCH_WAIT = 3.0
+#: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
+SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "commands_accepted",
+                "commands_rejected", "watchdog_trips", "stretched_s", "lockstep_timeouts",
+                "lockstep_extra_commands", "lockstep_answer_us_p50", "step_us_p50")
 
 def _frame_prefix(value, namespace):
     if value != "<namespace>":
@@ -98,6 +109,7 @@ class PlantNode(Node):
         self.pub_elastic = self.create_publisher(JointState, topics.GT_ELASTIC, state_qos)
         self._sensor_publishers(state_qos)
         self.pub_setpoint = None
+        self._last_setpoint = self._setpoint_changed = None
         if self.player is not None:
             one = len(self.player.joint_names) == 1
             self.pub_setpoint = (self.create_publisher(Float64, topics.SETPOINT, 10) if one else
@@ -244,7 +256,10 @@ class PlantNode(Node):
         pub_every = int(round(1.0 / (p["publish_rate"] * plant.dt)))
         el_every = pub_every * int(round(p["publish_rate"] / (p["elastic_rate"] or p["publish_rate"])))
         self._last_marker = -1.0
+        if self.lockstep:
+            self._await_subscribers(stopping)
         self._publish_setpoint(plant.t)
+        self._arm_answer()
         self._publish_state()
         if self.lockstep:
             self._await_answer(stopping, pub_every)
@@ -265,6 +280,7 @@ class PlantNode(Node):
                 if plant.steps % pub_every == 0:
                     if not self.lockstep:
                         self._publish_setpoint(plant.t)
+                    self._arm_answer()
                     self._publish_state(elastic=plant.steps % el_every == 0)
                     if self.lockstep:
                         self._await_answer(stopping, pub_every)
@@ -295,11 +311,29 @@ class PlantNode(Node):
             self._last_marker = plant.t
             self._publish_markers()
 
+    def _await_subscribers(self, stopping):
+        """Lockstep: the first publication waits (at most :data:`LOCKSTEP_MATCH_WAIT`) until
+        every state, sensor and set-point topic has a subscriber: a recorder started before
+        the plant matches its publishers a moment after they appear, and a lockstep run must
+        be recorded from its first step."""
+        pubs = [self.pub_joints, self.pub_gt_joints, self.pub_erls, self.pub_elastic, self.pub_setpoint,
+                self.pub_encoders, self.pub_strain, *self.pub_accel.values()]
+        end = time.perf_counter() + LOCKSTEP_MATCH_WAIT
+        while not stopping.is_set() and time.perf_counter() < end:
+            if all(p.get_subscription_count() > 0 for p in pubs if p is not None):
+                return
+            time.sleep(0.01)
+
+    def _arm_answer(self):
+        """Lockstep: from now on (before the publication: a fast controller may answer its first
+        topic while the others are still being published) the first command is the answer."""
+        if self.lockstep:
+            with self._lock:
+                self._answered.clear()
+                self._awaiting = True
+
     def _await_answer(self, stopping, pub_every):
         """Lockstep: wait for the controller's command answering the publication just made."""
-        with self._lock:
-            self._answered.clear()
-            self._awaiting = True
         t0 = time.perf_counter()
         deadline = t0 + self.params["lockstep_timeout"]
         while not self._answered.wait(timeout=0.05):
@@ -322,6 +356,9 @@ class PlantNode(Node):
         if self.pub_setpoint is None:
             return
         value = self.player.setpoint(t)
+        if self._last_setpoint is None or not np.array_equal(value, self._last_setpoint):
+            self._last_setpoint = value
+            self._setpoint_changed = time.perf_counter()
         if self.pub_setpoint.msg_type is Float64:
             self.pub_setpoint.publish(Float64(data=float(value[0])))
         else:
@@ -352,6 +389,13 @@ class PlantNode(Node):
 
     def _publish_state(self, elastic=True):
         plant = self.plant
+        if self.lockstep and self._setpoint_changed is not None:
+            # a new set-point reaches the controller before the measurement it applies to
+            # (topics are not ordered with one another; the controller is idle meanwhile)
+            wait = self._setpoint_changed + LOCKSTEP_SETPOINT_LEAD - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            self._setpoint_changed = None
         m = plant.measurements()
         stamp = self._stamp()
         gt = JointState()
@@ -562,6 +606,9 @@ class PlantNode(Node):
 
     def destroy_node(self):
         self._worker.stop()
+        d = self.diagnostics()
+        # the counters at exit, one line (the last /diagnostics may be up to a period old)
+        print("plant_node summary: " + json.dumps({k: d[k] for k in SUMMARY_KEYS}), file=sys.stderr, flush=True)
         return super().destroy_node()
 
 

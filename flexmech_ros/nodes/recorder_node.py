@@ -261,6 +261,10 @@ class RecorderNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(arr)
 
+    def activity(self):
+        """Messages taken so far (the drain at exit watches it)."""
+        return sum(self.writer.counts.values())
+
     def destroy_node(self):
         try:
             self.writer.close()
@@ -274,7 +278,7 @@ class RecorderNode(Node):
 
 def main(args=None):
     """Console script ``recorder_node``."""
-    return run_node(RecorderNode, "recorder_node", args)
+    return run_node(RecorderNode, "recorder_node", args, drain=True)
 
 
 if __name__ == "__main__":
