@@ -31,6 +31,7 @@ plant_node:
     frame_prefix: "<namespace>"        # prefix of the TF, URDF and marker frames ('<namespace>': the node's namespace, e.g. 'r1/' under /r1); a string
     sensors: ""                        # the rig's sensors: '' (ideal: the joints measured exactly), 'rig' (config/rig.yaml) or a YAML file with a 'sensors:' section; a string
     drive: ""                          # the motor drives: '' (ideal torque sources), 'rig' (config/rig.yaml) or a YAML file with a 'drive:' section; a string
+    stiffness_scale: 1.0               # factor on every link's EJ and EA (model uncertainty; 1: the YAML's); a number, > 0 and <= 100
     sensor_seed: 0                     # seed of the sensors' noise; an integer, >= 0 and <= 1e+09
     payload_joint: ""                  # joint carrying a payload point mass ('': none); a string
     payload_mass: 0.0                  # payload point mass [kg] at payload_joint; a number, >= 0 and <= 1000

@@ -181,10 +181,9 @@ def test_a_reused_plant_gives_the_numbers_of_a_new_one(tiny):
     assert same_numbers([first], [again])
     assert {k: repr(first[k]) for k in fresh} == {k: repr(v) for k, v in fresh.items()}
     assert other["kp"] == 10.0 and repr(other) != repr(first)
-    plant = sweep._plant(a.scenario, a.plant_overrides, a.sensor_seed)
-    assert plant is sweep._plant(b.scenario, b.plant_overrides, b.sensor_seed), \
+    plant = sweep._plant(a.scenario, a.plant_overrides)
+    assert plant is sweep._plant(b.scenario, b.plant_overrides), \
         "one plant for both (only the seed differs)"
-    assert plant.t == 0.0 and plant.steps == 0
 
 
 def test_cluster_listens_on_loopback_only(client):

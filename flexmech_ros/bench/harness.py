@@ -33,6 +33,8 @@ from .report import Report, write_report
 #: its first state, and the controller to send its first command after that.
 START_TIMEOUT = 60.0
 FIRST_COMMAND_TIMEOUT = 10.0
+#: How often the harness takes its messages [s].
+PROBE_PERIOD = 0.02
 
 
 class ControllerError(ConfigurationError):
@@ -90,7 +92,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     env = ros_env(domain)
     bag = os.path.join(out_dir, "run")
     plant_params = {k: v for k, v in params.items() if v != PLANT_PARAMETERS[k].default}
-    plant_params.update(publish_clock=True, scenario=os.path.abspath(scenario_path), lockstep=bool(lockstep))
+    plant_params.update(publish_clock=True, scenario=os.path.abspath(scenario_path), lockstep=bool(lockstep),
+                        diagnostics_rate=max(params["diagnostics_rate"], 5.0))
     ctrl_log = os.path.join(out_dir, "controller.log")
     with NodeGroup(env, log_dir=out_dir) as group, open(ctrl_log, "w") as log, _Probe(env) as probe:
         rec = group.start("recorder_node", {"output": os.path.abspath(bag)})
@@ -109,6 +112,11 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         if not wait_for(lambda: probe.sim_time is not None or not plant.alive(), start_timeout) or not plant.alive():
             raise ConfigurationError(f"the plant did not start:\n{plant.output()[-1500:]}")
         t_start = time.monotonic()
+        def silent():
+            return ControllerError(f"the controller never published on {probe.command_topic} (within "
+                                   f"{first_command_timeout:g} s of the plant's first measurement, or the run); "
+                                   f"its log:\n{_tail(ctrl_log)}")
+
         say("plant running; scenario started")
         last = 0.0
         while probe.sim_time is None or probe.sim_time < scenario.duration + 0.01:
@@ -118,11 +126,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                     raise (ControllerError if name == "controller" else ConfigurationError)(
                         f"the {name} exited early (code {proc.returncode}) at simulated t = {probe.sim_time:.3f} s; "
                         f"its log:\n{_tail(log_path)}")
-            if probe.commands == 0 and (time.monotonic() - t_start > first_command_timeout
-                                        or (probe.sim_time or 0.0) >= scenario.duration):
-                raise ControllerError(f"the controller never published on {probe.command_topic} (within "
-                                      f"{first_command_timeout:g} s of the plant's first measurement, or the "
-                                      f"run); its log:\n{_tail(ctrl_log)}")
+            if probe.commands == 0 and time.monotonic() - t_start > first_command_timeout:
+                raise silent()
             now = time.monotonic()
             if now - last > 0.5:
                 last = now
@@ -131,6 +136,10 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                     f"real time, {probe.commands} commands", end="\r")
             time.sleep(0.02)
         t_run = time.monotonic() - t_start
+        # the plant's count of commands up to the end (its diagnostics: a few per second)
+        if not wait_for(lambda: probe.commands > 0 or (probe.diag_sim_time or 0.0) >= scenario.duration, 2.0) \
+                or probe.commands == 0:
+            raise silent()
         say(f"t = {probe.sim_time:6.2f} / {scenario.duration:g} s simulated, done in {t_run:.1f} s "
             f"({probe.sim_time / t_run:.2f}x real time), {probe.commands} commands")
         _stop(ctrl)
@@ -198,20 +207,28 @@ class _Adopted:
 
 
 class _Probe:
-    """An rclpy node in the harness: the graph (the controller's publisher), ``/clock``, commands."""
+    """An rclpy node in the harness: the graph (the controller's publisher), simulated time
+    (``/clock``) and the plant's count of commands (``/diagnostics``).
+
+    It takes its messages every :data:`PROBE_PERIOD` only, from keep-last-1 queues: the run's
+    1 kHz of clock ticks and commands must not cost the machine a callback each (the plant and
+    the controller under test need the cores).
+    """
 
     def __init__(self, env):
         self.env = env
         self.sim_time = None
         self.commands = 0
+        self.diag_sim_time = None
 
     def __enter__(self):
         import threading
 
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
-        from std_msgs.msg import Float64MultiArray
 
         from .. import topics
 
@@ -222,27 +239,41 @@ class _Probe:
         rclpy.init(context=self.context, domain_id=int(self.env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node("flexmech_test_controller", context=self.context)
         self.command_topic = "/" + topics.COMMANDS
-        self.node.create_subscription(Clock, topics.CLOCK, self._on_clock, 10)
-        self.node.create_subscription(Float64MultiArray, self.command_topic, self._on_command, 100)
+        self.node.create_subscription(Clock, topics.CLOCK, self._on_clock,
+                                      QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 10)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
         return self
+
+    def _spin(self):
+        while not self._stop.is_set() and self.context.ok():
+            for _ in range(4):                  # what is there now (one per queue, a few ticks)
+                self.executor.spin_once(timeout_sec=0.0)
+            self._stop.wait(PROBE_PERIOD)
 
     def _on_clock(self, msg):
         self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
 
-    def _on_command(self, msg):
-        self.commands += 1
+    def _on_diagnostics(self, msg):
+        for st in msg.status:
+            if st.name.endswith("plant_node: plant"):
+                values = {kv.key: kv.value for kv in st.values}
+                self.commands = max(self.commands, int(values.get("commands_accepted", 0))
+                                    + int(values.get("commands_rejected", 0)))
+                self.diag_sim_time = float(values.get("sim_time_s", "nan"))
 
     def command_publishers(self):
         return sum(1 for i in self.node.get_publishers_info_by_topic(self.command_topic)
                    if i.node_name != self.node.get_name())
 
     def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=5)
         self.executor.shutdown()
         self.node.destroy_node()
         self.context.try_shutdown()
-        self._thread.join(timeout=5)
         return False

@@ -179,8 +179,9 @@ DRAIN_MAX = 30.0
 
 def _spin_then_drain(node):
     """Spin until SIGINT/SIGTERM, then on until the node's ``activity()`` (a count of messages
-    taken) stays the same for :data:`DRAIN_IDLE`: what the publishers sent before they stopped
-    and still waits in the subscriptions' queues is taken, not lost."""
+    taken) stays the same for :data:`DRAIN_IDLE` or ``drained(t_signal_ns)`` says the queues of
+    the signal's time are taken: what the publishers sent before they stopped, or before the
+    signal, and still waits in the subscriptions' queues is recorded, not lost."""
     import signal
 
     from rclpy.executors import SingleThreadedExecutor
@@ -193,8 +194,10 @@ def _spin_then_drain(node):
     while not stop.is_set() and node.context.ok():
         executor.spin_once(timeout_sec=0.1)
     t_stop = last_change = time.monotonic()
+    t_signal_ns = time.time_ns()
     seen = node.activity()
-    while time.monotonic() - last_change < DRAIN_IDLE and time.monotonic() - t_stop < DRAIN_MAX:
+    while (time.monotonic() - last_change < DRAIN_IDLE and time.monotonic() - t_stop < DRAIN_MAX
+           and not node.drained(t_signal_ns)):
         executor.spin_once(timeout_sec=0.05)
         if node.activity() != seen:
             seen, last_change = node.activity(), time.monotonic()

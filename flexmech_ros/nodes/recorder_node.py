@@ -148,6 +148,7 @@ class RecorderNode(Node):
         self.prefixes = [self.resolve_topic_name(t) + "/" for t in prefixes]
         self.wanted = {self.resolve_topic_name(t): t for t in p["topics"] if not t.endswith("/*")}
         self.subs = {}
+        self.newest_source_ns = 0
         self.types = {}
         self.gaps = {}
         self._stamped = {}
@@ -213,6 +214,7 @@ class RecorderNode(Node):
                 self.destroy_subscription(self.subs[topic])
                 self.subs[topic] = None
                 return
+        self.newest_source_ns = max(self.newest_source_ns, info.get("source_timestamp") or 0)
         gap = self.gaps[topic].see(info.get("publication_sequence_number"))
         if gap:
             self.get_logger().warning(f"{topic}: {gap} message(s) lost before sequence number "
@@ -264,6 +266,11 @@ class RecorderNode(Node):
     def activity(self):
         """Messages taken so far (the drain at exit watches it)."""
         return sum(self.writer.counts.values())
+
+    def drained(self, since_ns):
+        """Whether a message published after ``since_ns`` (wall clock) was taken: what waited in
+        the queues then is recorded (publishers still running: the drain ends there)."""
+        return self.newest_source_ns > since_ns
 
     def destroy_node(self):
         try:
