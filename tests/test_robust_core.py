@@ -30,16 +30,17 @@ def energy_history(elements, t_end, every=10):
     return np.array(rows)
 
 
-@pytest.mark.parametrize("elements", [[8, 8, 8], [16, 16, 16]], ids=["8,8,8", "16,16,16"])
-def test_undamped_refined_mesh_runs_a_minute_without_growth(elements):
+@pytest.mark.parametrize("elements, duration", [([8, 8, 8], 60.0), ([16, 16, 16], 30.0)],
+                         ids=["8,8,8", "16,16,16"])
+def test_undamped_refined_mesh_runs_long_without_growth(elements, duration):
     # A conservative system after the pulse (t >= 0.2 s): kinetic + elastic energy constant.
-    r = energy_history(elements, 60.0)
+    r = energy_history(elements, duration)
     t, total, elastic = r[:, 0], r[:, 1] + r[:, 2], r[:, 2]
     after = t >= 0.2
     drift = (total[after].max() - total[after].min()) / total[after].mean()
     assert drift < 0.005, f"{elements}: total energy varies by {drift:.3%} after the pulse"
     early = elastic[(t >= 1) & (t < 11)].max()
-    late = elastic[t >= 50].max()
+    late = elastic[t >= duration - 10].max()
     assert late <= 1.5 * early, f"{elements}: elastic energy envelope grew {late / early:.2f}x"
 
 

@@ -40,6 +40,7 @@ time) and drops what lags beyond ``max_lag``: simulated time stretches, stamps s
 step at once.
 """
 
+import array
 import collections
 import json
 import math
@@ -69,12 +70,23 @@ COMMAND_TYPE = "std_msgs/msg/Float64MultiArray"
 #: Lockstep: wall time [s] between a changed set-point and the next joint states (two topics
 #: are delivered in no fixed order; the controller, idle, takes the set-point first).
 LOCKSTEP_SETPOINT_LEAD = 2e-3
+#: A scenario's set-point is published when it changes, and unchanged once per this much
+#: simulated time [s] (for a controller that joins late).
+SETPOINT_REFRESH = 1.0
 #: Lockstep: wall time [s] the first publication waits for its topics' subscribers.
 LOCKSTEP_MATCH_WAIT = 3.0
 #: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
 SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "commands_accepted",
                 "commands_rejected", "watchdog_trips", "stretched_s", "lockstep_timeouts",
                 "lockstep_extra_commands", "lockstep_answer_us_p50", "step_us_p50")
+
+def _doubles(values):
+    """``array('d')`` of ``values``: a message's float64 sequence takes it as is (a list is
+    checked element by element in Python: most of a publication's cost)."""
+    out = array.array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=float).tobytes())
+    return out
+
 
 def _frame_prefix(value, namespace):
     if value != "<namespace>":
@@ -110,6 +122,7 @@ class PlantNode(Node):
         self._sensor_publishers(state_qos)
         self.pub_setpoint = None
         self._last_setpoint = self._setpoint_changed = None
+        self._setpoint_sent = 0.0
         if self.player is not None:
             one = len(self.player.joint_names) == 1
             self.pub_setpoint = (self.create_publisher(Float64, topics.SETPOINT, 10) if one else
@@ -356,9 +369,12 @@ class PlantNode(Node):
         if self.pub_setpoint is None:
             return
         value = self.player.setpoint(t)
+        if self._last_setpoint is not None and np.array_equal(value, self._last_setpoint) \
+                and t - self._setpoint_sent < SETPOINT_REFRESH - 1e-9:
+            return                               # unchanged: again once per SETPOINT_REFRESH only
         if self._last_setpoint is None or not np.array_equal(value, self._last_setpoint):
-            self._last_setpoint = value
             self._setpoint_changed = time.perf_counter()
+        self._last_setpoint, self._setpoint_sent = value, t
         if self.pub_setpoint.msg_type is Float64:
             self.pub_setpoint.publish(Float64(data=float(value[0])))
         else:
@@ -380,11 +396,11 @@ class PlantNode(Node):
         msg = JointState()
         msg.header.stamp, msg.name = stamp, list(r.names)
         if r.kind == "encoders":
-            msg.position, msg.velocity = r.position.tolist(), r.velocity.tolist()
-            self._encoder_latest.update(zip(r.names, zip(msg.position, msg.velocity)))
+            msg.position, msg.velocity = _doubles(r.position), _doubles(r.velocity)
+            self._encoder_latest.update(zip(r.names, zip(r.position.tolist(), r.velocity.tolist())))
             self.pub_encoders.publish(msg)
         else:
-            msg.position = r.value.tolist()
+            msg.position = _doubles(r.value)
             self.pub_strain.publish(msg)
 
     def _publish_state(self, elastic=True):
@@ -401,36 +417,38 @@ class PlantNode(Node):
         gt = JointState()
         gt.header.stamp = stamp
         gt.name = plant.joint_names
-        gt.position = m["joint_position"].tolist()
-        gt.velocity = m["joint_velocity"].tolist()
-        gt.effort = (plant.joint_inputs @ (plant.tau + plant.disturbance)).tolist()
+        gt.position = _doubles(m["joint_position"])
+        gt.velocity = _doubles(m["joint_velocity"])
+        gt.effort = _doubles(plant.joint_inputs @ (plant.tau + plant.disturbance))
         js = JointState()
         js.header.stamp = stamp
         effort = plant.joint_inputs @ plant.motor_torque
         if self.pub_encoders is not None:
             js.name = list(self._encoder_latest)
-            js.position = [pos for pos, _ in self._encoder_latest.values()]
-            js.velocity = [vel for _, vel in self._encoder_latest.values()]
-            js.effort = effort[self._encoder_joints].tolist()
+            js.position = _doubles([pos for pos, _ in self._encoder_latest.values()])
+            js.velocity = _doubles([vel for _, vel in self._encoder_latest.values()])
+            js.effort = _doubles(effort[self._encoder_joints])
         else:
-            js.name, js.position, js.velocity, js.effort = gt.name, gt.position, gt.velocity, effort.tolist()
+            js.name, js.position, js.velocity, js.effort = gt.name, gt.position, gt.velocity, _doubles(effort)
         erls = JointState()
         erls.header.stamp = stamp
         erls.name = plant.erls_names
-        erls.position = m["erls_position"].tolist()
-        erls.velocity = m["erls_velocity"].tolist()
+        erls.position = _doubles(m["erls_position"])
+        erls.velocity = _doubles(m["erls_velocity"])
+        # what controllers answer first (the sensors' readings of the step are out already):
+        # a controller computes while the plant publishes the ground truth
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=stamp))
-        self.pub_gt_joints.publish(gt)
+        self.pub_joints.publish(js)
         self.pub_erls.publish(erls)
+        self.pub_gt_joints.publish(gt)
         if elastic:
             el = JointState()
             el.header.stamp = stamp
             el.name = self._elastic_names
-            el.position = m["u"].tolist()
-            el.velocity = m["ud"].tolist()
+            el.position = _doubles(m["u"])
+            el.velocity = _doubles(m["ud"])
             self.pub_elastic.publish(el)
-        self.pub_joints.publish(js)          # last: a controller answering it finds the rest there
         now = time.perf_counter()
         if not self.sim_clock:
             self._stamp_lag_us[self._n_pub % self._stamp_lag_us.size] = (
@@ -618,6 +636,4 @@ def main(args=None):
 
 
 if __name__ == "__main__":
-    import sys
-
     sys.exit(main())
