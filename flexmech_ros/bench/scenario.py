@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import ConfigurationError
-from ..core.mechanism import config_dir
+from ..core.mechanism import config_dir, read_yaml
 from .metrics import METRICS, Criterion
 
 __all__ = ["SCHEMA", "Scenario", "Setpoints", "load_scenario", "resolve_path"]
@@ -484,17 +484,8 @@ def load_scenario(source):
     """
     if not isinstance(source, (str, os.PathLike)):
         return _parse(source, None)
-    import yaml
-
     path = os.fspath(source)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
-    except OSError as exc:
-        raise ConfigurationError(f"cannot read scenario {path}: {exc}") from None
-    except yaml.YAMLError as exc:
-        flat = " ".join(str(exc).split())
-        raise ConfigurationError(f"scenario {path} is not valid YAML: {flat}") from None
+    data = read_yaml(path, "scenario")
     try:
         return _parse(data, path)
     except ConfigurationError as exc:

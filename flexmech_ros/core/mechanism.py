@@ -93,19 +93,25 @@ def default_config_path():
     return os.path.join(config_dir(), "fourbar.yaml")
 
 
-def load_description(path=None):
-    """Read a mechanism description (the ``mechanism:`` mapping) from YAML."""
+def read_yaml(path, what):
+    """The document of a YAML file; a :class:`ConfigurationError` naming ``what`` (e.g.
+    ``'scenario'``) and the path when it cannot be read or is not valid YAML."""
     import yaml
 
-    path = path or default_config_path()
     try:
         with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
+            return yaml.safe_load(fh)
     except OSError as exc:
-        raise ConfigurationError(f"cannot read mechanism config {path}: {exc}") from None
+        raise ConfigurationError(f"cannot read {what} {path}: {exc}") from None
     except yaml.YAMLError as exc:
         flat = " ".join(str(exc).split())
-        raise ConfigurationError(f"mechanism config {path} is not valid YAML: {flat}") from None
+        raise ConfigurationError(f"{what} {path} is not valid YAML: {flat}") from None
+
+
+def load_description(path=None):
+    """Read a mechanism description (the ``mechanism:`` mapping) from YAML."""
+    path = path or default_config_path()
+    data = read_yaml(path, "mechanism config")
     if not isinstance(data, dict) or not isinstance(data.get("mechanism"), dict):
         raise ConfigurationError(f"{path}: expected a top-level 'mechanism:' mapping")
     extra = [k for k in data if k != "mechanism"]

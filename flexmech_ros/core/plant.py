@@ -21,7 +21,7 @@ from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, require_positive
 from .systems import LinearSystem
 from .linearization import linearize, static_equilibrium
-from .mechanism import Mechanism, load_mechanism, with_overrides
+from .mechanism import Mechanism, load_mechanism, read_yaml, with_overrides
 from .atlas import Atlas
 from .modal import rayleigh_for_damping
 from .simulator import Simulator
@@ -627,15 +627,7 @@ def _section(spec, key):
     """A configuration section: ``spec`` itself (a dict), or the ``key:`` section of the YAML at ``spec``."""
     if spec is None or isinstance(spec, dict):
         return spec
-    import yaml
-
-    try:
-        with open(spec) as f:
-            doc = yaml.safe_load(f) or {}
-    except OSError as exc:
-        raise ConfigurationError(f"{key} file {spec!r}: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigurationError(f"{key} file {spec!r}: not valid YAML ({exc})") from None
+    doc = read_yaml(spec, f"{key} file")
     if not isinstance(doc, dict) or key not in doc:
         raise ConfigurationError(f"{key} file {spec!r} has no top-level '{key}:' section")
     return doc[key]

@@ -40,7 +40,7 @@ from . import kernels
 from .beam import shape_functions
 from .errors import (ConfigurationError, FlexmechError, NonFiniteError, require_nonnegative,
                      require_positive)
-from .mechanism import _check_keys
+from .mechanism import _check_keys, read_yaml
 from .sampling import (TOL, Channel, ChannelGroup, grouped, per_component, real_number,
                        whole_number)
 
@@ -399,16 +399,7 @@ class SensorSuite:
     @classmethod
     def from_yaml(cls, path, mech, dt, **kw):
         """A suite from the ``sensors:`` section of a rig file (sections: :data:`RIG_SECTIONS`)."""
-        import yaml
-
-        try:
-            with open(path, encoding="utf-8") as fh:
-                data = yaml.safe_load(fh)
-        except OSError as exc:
-            raise ConfigurationError(f"cannot read rig config {path}: {exc}") from None
-        except yaml.YAMLError as exc:
-            flat = " ".join(str(exc).split())
-            raise ConfigurationError(f"rig config {path} is not valid YAML: {flat}") from None
+        data = read_yaml(path, "rig config")
         if not isinstance(data, dict) or "sensors" not in data:
             raise ConfigurationError(f"{path}: expected a top-level 'sensors:' mapping")
         extra = [k for k in data if k not in RIG_SECTIONS]
