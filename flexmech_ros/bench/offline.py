@@ -157,10 +157,11 @@ def run_offline(scenario, controller, *, plant_overrides=None, plant=None):
     controller.reset()
     motors = player.joint_names
     enc = [e.joint_name for e in plant.sensors.encoders] if plant.sensors is not None else []
-    readings = []
-    rows = []
-    n_el = plant.mech.n_full
-    u = np.empty((n_pub + 1, n_el))
+    names = enc or list(plant.joint_names)                    # the joints of joint_states
+    idx = [plant.joint_names.index(n) for n in names]
+    motor_idx = [plant.joint_names.index(j) for j in motors]
+    readings, rows = [], []
+    u = np.empty((n_pub + 1, plant.mech.n_full))
     q = np.empty((n_pub + 1, len(plant.erls_names)))
     latest = {}
     released, faults = [], []
@@ -170,21 +171,18 @@ def run_offline(scenario, controller, *, plant_overrides=None, plant=None):
         for r in readings:
             if r.kind == "encoders":
                 latest.update(zip(r.names, zip(r.position, r.velocity)))
-        names = enc or list(plant.joint_names)
-        idx = [plant.joint_names.index(n) for n in names]
-        effort = (plant.joint_inputs @ plant.motor_torque)[idx]
+        joint_torque = plant.joint_inputs @ plant.motor_torque
         if enc:
             pos = np.array([latest.get(n, (m["joint_position"][i], 0.0))[0] for n, i in zip(names, idx)])
             vel = np.array([latest.get(n, (0.0, m["joint_velocity"][i]))[1] for n, i in zip(names, idx)])
         else:
             pos, vel = m["joint_position"], m["joint_velocity"]
         sp = dict(zip(motors, player.setpoint(t)))
-        rows.append((t, m["joint_position"][[plant.joint_names.index(j) for j in motors]],
-                     (plant.joint_inputs @ plant.motor_torque)[[plant.joint_names.index(j) for j in motors]]))
+        rows.append((t, m["joint_position"][motor_idx], joint_torque[motor_idx]))
         u[k], q[k] = m["u"], m["erls_position"]
         if k == n_pub:
             break
-        meas = Measurements(names, pos, vel, effort, plant.erls_names, m["erls_position"], m["erls_velocity"],
+        meas = Measurements(names, pos, vel, joint_torque[idx], plant.erls_names, m["erls_position"], m["erls_velocity"],
                             sp, readings)
         torque = controller.update(t, meas)
         try:
