@@ -37,11 +37,12 @@ from .pid import Pid
 from .plant import CommandRejected, DeadlineClock, JointReadout, Plant
 from .sensors import Reading, SensorSuite
 from .simulator import Simulator
+from .stops import EndStops
 from .systems import ClosedLoop, LinearSystem, NonlinearSystem, System
 
 __all__ = [
     "AssemblyError", "Atlas", "BeamElement", "Chart", "ClosedLoop", "CommandRejected",
-    "ConfigTerms", "ConfigurationError", "DeadlineClock", "Drives", "Reading", "SensorSuite", "EXPERIMENTS", "ErlsKinematics",
+    "ConfigTerms", "ConfigurationError", "DeadlineClock", "Drives", "EndStops", "Reading", "SensorSuite", "EXPERIMENTS", "ErlsKinematics",
     "ErlsState", "ExponentialIntegrator", "FlexibleModel", "FlexmechError", "InputTable",
     "IntegrationError", "JointReadout", "LinearModel", "LinearSystem", "LqgController", "LqgDesign",
     "LqgWeights", "Mechanism", "Modes", "ReducedModel", "Schedule", "closed_loop_poles", "design_lqg",

@@ -14,6 +14,7 @@ from .atlas import Atlas
 from .errors import ConfigurationError
 from .plant import JointReadout
 from .simulator import Simulator
+from .stops import EndStops
 
 
 class InputTable:
@@ -112,6 +113,7 @@ def simulate_inputs(mech, inputs, *, t_end, dt=1e-3, out_dt=1e-3, energy=False, 
             row += list(e) + [sum(e)]
         rows.append(row)
 
-    sim = Simulator(atlas, model0.rest_state(mech.reference_q), dt)
+    sim = Simulator(atlas, model0.rest_state(mech.reference_q), dt,
+                    stops=EndStops.of(mech))
     sim.advance_to(t_end, inputs.schedule, on_sample=sample, progress=progress)
     return columns, np.array(rows)

@@ -106,7 +106,8 @@ class FlexibleModel:
         self.kin = ErlsKinematics(mech)
         self.n_u, self.n_q, self.n = mech.n_u, mech.n_q, mech.n
         self.n_state = 2 * self.n
-        self.n_in = mech.n_in
+        #: The model's inputs: the motors' torques, then the end stops' (``mech.load_matrix``).
+        self.n_in = mech.n_in + mech.n_stops
         els = [BeamElement(L, mech.links[l].EJ, mech.links[l].EA, mech.links[l].mu)
                for L, l in zip(mech.element_length, mech.element_link)]
         self.elements = els
@@ -202,7 +203,7 @@ class FlexibleModel:
         t.Minv = Minv
         t.Mg = M @ mech.gravity
         t.g = W.T @ t.Mg
-        t.B = W.T @ mech.input_matrix
+        t.B = W.T @ mech.load_matrix
         t.c = W.T @ (M @ st.dS.reshape(mech.n_full, -1))
         t.Gy = np.hstack([W.T @ MG[k] @ self.P for k in range(self.n_q)])
         t.D = W.T @ ((mech.alpha * M + mech.beta * K) @ self.P)
@@ -220,7 +221,7 @@ class FlexibleModel:
             dK = self._global(T, self.dKl * st.dphi[:, k, None, None])
             d["Mr"].append(dW.T @ M @ W + W.T @ M @ dW + W.T @ dM @ W)
             d["g"].append(dW.T @ (M @ mech.gravity) + W.T @ (dM @ mech.gravity))
-            d["B"].append(dW.T @ mech.input_matrix)
+            d["B"].append(dW.T @ mech.load_matrix)
             d["KP"].append(dW.T @ (K @ self.P) + W.T @ (dK @ self.P))
         for key in ("Mr", "g", "B", "KP"):
             d[key] = np.stack(d[key], axis=-1)

@@ -182,6 +182,11 @@ def build(experiment, *, model_kind="nonlinear", feedback="q", elements=None, co
     if key not in cache:
         mech = load_mechanism(config, elements=elements, gravity=experiment.gravity, alpha=alpha,
                               beta=beta, stiffness_scale=stiffness_scale)
+        if mech.n_stops:
+            raise ConfigurationError(
+                f"the experiments E1-E6 and R run the paper's model without end stops; {mech.name} has "
+                f"stops at {', '.join(st.joint for st in mech.end_stops)} (the plant and "
+                "`simulate --inputs` apply them)")
         model = FlexibleModel(mech)
         cache[key] = (model, NonlinearSystem(model, table=table_dq))
     model, nonlinear = cache[key]

@@ -64,11 +64,12 @@ def static_equilibrium(model, q_e):
     tau_e : ndarray, shape (n_in,)
         Holding torque [N m].
     """
-    if model.n_in != model.n_q:
+    n_in = model.mech.n_in                  # the motors (an end stop is not in contact at rest)
+    if n_in != model.n_q:
         raise ConfigurationError(
-            f"static equilibrium needs as many inputs as free coordinates ({model.n_in} != {model.n_q})")
+            f"static equilibrium needs as many inputs as free coordinates ({n_in} != {model.n_q})")
     t = model.terms(np.atleast_1d(q_e))
-    A = np.hstack([t.K, -t.B])
+    A = np.hstack([t.K, -t.B[:, :n_in]])
     sol = np.linalg.solve(A, t.g)
     # iterative refinement (the axial stiffness is large); with geometric stiffening, the same
     # iteration converges on its force, which is quadratic in u
@@ -132,10 +133,12 @@ def linearize(model, q_e):
     """
     q_e = np.atleast_1d(np.asarray(q_e, dtype=float))
     u_e, tau_e = static_equilibrium(model, q_e)
-    F, G = model.jacobian_at_rest(q_e, u_e, tau_e)
+    n_in = model.mech.n_in
+    F, G = model.jacobian_at_rest(q_e, u_e, np.concatenate([tau_e, np.zeros(model.n_in - n_in)]))
+    G = G[:, :n_in]                         # the motors' inputs (end stops are off the linear model)
     x_e = model.rest_state(q_e, u_e)
     H, names, y0 = output_map(model, model.kin.solve(q_e))
-    D = np.zeros((H.shape[0], model.n_in))
+    D = np.zeros((H.shape[0], n_in))
     return LinearModel(F, G, H, D, x_e, tau_e, H @ x_e + y0, model.state_names,
                        model.mech.input_names, names, model.n + model.n_u)
 

@@ -107,8 +107,8 @@ def _plant(model_or_linear, feedback, q):
         if not isinstance(obj, FlexibleModel):
             raise ConfigurationError(f"expected a FlexibleModel, Mechanism, LinearModel or (F, G, c), "
                                      f"got {type(model_or_linear).__name__}")
-        if obj.n_in != 1:
-            raise ConfigurationError(f"the loop closes one input; the mechanism has {obj.n_in}")
+        if obj.mech.n_in != 1:
+            raise ConfigurationError(f"the loop closes one input; the mechanism has {obj.mech.n_in}")
         qv = np.atleast_1d(np.asarray(q, dtype=float))
         if qv.size != 1 or not np.all(np.isfinite(qv)):
             raise ConfigurationError(f"q must be one finite crank angle [rad], got {q!r}")

@@ -438,8 +438,8 @@ def design_lqg(model, q=0.0, *, modes=4, method="balanced", rate=500.0, delay=2e
     delay = float(delay)
     if not 0.0 <= delay <= 10 * T:
         raise ConfigurationError(f"delay must be in [0, 10 T] = [0, {10 * T:g}] s, got {delay}")
-    if model.n_in != 1:
-        raise ConfigurationError(f"the LQG design drives one input; the mechanism has {model.n_in}")
+    if model.mech.n_in != 1:
+        raise ConfigurationError(f"the LQG design drives one input; the mechanism has {model.mech.n_in}")
     perf = list(performance if performance is not None else midspan_outputs(model.mech))
     meas = list(measurements)
     outputs = ["shaft_angle"] + [o for o in dict.fromkeys(perf + meas) if o != "shaft_angle"]

@@ -30,7 +30,8 @@ SCHEMA = {
                   "erls_zero", "point_masses", "rotary_inertias", "inputs", "gravity", "damping",
                   "geometric_stiffening"),
     "material": ("EJ", "EA", "mu"),
-    "joints.*": ("ground", "guess", "state"),
+    "joints.*": ("ground", "guess", "state", "stop"),
+    "joints.*.stop": ("lower", "upper", "stiffness", "damping"),
     "links[]": ("name", "from", "to", "length", "elements", "EJ", "EA", "mu"),
     "free_coordinates[]": ("name", "link"),
     "erls_zero[]": _NODE + ("component",),
@@ -61,6 +62,8 @@ def validate_keys(desc):
     if isinstance(joints, dict):
         for name, spec in joints.items():
             _check_keys(f"mechanism.joints.{name}", spec or {}, SCHEMA["joints.*"])
+            if (spec or {}).get("stop") is not None:
+                _check_keys(f"mechanism.joints.{name}.stop", spec["stop"], SCHEMA["joints.*.stop"])
     for key in ("links", "free_coordinates", "erls_zero", "point_masses", "rotary_inertias", "inputs"):
         items = desc.get(key)
         if items is None:
@@ -72,6 +75,25 @@ def validate_keys(desc):
             if key == "inputs" and item.get("reaction") is not None:
                 _check_keys(f"mechanism.inputs[{i}].reaction", item["reaction"],
                             SCHEMA["inputs[].reaction"])
+
+
+class EndStopSpec:
+    """A mechanical end stop of a measured joint (see :mod:`flexmech_ros.core.stops`): the
+    joint's angle is limited to ``[lower, upper]`` [rad] (its ``joint_states`` convention);
+    ``stiffness`` [N m/rad] and ``damping`` [N m s/rad], None where the YAML leaves them to the
+    defaults."""
+
+    __slots__ = ("joint", "name", "lower", "upper", "stiffness", "damping", "offset")
+
+    def __init__(self, joint, name, lower, upper, stiffness, damping, offset):
+        self.joint, self.name, self.lower, self.upper = joint, name, lower, upper
+        self.stiffness, self.damping, self.offset = stiffness, damping, offset
+
+
+def _number(what, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise ConfigurationError(f"{what} must be a finite number, got {value!r}")
+    return float(value)
 
 
 def config_dir():
@@ -254,6 +276,11 @@ class Mechanism:
         Point masses [kg] on translations and rotary inertias [kg m^2] on rotations.
     input_matrix : ndarray, shape (n_full, n_in)
         Where each input (torque [N m]) acts.
+    end_stops : list of EndStopSpec
+        The mechanical end stops (``stop:`` of a measured joint), in joint order.
+    load_matrix : ndarray, shape (n_full, n_in + n_stops)
+        ``input_matrix`` followed by a column per end stop (where its contact torque acts):
+        the model's inputs are the torques of the motors, then those of the stops.
     gravity : ndarray, shape (n_full,)
         Nodal acceleration field of gravity [m/s^2] (zero when switched off).
     """
@@ -279,6 +306,7 @@ class Mechanism:
         self._parse_lumped(desc)
         self._parse_inputs(desc.get("inputs", []))
         self._parse_joint_states(desc.get("joints"))
+        self._parse_stops(desc.get("joints"))
         grav = desc.get("gravity", {}) or {}
         self.gravity_on = bool(grav.get("enabled", False))
         self.g = require_nonnegative("gravity g [m/s^2]", grav.get("g", 9.81))
@@ -440,6 +468,7 @@ class Mechanism:
         """
         named = {j: spec.get("state") for j, spec in joints.items() if (spec or {}).get("state")}
         self.joint_states = []
+        self._joint_state_index = {}           # YAML joint -> its index in joint_states
         for j, nodes in self.joint_nodes.items():
             ground = "ground" in self.joints[j]
             if named and j not in named:
@@ -447,6 +476,7 @@ class Mechanism:
             if not named and not (ground or len(nodes) >= 2):
                 continue
             name = str(named.get(j, f"{j}_joint"))
+            self._joint_state_index[j] = len(self.joint_states)
             if ground:
                 node = nodes[0]
                 at_end = node == self.link_nodes[self.node_link[node]][-1]
@@ -458,6 +488,37 @@ class Mechanism:
         names = [s[0] for s in self.joint_states]
         if len(set(names)) != len(names):
             raise ConfigurationError(f"joint state names must be unique, got {names}")
+
+    def _parse_stops(self, joints):
+        """End stops: ``stop: {lower, upper, stiffness, damping}`` on a measured joint."""
+        self.end_stops = []
+        columns = []
+        for j, spec in joints.items():
+            stop = (spec or {}).get("stop")
+            if stop is None:
+                continue
+            where = f"mechanism.joints.{j}.stop"
+            k = self._joint_state_index.get(j)
+            if k is None:
+                raise ConfigurationError(f"{where}: an end stop needs a measured joint (give {j} a 'state' name)")
+            lower = _number(f"{where}.lower [rad]", stop.get("lower"))
+            upper = _number(f"{where}.upper [rad]", stop.get("upper"))
+            if not lower < upper < lower + 2 * np.pi:
+                raise ConfigurationError(f"{where}: needs lower < upper < lower + 2 pi, got {lower}, {upper}")
+            stiffness = stop.get("stiffness")
+            damping = stop.get("damping")
+            stiffness = None if stiffness is None else require_positive(f"{where}.stiffness [N m/rad]", stiffness)
+            damping = None if damping is None else require_nonnegative(f"{where}.damping [N m s/rad]", damping)
+            name, a, b, offset = self.joint_states[k]
+            col = np.zeros(self.n_full)
+            col[3 * a + 2] = -1.0 if b is not None else 1.0
+            if b is not None:
+                col[3 * b + 2] = 1.0
+            self.end_stops.append(EndStopSpec(j, name, lower, upper, stiffness, damping, offset))
+            columns.append(col)
+        self.n_stops = len(self.end_stops)
+        self.stop_matrix = np.array(columns).T.reshape(self.n_full, self.n_stops)
+        self.load_matrix = np.hstack([self.input_matrix, self.stop_matrix])
 
     def _parse_inputs(self, inputs):
         if not isinstance(inputs, list) or not inputs:

@@ -25,6 +25,7 @@ from .mechanism import Mechanism, load_mechanism, read_yaml, with_overrides
 from .atlas import Atlas
 from .modal import rayleigh_for_damping
 from .simulator import Simulator
+from .stops import EndStops
 from .tables import TermTable
 
 
@@ -300,6 +301,10 @@ class Plant:
             self.tables = self.atlas.build(progress)
         else:
             self.sim.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
+        if mech.n_stops:
+            if self.atlas is None:
+                raise ConfigurationError("end stops need the non-linear model")
+            self.sim.stops = EndStops.of(mech)
         n, nu = self.model.n, self.model.n_u
         self._n, self._nu = n, nu
         self._q_angle_dof = 3 * mech.link_nodes[mech.q_links[0]][0] + 2
@@ -336,7 +341,9 @@ class Plant:
         input joint's rate in one step under a unit torque [kg m^2] (for the drives' friction)."""
         out = np.empty(self.mech.n_in)
         for k in range(self.mech.n_in):
-            x = self.sim.integrator.step(self.x0.copy(), np.eye(self.mech.n_in)[k])
+            v = np.zeros(self.model.n_in)          # the motors' inputs, then the stops' (off)
+            v[k] = 1.0
+            x = self.sim.integrator.step(self.x0.copy(), v)
             model = self.atlas.charts[0].model if self.atlas is not None else self.model
             S = self.table.slope(x[model.n + model.n_u], "r")
             bd = S * x[model.n_u] + model.P @ x[:model.n_u]
@@ -369,9 +376,9 @@ class Plant:
             vals = [float(v) for v in values]
         except (TypeError, ValueError):
             raise CommandRejected(f"command must be a sequence of numbers, got {values!r}") from None
-        if len(vals) != self.model.n_in:
+        if len(vals) != self.mech.n_in:
             raise CommandRejected(
-                f"command must hold {self.model.n_in} value(s), one torque [N m] per input "
+                f"command must hold {self.mech.n_in} value(s), one torque [N m] per input "
                 f"({', '.join(self.mech.input_names)}), got {len(vals)}")
         if not all(math.isfinite(v) for v in vals):
             raise CommandRejected(f"command must be finite, got {vals}")
@@ -387,7 +394,7 @@ class Plant:
             if not self.watchdog_active:
                 self.watchdog_active = True
                 self.watchdog_trips += 1
-            return np.zeros(self.model.n_in)
+            return np.zeros(self.mech.n_in)
         return np.clip(self.commanded, -self.torque_limit, self.torque_limit)
 
     # -- stepping ----------------------------------------------------------------------------
@@ -408,7 +415,7 @@ class Plant:
     def reset(self):
         """Back to rest at ``initial_q`` with zero torque; clears a latched fault. Time goes on."""
         self.sim.set_state(self.x0, chart=0)
-        n_in = self.model.n_in
+        n_in = self.mech.n_in
         self.commanded = np.zeros(n_in)
         self.last_command_t = self.t
         self.watchdog_active = False
@@ -420,6 +427,8 @@ class Plant:
         self.tau = np.zeros(n_in)
         self._latched = np.zeros(n_in)
         self.drives.reset()
+        if self.sim.stops is not None:
+            self.sim.stops.reset()
         self.readout.reset()
         self._read()
         if self.sensors is not None:
@@ -456,8 +465,8 @@ class Plant:
         x = self.sim.x.copy()
         x[:self._chart_model().n] = 0.0
         self.sim.set_state(x, chart=self.sim.chart)
-        self.tau = np.zeros(self.model.n_in)
-        self._latched = np.zeros(self.model.n_in)
+        self.tau = np.zeros(self.mech.n_in)
+        self._latched = np.zeros(self.mech.n_in)
         self.drives.reset()
         self._read()
 
@@ -518,6 +527,12 @@ class Plant:
         """Torque each drive's motor gives over the last step [N m] (its reported effort: the
         applied torque before the joint's friction; the applied torque for an ideal source)."""
         return self.tau if self.drives.ideal else self.drives.motor_torque
+
+    @property
+    def stop_torque(self):
+        """Torque of each end stop over the last step [N m] (0: not in contact), in the order of
+        ``mech.end_stops``."""
+        return self.sim.stops.torque if self.sim.stops is not None else np.zeros(0)
 
     def take_readings(self):
         """The sensor readings released since the last call (:class:`~flexmech_ros.core.sensors.Reading`)."""

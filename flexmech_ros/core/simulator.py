@@ -28,9 +28,12 @@ class Simulator:
         Initial chart of an atlas.
     integrator : ExponentialIntegrator, optional
         For a single system, an integrator to reuse (its tables).
+    stops : EndStops, optional
+        The mechanism's end stops (:mod:`flexmech_ros.core.stops`): each step solves their
+        torques implicitly and appends them to the motors' inputs.
     """
 
-    def __init__(self, system, x0, dt, chart=0, integrator=None):
+    def __init__(self, system, x0, dt, chart=0, integrator=None, stops=None):
         from .atlas import Atlas
 
         self.atlas = system if isinstance(system, Atlas) else None
@@ -44,6 +47,7 @@ class Simulator:
         self.x = np.array(x0, dtype=float)
         self.t = 0.0
         self.steps = 0
+        self.stops = stops
 
     @property
     def system(self):
@@ -56,7 +60,10 @@ class Simulator:
 
     def step(self, v, h=None):
         """One step of ``h`` (default ``dt``) with the input ``v`` held; may change chart after it."""
-        self.x = self.integrator.step(self.x, v, h)
+        if self.stops is not None:
+            self.x, _ = self.stops.step(self.integrator, self.system.table, self.x, v, h)
+        else:
+            self.x = self.integrator.step(self.x, v, h)
         if self.atlas is not None:
             self.chart, self.x = self.atlas.select(self.chart, self.x)
         self.t += self.dt if h is None else h
