@@ -20,7 +20,8 @@ SIGNALS = ["q", "shaft_angle", "s_midBC_x", "s_midBC_y", "s_midCD_x", "s_midCD_y
 @pytest.fixture(scope="module", params=["E1", "E3"])
 def runs(request):
     fixed = simulate(request.param, t_end=0.5)
-    ref = simulate(request.param, t_end=0.5, reference=True)
+    # rtol 1e-6: within 2.3e-5 of the peak of the 1e-7 solution on every signal (E3), in 2/3 of the time
+    ref = simulate(request.param, t_end=0.5, reference=True, reference_rtol=1e-6)
     return request.param, fixed, ref
 
 

@@ -229,7 +229,7 @@ def run_fixed_step(integrator, x0, schedule, t_end, on_sample, out_dt=OUTPUT_DT,
 
 def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None, dt=1e-3,
              t_end=None, config=None, alpha=None, beta=None, reference=False, progress=None,
-             stiffness_scale=None, cache=None, energy=False, charts=False):
+             stiffness_scale=None, cache=None, energy=False, charts=False, reference_rtol=1e-7):
     """Run an experiment and record the CSV columns every 1 ms (and :data:`ENERGY_COLUMNS`).
 
     Parameters
@@ -242,6 +242,8 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
         Fixed step of the exponential integrator [s]; must divide 1 ms.
     reference : bool
         Solve with the accurate Radau reference instead (error-controlled, variable step).
+    reference_rtol : float
+        Its relative tolerance.
     charts : bool
         Non-linear model on the fixed step: over the chart atlas of the mechanism
         (:class:`~flexmech_ros.core.atlas.Atlas`, the plant's), so that the run passes the ERLS
@@ -289,7 +291,7 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
         rows.append(row)
 
     if reference:
-        t_out, X = reference_solution(system, parts["x0"], schedule, t_end)
+        t_out, X = reference_solution(system, parts["x0"], schedule, t_end, rtol=reference_rtol)
         for t, x in zip(t_out, X):
             on_sample(t, x, schedule(t)[0])
         x_final = X[-1]

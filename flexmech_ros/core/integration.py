@@ -41,7 +41,6 @@ The systems are in :mod:`flexmech_ros.core.systems`.
 """
 
 import numpy as np
-import scipy.integrate
 import scipy.linalg
 
 from . import kernels
@@ -192,6 +191,8 @@ def reference_solution(system, x0, schedule, t_end, *, rtol=1e-7, atol_velocity=
     t : ndarray, shape (m,)
     X : ndarray, shape (m, n_state)
     """
+    import scipy.integrate        # here: its import (0.35 s) is not a cost of the fixed step
+
     x0 = require_finite("initial state", x0)
     n_out = int(round(t_end / out_dt)) + 1
     t_out = np.arange(n_out) * out_dt
