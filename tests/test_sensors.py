@@ -5,11 +5,11 @@ import os
 import numpy as np
 import pytest
 
-from flexmech_ros.core.beam import assemble_straight_beam, rotation, shape_functions
+from flexmech_ros.core.beam import (assemble_straight_beam, hermite_derivatives, rotation,
+                                    shape_functions)
 from flexmech_ros.core.errors import ConfigurationError, NonFiniteError
 from flexmech_ros.core.mechanism import config_dir, load_mechanism
-from flexmech_ros.core.sensors import (ROTATION_PARTS, SensorSuite, SensorUsageError,
-                                       hermite_derivatives)
+from flexmech_ros.core.sensors import ROTATION_PARTS, SensorSuite, SensorUsageError
 
 DT = 1e-3
 RIG = os.path.join(config_dir(), "rig.yaml")

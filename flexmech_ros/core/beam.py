@@ -44,6 +44,30 @@ def shape_functions(xi, length):
     return n
 
 
+def hermite_derivatives(xi, length):
+    """Slope and curvature rows of the transverse shape functions (:func:`shape_functions`).
+
+    Parameters
+    ----------
+    xi : float
+        Position along the element, 0 at node a and 1 at node b [-].
+    length : float
+        Element length ``L`` [m].
+
+    Returns
+    -------
+    ndarray, shape (2, 6)
+        Row 0 gives ``dw/dx`` [-], row 1 ``d2w/dx2`` [1/m] from the local element DOFs.
+    """
+    L = length
+    d = np.zeros((2, 6))
+    d[0, [1, 2, 4, 5]] = [6.0 * (xi**2 - xi) / L, 1.0 - 4.0 * xi + 3.0 * xi**2,
+                          6.0 * (xi - xi**2) / L, 3.0 * xi**2 - 2.0 * xi]
+    d[1, [1, 2, 4, 5]] = [(12.0 * xi - 6.0) / L**2, (6.0 * xi - 4.0) / L,
+                          (6.0 - 12.0 * xi) / L**2, (6.0 * xi - 2.0) / L]
+    return d
+
+
 class BeamElement:
     """Uniform planar Euler-Bernoulli frame element.
 
