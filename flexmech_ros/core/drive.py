@@ -105,15 +105,36 @@ class Drives:
     def reset(self):
         """Zero current, empty delay line."""
         n = len(self.names)
-        self.current = np.zeros(n)
-        self.motor_torque = np.zeros(n)
-        self.friction = np.zeros(n)
+        self._current = [0.0] * n
+        self._motor = np.zeros(n)
+        self._friction = np.zeros(n)
         self._line = [[0.0] * n for _ in range(self.delay_steps + 1)]
         self._k = 0
         # per input, as floats: a drive's step is a few scalar operations (numpy calls on
         # arrays of one or two inputs would cost more than the arithmetic)
         self._params = [tuple(float(v[j]) for v in (self.k_t, self.i_max, self._mean, self._decay, self.viscous,
                                                     self.coulomb)) + (int(self._delay_each[j]),) for j in range(n)]
+
+    @property
+    def current(self):
+        """Motor current of each drive at the end of the last step [A], shape (n_in,)."""
+        return np.array(self._current)
+
+    @property
+    def motor_torque(self):
+        """Torque of each motor over the last step [N m] (its reported effort), shape (n_in,)."""
+        m = self._motor
+        if m.__class__ is list:           # made an array when first asked for
+            m = self._motor = np.array(m)
+        return m
+
+    @property
+    def friction(self):
+        """Friction torque at each joint over the last step [N m], shape (n_in,)."""
+        f = self._friction
+        if f.__class__ is list:
+            f = self._friction = np.array(f)
+        return f
 
     def step(self, command, omega, inertia):
         """Torque on the joints over the next step [N m], shape (n_in,).
@@ -125,18 +146,19 @@ class Drives:
         inertia : (n_in,) step inertia of each joint [kg m^2] (see the module docstring).
         """
         if self.ideal:
-            self.motor_torque = np.array(command, dtype=float)
-            return self.motor_torque
-        k, line, h = self._k, self._line, self.dt
+            self._motor = np.array(command, dtype=float)
+            return self._motor
+        k, line, h, current = self._k, self._line, self.dt, self._current
         n_line = len(line)
         line[k % n_line] = [float(c) for c in command]
-        self._k += 1
+        self._k = k + 1
         out, tau_ms, frictions = [], [], []
-        for j, (kt, i_max, mean, decay, b, fc, d) in enumerate(self._params):
+        j = 0
+        for kt, i_max, mean, decay, b, fc, d in self._params:
             delayed = line[(k - d) % n_line][j] if k >= d else 0.0
             i_ref = min(max(delayed / kt, -i_max), i_max)
-            i = self.current[j]
-            self.current[j] = i_ref + (i - i_ref) * decay
+            i = current[j]
+            current[j] = i_ref + (i - i_ref) * decay
             tau_m = kt * (i_ref + (i - i_ref) * mean)
             w = float(omega[j])
             stop = float(inertia[j]) * w / h + tau_m - b * w
@@ -144,6 +166,6 @@ class Drives:
             tau_ms.append(tau_m)
             frictions.append(friction)
             out.append(tau_m - friction)
-        self.motor_torque = np.array(tau_ms)
-        self.friction = np.array(frictions)
+            j += 1
+        self._motor, self._friction = tau_ms, frictions
         return np.array(out)
