@@ -8,6 +8,7 @@ import yaml
 
 from flexmech_ros.core import kernels
 from flexmech_ros.core.atlas import Atlas
+from flexmech_ros.core.errors import NonFiniteError
 from flexmech_ros.core.mechanism import config_dir, load_mechanism
 from flexmech_ros.core.plant import JointReadout, Plant
 from flexmech_ros.core.sampling import NOISE_BLOCK
@@ -185,3 +186,151 @@ def test_joint_readout_equals_the_selection_it_replaced():
         np.testing.assert_array_equal(pos, ref, err_msg=f"joint angles at sample {k}")
         np.testing.assert_array_equal(vel, np.where(rel, rate[b] - rate[a], rate[a]),
                                       err_msg=f"joint rates at sample {k}")
+
+
+# -- the sensors' compiled step ------------------------------------------------------------
+def _readings_equal(got, ref, exact):
+    """Two lists of Readings: the same kinds, stamps, names; values exactly or to 1e-12."""
+    assert len(got) == len(ref) > 0
+    for a, b in zip(got, ref):
+        assert (a.kind, a.stamp, a.names, a.angular_rate is None) == \
+            (b.kind, b.stamp, b.names, b.angular_rate is None), (a, b)
+        for field in ("position", "velocity", "value", "angular_rate"):
+            x, y = getattr(a, field), getattr(b, field)
+            if x is None:
+                assert y is None
+            elif exact:
+                np.testing.assert_array_equal(x, y, err_msg=f"{a.kind} {field} at {a.stamp}")
+            else:
+                np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15,
+                                           err_msg=f"{a.kind} {field} at {a.stamp}")
+
+
+#: The rig's sensors at several rates and delays (groups of one kind that meet at a stamp),
+#: a counting encoder of its own rate and window, an IMU without gyro.
+MIXED = {"encoders": [{"joint": "crank_joint", "counts_per_rev": 4096, "velocity_window": 3,
+                       "rate": 500.0, "delay": 0.002, "noise": 1e-3},
+                      {"joint": "rocker_joint", "name": "rocker_enc", "noise": 1e-3},
+                      {"joint": "crank_joint", "name": "crank_enc_2", "counts_per_rev": 1000,
+                       "rate": 250.0}],
+         "strain_gauges": [{"link": "crank", "position": 0.02, "rate": 500.0, "delay": 0.0015,
+                            "noise": 1e-6, "quantization": 1e-7},
+                           {"link": "coupler", "position": 0.1, "noise": 1e-6, "name": "g2",
+                            "delay": 0.003},
+                           {"link": "rocker", "position": 0.3, "rate": 500.0, "delay": 0.0015,
+                            "name": "g3", "noise": 2e-6, "bias": 1e-6}],
+         "accelerometers": [{"link": "coupler", "position": 0.2, "rate": 200.0, "delay": 0.001,
+                             "noise": 0.1, "gyro": True},
+                            {"link": "rocker", "position": 0.1, "noise": [0.1, 0.2],
+                             "quantization": 0.01}]}
+
+
+def _drive_plant(plant, steps, events=None):
+    """Step ``plant`` under a torque that flips every 0.1 s (and ``events[k](plant)``): its
+    readings, in order."""
+    out = []
+    for k in range(steps):
+        if k % 100 == 0:
+            plant.command([0.1 if (k // 100) % 2 == 0 else -0.1])
+        if events and k in events:
+            events[k](plant)
+        assert plant.step() or plant.paused, plant.error
+        out += plant.take_readings()
+    return out
+
+
+def _events(names):
+    """Faults, a reset, a pause and a restart along a run, on the sensors ``names`` (an
+    encoder, two gauges, an IMU)."""
+    enc, g1, g2, imu = names
+    return {150: lambda p: p.sensors.set_fault(g1, "stuck"),
+            160: lambda p: p.sensors.set_fault(enc, "offset", 0.5),
+            170: lambda p: p.sensors.set_fault(imu, "dead"),
+            200: lambda p: p.sensors.set_fault(g2, "noisy", 3.0),
+            250: lambda p: p.sensors.set_fault(g1, None),
+            300: lambda p: p.reset(),
+            350: lambda p: p.pause(),
+            370: lambda p: p.resume(),
+            450: lambda p: p.restart(seed=9)}
+
+
+@pytest.mark.parametrize("config,names", [
+    (RIG, ("crank_joint", "coupler_mid_gauge", "rocker_mid_gauge", "coupler_imu")),
+    (MIXED, ("rocker_enc", "g2", "g3", "coupler_accel0"))], ids=["rig", "mixed rates and delays"])
+def test_plant_sensors_from_the_state_equal_numpy_and_the_kinematics_path(config, names,
+                                                                          monkeypatch):
+    # the plant's compiled step from its state (accelerations in the same call) against the
+    # numpy suite on the plant's kinematics (to rounding) and against the compiled suite on
+    # Plant.kinematics (bit for bit): the same noise, delays, faults, reset, pause, restart
+    fast = Plant(command_timeout=1e3, sensors=config, seed=3)
+    slow = Plant(command_timeout=1e3, sensors=config, seed=3)
+    with open(RIG) as f:
+        section = yaml.safe_load(f)["sensors"] if config == RIG else config
+    slow.sensors = SensorSuite(section, slow.mech, slow.dt, seed=3, compiled=False)
+    slow.restart()
+    via_kin = Plant(command_timeout=1e3, sensors=config, seed=3)
+    monkeypatch.setattr(via_kin.sensors, "sense", lambda *args: None)
+    steps, events = 600, _events(names)
+    got = _drive_plant(fast, steps, events)
+    assert {r.kind for r in got} == {"encoders", "strain", "accel"}
+    _readings_equal(got, _drive_plant(slow, steps, events), exact=False)
+    _readings_equal(got, _drive_plant(via_kin, steps, events), exact=True)
+    assert len(kernels.sense_state.signatures) == 1, "one specialization: no compiling per step"
+
+
+def test_compiled_suite_equals_numpy_with_gaps_non_finite_samples_and_resets():
+    # kinematics given as a dict (SensorSuite.update): steps skipped, non-finite samples (the
+    # queues of the groups that sampled keep their samples and grow), resets with a new seed
+    plant = Plant(command_timeout=1e3)
+    plant.command([0.1])
+    kins = []
+    for _ in range(400):
+        plant.step()
+        kins.append(plant.kinematics(accelerations=True))
+    bad = {**kins[0], "bdd": np.full(plant.mech.n_full, np.nan)}
+    got = []
+    for compiled in (True, False):
+        suite = SensorSuite(MIXED, plant.mech, plant.dt, seed=4, gravity=(0.0, -9.81),
+                            compiled=compiled)
+        suite.reset(kins[0])
+        out, errors = [], []
+        for k, kin in enumerate(kins[1:], 1):
+            if k == 120:
+                suite.set_fault("g2", "stuck")
+            if k == 300:
+                suite.reset(kin, seed=5)
+            if 200 <= k < 230 and k % 3:
+                continue                                 # steps without an update
+            try:
+                out += suite.update(k * plant.dt, bad if 250 <= k < 262 else kin)
+            except NonFiniteError as exc:
+                errors.append((k, str(exc)))
+        got.append((out, errors))
+    (fast, fast_errors), (slow, slow_errors) = got
+    assert [k for k, _ in fast_errors] == [k for k, _ in slow_errors] == list(range(250, 262))
+    assert [m.split(" [")[0] for _, m in fast_errors] == [m.split(" [")[0] for _, m in slow_errors]
+    _readings_equal(fast, slow, exact=False)
+
+
+def test_a_sensor_that_does_not_sample_makes_no_call_and_needs_no_accelerations(monkeypatch):
+    # not a timing: the compiled step is called only at the steps where a sensor samples or a
+    # sample is due, and it asks for the accelerations only where an accelerometer samples
+    calls = []
+    real = kernels.sense_state
+    monkeypatch.setattr(kernels, "sense_state", lambda k, *a: calls.append(k) or real(k, *a))
+    config = {"encoders": [], "strain_gauges": [{"link": "crank", "position": 0.02,
+                                                 "rate": 250.0, "delay": 0.002}]}
+    plant = Plant(command_timeout=1e3, sensors=config)
+    _drive_plant(plant, 40)
+    assert calls == list(range(4, 41, 2)), "sampled at 4, 8, ..., released 2 steps later"
+    suite = SensorSuite({"encoders": [], "accelerometers": [{"link": "rocker", "position": 0.1,
+                                                             "rate": 500.0}]},
+                        plant.mech, plant.dt)
+    suite.reset(plant.kinematics(accelerations=True))
+    b, bd, r = plant._kin
+    state = (r, b, bd, plant._pos, plant._vel, plant.x, plant.tau, plant.disturbance, None)
+    # without a table: the steps where the IMU samples need the kinematics, the others not
+    assert suite.sense(1 * plant.dt, *state) == []
+    assert suite.sense(2 * plant.dt, *state) is None and suite._step == 1, "nothing changed"
+    assert [r.kind for r in suite.update(2 * plant.dt, plant.kinematics(True))] == ["accel"]
+    assert suite.sense(3 * plant.dt, *state) == []

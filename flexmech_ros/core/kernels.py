@@ -469,6 +469,195 @@ def encoder_post(v, angle0, res, window, span, history, i, out):
         out[e, 1] = (counts - history[e, (i - window[e]) % m]) * res[e] / span[e]
 
 
+# -- the sensors' step: sampling, errors, queueing and release in one call --------------------
+#: Statuses of :func:`sense_kin` and :func:`sense_state` below 0 (>= 0: the records written).
+#: Before any change of state: a group due to sample has used its block of noise
+#: (:data:`SENSE_REFILL`), a group's queue is full (:data:`SENSE_FULL`), the cell of ``q`` is
+#: not filled (:data:`SENSE_NO_CELL`). ``SENSE_NONFINITE - g``: group ``g`` sampled a
+#: non-finite value (the groups before it sampled, nothing was released).
+SENSE_REFILL, SENSE_FULL, SENSE_NO_CELL, SENSE_NONFINITE = -1, -2, -3, -4
+#: Columns of the group table ``gi`` (G, 14): kind, steps per sample, steps of delay, first
+#: channel row, channels, width, first noise column, counting encoders; then the state:
+#: noise rows drawn, queue head and length, a value released since the reset, samples since
+#: the reset (encoders), a fault set.
+(G_KIND, G_EVERY, G_LAG, G_C0, G_N, G_WIDTH, G_NOISE, G_COUNTED, G_DRAWN, G_HEAD, G_COUNT,
+ G_LAST, G_I, G_FAULTED) = range(14)
+#: Columns of the channel table ``ci`` (N, 3): index of its true value (encoders: the joint),
+#: fault mode, velocity window (encoders).
+C_TRUTH, C_MODE, C_WINDOW = range(3)
+#: Rows of the channel floats ``cf`` (N, 7, 3): bias, sigma, quantization, fault offset, last
+#: released value, the sample being taken, ``(angle0, resolution, window time)`` (encoders).
+F_BIAS, F_SIGMA, F_QUANT, F_OFFSET, F_LAST, F_SAMPLE, F_ENC = range(7)
+_F_DEAD, _F_STUCK = 1, 2          # as sampling.FAULTS
+
+
+@_jit
+def _sense_check(k, gi, n_block, n_slots, need):
+    """Which kinds sample at step ``k`` into ``need`` (3,), or a status that stops the step
+    before any change: :data:`SENSE_REFILL`, :data:`SENSE_FULL`."""
+    need[0] = need[1] = need[2] = 0
+    for g in range(gi.shape[0]):
+        if k % gi[g, G_EVERY] == 0:
+            if gi[g, G_DRAWN] >= n_block:
+                return SENSE_REFILL
+            if gi[g, G_COUNT] >= n_slots:
+                return SENSE_FULL
+            need[gi[g, G_KIND]] = 1
+    return 0
+
+
+@_jit
+def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs, misc):
+    """Sample the groups due at ``k`` from the true values (encoders: ``pos``, ``vel`` at their
+    joint; gauges ``gt`` (n_g, 1); accelerometers ``at`` (n_a, 3)), queue the samples, release
+    the due ones (faults applied) into ``out`` in (stamp, group) order, one record ``(step,
+    kind, group, first row of out)`` each in ``recs``; ``misc[0]``: the next step at which a
+    group samples or a sample is due. Returns the records, or ``SENSE_NONFINITE - g``."""
+    n_slots = fval.shape[0]
+    m = history.shape[1]
+    n_groups = gi.shape[0]
+    misc[0] = 0
+    for g in range(n_groups):
+        if k % gi[g, G_EVERY] != 0:
+            continue
+        kind, c0, n, w = gi[g, G_KIND], gi[g, G_C0], gi[g, G_N], gi[g, G_WIDTH]
+        row, off = gi[g, G_DRAWN], gi[g, G_NOISE]
+        gi[g, G_DRAWN] = row + 1
+        for c in range(c0, c0 + n):
+            t = ci[c, C_TRUTH]
+            for j in range(w):
+                if kind == 0:
+                    tv = pos[t] if j == 0 else vel[t]
+                elif kind == 1:
+                    tv = gt[t, 0]
+                else:
+                    tv = at[t, j]
+                v = tv + cf[c, F_BIAS, j] + cf[c, F_SIGMA, j] * noise[row, off + (c - c0) * w + j]
+                q = cf[c, F_QUANT, j]
+                cf[c, F_SAMPLE, j] = q * np.rint(v / q) if q > 0.0 else v
+        if gi[g, G_COUNTED] != 0:
+            i = gi[g, G_I] + 1
+            gi[g, G_I] = i
+            for c in range(c0, c0 + n):
+                a0, res, span = cf[c, F_ENC, 0], cf[c, F_ENC, 1], cf[c, F_ENC, 2]
+                counts = np.floor((cf[c, F_SAMPLE, 0] - a0) / res)     # a float: NaN stays NaN
+                history[c, i % m] = counts
+                cf[c, F_SAMPLE, 0] = a0 + counts * res
+                cf[c, F_SAMPLE, 1] = (counts - history[c, (i - ci[c, C_WINDOW]) % m]) * res / span
+        for c in range(c0, c0 + n):
+            for j in range(w):
+                if not math.isfinite(cf[c, F_SAMPLE, j]):
+                    return SENSE_NONFINITE - g
+        slot = (gi[g, G_HEAD] + gi[g, G_COUNT]) % n_slots
+        for c in range(c0, c0 + n):
+            for j in range(w):
+                fval[slot, c, j] = cf[c, F_SAMPLE, j]
+        fstep[slot, g] = k
+        gi[g, G_COUNT] += 1
+    n_rec = 0
+    row_out = 0
+    while True:
+        best, bs = -1, 0
+        for g in range(n_groups):
+            if gi[g, G_COUNT] > 0:
+                s = fstep[gi[g, G_HEAD], g]
+                if s + gi[g, G_LAG] <= k and (best < 0 or s < bs):
+                    best, bs = g, s
+        if best < 0:
+            break
+        g = best
+        h, c0, n, w = gi[g, G_HEAD], gi[g, G_C0], gi[g, G_N], gi[g, G_WIDTH]
+        faulted, has_last = gi[g, G_FAULTED] != 0, gi[g, G_LAST] != 0
+        for c in range(c0, c0 + n):
+            mode = ci[c, C_MODE]
+            for j in range(w):
+                v = fval[h, c, j]
+                if faulted:
+                    v = v + cf[c, F_OFFSET, j]
+                    if mode == _F_DEAD:
+                        v = 0.0
+                    elif mode == _F_STUCK and has_last:
+                        v = cf[c, F_LAST, j]
+                cf[c, F_LAST, j] = v
+                out[row_out + c - c0, j] = v
+        gi[g, G_LAST] = 1
+        recs[n_rec, 0], recs[n_rec, 1], recs[n_rec, 2], recs[n_rec, 3] = bs, gi[g, G_KIND], g, row_out
+        n_rec += 1
+        row_out += n
+        gi[g, G_HEAD] = (h + 1) % n_slots
+        gi[g, G_COUNT] -= 1
+    nxt = k + 1
+    first = True
+    for g in range(n_groups):
+        e = gi[g, G_EVERY]
+        cand = (k // e + 1) * e
+        if gi[g, G_COUNT] > 0:
+            due = fstep[gi[g, G_HEAD], g] + gi[g, G_LAG]
+            if due < cand:
+                cand = due
+        if first or cand < nxt:
+            nxt, first = cand, False
+    misc[0] = nxt
+    return n_rec
+
+
+@_jit
+def sense_kin(k, r, u, bd, bdd, pos, vel, gdofs, gweights, adofs, aweights, gravity_local,
+              gi, ci, cf, history, noise, fval, fstep, out, recs, misc):
+    """The sensors' step ``k`` from the kinematics ``r``, ``u``, ``bd``, ``bdd``, ``pos``, ``vel``
+    (see :meth:`SensorSuite.update`): true values of the kinds that sample (gauges as
+    :func:`strain_truth`, accelerometers as :func:`accel_truth`), then :func:`_sense_rest`."""
+    need = np.zeros(3, np.int64)
+    status = _sense_check(k, gi, noise.shape[0], fval.shape[0], need)
+    if status < 0:
+        return status
+    gt = np.empty((gdofs.shape[0], 1))
+    at = np.empty((adofs.shape[0], 3))
+    if need[1] != 0:
+        strain_truth(r, u, gdofs, gweights, gt)
+    if need[2] != 0:
+        accel_truth(r, u, bdd, bd, adofs, aweights, gravity_local, at)
+    return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
+                       misc)
+
+
+@_jit
+def sense_state(k, r, b, bd, pos, vel, x, tau, disturbance, values, slopes, filled, grid, dims,
+                dofmap, gdofs, gweights, adofs, aweights, gravity_local, gi, ci, cf, history,
+                noise, fval, fstep, out, recs, misc):
+    """:func:`sense_kin` from the plant's state: ``u = b - r``, and, when an accelerometer
+    samples, ``bdd`` from the state derivative under ``tau + disturbance``
+    (:func:`state_derivative`, :func:`nodal_kinematics` on the term table, as
+    :meth:`~flexmech_ros.core.plant.Plant.kinematics`); :data:`SENSE_NO_CELL` when its cell is
+    not filled."""
+    need = np.zeros(3, np.int64)
+    status = _sense_check(k, gi, noise.shape[0], fval.shape[0], need)
+    if status < 0:
+        return status
+    nf = r.shape[0]
+    gt = np.empty((gdofs.shape[0], 1))
+    at = np.empty((adofs.shape[0], 3))
+    if need[1] != 0 or need[2] != 0:
+        u = np.empty(nf)
+        for i in range(nf):
+            u[i] = b[i] - r[i]
+        if need[2] != 0:
+            v = np.empty(tau.shape[0])
+            for i in range(tau.shape[0]):
+                v[i] = tau[i] + disturbance[i]
+            x_dot = np.empty(2 * dims[4])
+            if state_derivative(x, v, values, slopes, filled, grid, dims, x_dot) != OK:
+                return SENSE_NO_CELL
+            jet = np.empty((6, nf))
+            if nodal_kinematics(x, x_dot, values, slopes, filled, grid, dims, dofmap, jet) != OK:
+                return SENSE_NO_CELL
+            accel_truth(r, u, jet[5], bd, adofs, aweights, gravity_local, at)
+        if need[1] != 0:
+            strain_truth(r, u, gdofs, gweights, gt)
+    return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
+                       misc)
+
+
 def _warm_up():
     """Compile (or load) the kernels for the argument types of the tables and sensors, on dummies:
     a plant's first step must not wait for the compiler."""
@@ -489,6 +678,13 @@ def _warm_up():
     sample(*[np.zeros((1, 1))] * 6)
     encoder_post(np.zeros((0, 2)), vec, vec, np.zeros(1, i8), vec, np.zeros((0, 1)), 1,
                  np.zeros((0, 2)))
+    geometry = (none, np.zeros((0, 3, 6)), none, np.zeros((0, 3, 4, 18)), np.zeros((2, 2)))
+    state = (np.zeros((0, 14), i8), np.zeros((0, 3), i8), np.zeros((0, 7, 3)), np.zeros((0, 1)),
+             np.zeros((1, 0)), np.zeros((1, 0, 3)), np.zeros((1, 0), i8), np.zeros((0, 3)),
+             np.zeros((0, 4), i8), np.zeros(1, i8))
+    sense_kin(1, vec, vec, vec, vec, vec, vec, *geometry, *state)
+    sense_state(1, vec, vec, vec, vec, vec, np.zeros(2), vec, vec, *cell[:3], cell[3], cell[4],
+                np.zeros(1, i8), *geometry, *state)
 
 
 class CompiledStep:

@@ -507,11 +507,21 @@ class Plant:
                 held = True
         if self.sensors is not None:
             try:
-                self.readings.extend(self.sensors.update(self.t, self.kinematics()))
+                self.readings.extend(self._sense())
             except FlexmechError as exc:            # a sensor never stops the plant
                 self._fault(f"sensors: {exc}")
                 held = True
         return not held
+
+    def _sense(self):
+        """The sensors' readings at the end of the step: from the state in one compiled call
+        (:meth:`~flexmech_ros.core.sensors.SensorSuite.sense`, nothing at a step where no sensor
+        samples or releases), else from :meth:`kinematics`."""
+        b, bd, r = self._kin
+        table = None if self.atlas is None else self.atlas.systems[self.sim.chart].table.kernels
+        out = self.sensors.sense(self.t, r, b, bd, self._pos, self._vel, self.sim.x, self.tau,
+                                 self.disturbance, table)
+        return self.sensors.update(self.t, self.kinematics()) if out is None else out
 
     @property
     def motor_torque(self):

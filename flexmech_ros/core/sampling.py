@@ -153,11 +153,16 @@ class ChannelGroup:
     def _draw(self):
         """The next ``width`` standard normals of every channel's stream, shape (n, width)."""
         if self._drawn == NOISE_BLOCK:
-            for c, stream in enumerate(self.streams):
-                self._noise[:, c] = stream.standard_normal((NOISE_BLOCK, self.width))
+            self.refill()
             self._drawn = 0
         self._drawn += 1
         return self._noise[self._drawn - 1]
+
+    def refill(self):
+        """The next :data:`NOISE_BLOCK` rows of ``width`` standard normals of every channel's
+        stream into the block."""
+        for c, stream in enumerate(self.streams):
+            self._noise[:, c] = stream.standard_normal((NOISE_BLOCK, self.width))
 
     def sample(self, true):
         """Biased, noisy, quantized samples from the true values of the kind (n_kind, width).

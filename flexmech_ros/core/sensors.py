@@ -41,8 +41,8 @@ from .beam import hermite_derivatives, shape_functions
 from .errors import (ConfigurationError, FlexmechError, NonFiniteError, require_nonnegative,
                      require_positive)
 from .mechanism import _check_keys, read_yaml
-from .sampling import (TOL, Channel, ChannelGroup, grouped, per_component, real_number,
-                       whole_number)
+from .sampling import (NOISE_BLOCK, TOL, Channel, ChannelGroup, grouped, per_component,
+                       real_number, whole_number)
 
 #: Reading kinds, in the order readings of one instant are returned.
 KINDS = ("encoders", "strain", "accel")
@@ -99,6 +99,18 @@ class Reading:
     velocity: np.ndarray = None
     value: np.ndarray = None
     angular_rate: float = None
+
+
+_new, _set = object.__new__, object.__setattr__
+
+
+def _reading(kind, stamp, names, position=None, velocity=None, value=None, angular_rate=None):
+    """``Reading(...)`` without the frozen dataclass's per-field ``__setattr__`` calls (the
+    same object, a fifth of the cost: a step makes several)."""
+    r = _new(Reading)
+    _set(r, "__dict__", {"kind": kind, "stamp": stamp, "names": names, "position": position,
+                         "velocity": velocity, "value": value, "angular_rate": angular_rate})
+    return r
 
 
 def _items(config, key):
@@ -304,9 +316,11 @@ class SensorSuite:
         Gravitational acceleration [m/s^2]; by default ``(0, -g)`` when the mechanism's
         gravity is enabled, else zero.
     compiled : bool
-        Compute the true values and the samples with the compiled kernels of
-        :mod:`~flexmech_ros.core.kernels` when numba is installed (the same arithmetic, to
-        rounding); False: numpy.
+        Step the sensors with one compiled call (:func:`~flexmech_ros.core.kernels.sense_kin`,
+        or :func:`~flexmech_ros.core.kernels.sense_state` from a plant's state, :meth:`sense`)
+        when numba is installed: at a step where no sensor samples and no sample is due it
+        makes no call at all, and it computes the true values only of the kinds that sample
+        (the same arithmetic, to rounding, and the same noise); False: numpy.
 
     Attributes
     ----------
@@ -337,13 +351,13 @@ class SensorSuite:
                                      "names must be unique")
         g = (0.0, -mech.g if mech.gravity_on else 0.0) if gravity is None else gravity
         self.gravity = per_component("gravity [m/s^2]", g, 2)
-        c = self.compiled
-        self._groups = (grouped(0, self.encoders, _EncoderGroup, c)
-                        + grouped(1, self.gauges, compiled=c)
-                        + grouped(2, self.accelerometers, compiled=c))
+        self._groups = (grouped(0, self.encoders, _EncoderGroup) + grouped(1, self.gauges)
+                        + grouped(2, self.accelerometers))
         self._where = {name: (g, i) for g in self._groups for i, name in enumerate(g.names)}
         self._truth = [self._encoder_truth, self._strain_truth, self._accel_truth]
         self._prepare()
+        if self.compiled:
+            self._prepare_compiled()
         self._seed(seed)
         self._pending, self._step, self._ready = [], None, False
 
@@ -367,10 +381,100 @@ class SensorSuite:
         gx, gy = self.gravity
         self._gravity_local = np.array([[gx, gy], [gy, -gx]])  # [cos, sin] @ it: element frame
         self._no_rate = np.zeros(nf)
+        self._no_joint = np.zeros(n_js)
+        #: ``sense_state``'s table arguments when no accelerometer samples (never read).
+        self._no_table = (np.zeros((1, 1)), np.zeros((1, 1), dtype=np.float32),
+                          np.zeros(1, dtype=np.uint8), np.zeros(2), np.zeros(13, dtype=np.int64),
+                          np.zeros(nf, dtype=np.int64))
         self._needs = {"joint_position": n_js, "joint_velocity": n_js} if e else {}
         self._needs.update({"r": nf, "u": nf} if g or a else {})
         self._needs.update({"bdd": nf} if a else {})
         self._needs.update({"bd": nf} if any(s.gyro for s in a) else {})
+
+    def _prepare_compiled(self):
+        """The tables of the compiled step (:func:`~flexmech_ros.core.kernels.sense_kin`): the
+        groups' channels as rows, the noise blocks side by side, a queue of samples per group."""
+        groups = self._groups
+        n_ch = sum(len(g.channels) for g in groups)
+        gi = np.zeros((len(groups), 14), dtype=np.int64)
+        ci = np.zeros((n_ch, 3), dtype=np.int64)
+        cf = np.zeros((n_ch, 7, 3))
+        c0 = col = 0
+        ring = 1
+        self._rows, self._builders = [], []
+        for j, g in enumerate(groups):
+            n, w = len(g.channels), g.width
+            counted = g.kind == 0 and g.counted
+            gi[j, :8] = (g.kind, g.every, g.lag, c0, n, w, col, counted)
+            for i, ch in enumerate(g.channels):
+                ci[c0 + i, kernels.C_TRUTH] = ch.joint if g.kind == 0 else g.order[i]
+                if counted:
+                    ci[c0 + i, kernels.C_WINDOW] = ch.window
+                    cf[c0 + i, kernels.F_ENC, 1:] = g.res[i], g.span[i]
+                    ring = max(ring, ch.window + 1)
+            self._rows.append(slice(c0, c0 + n))
+            self._builders.append(self._builder(g, n))
+            c0, col = c0 + n, col + n * w
+        self._gi, self._ci, self._cf = gi, ci, cf
+        self._noise_cols = np.empty((NOISE_BLOCK, col))
+        self._history = np.zeros((n_ch, ring))
+        #: Samples waiting for their release: per group a ring of ``slots`` (grows when full).
+        slots = max([g.lag // g.every + 2 for g in groups], default=1)
+        self._queues(slots)
+        self._misc = np.zeros(1, dtype=np.int64)
+        #: No call before this step (nothing samples or is due); None: after a reset.
+        self._next = None
+        self._geometry = (self._g_dofs, self._g_weights, self._a_dofs, self._a_weights,
+                          self._gravity_local)
+        for j in range(len(groups)):
+            self._sync(j)
+
+    def _queues(self, slots, old=None):
+        n_g, n_ch = self._gi.shape[0], self._ci.shape[0]
+        values, steps = np.zeros((slots, n_ch, 3)), np.zeros((slots, n_g), dtype=np.int64)
+        if old is not None:               # the waiting samples, in order, from slot 0 on
+            for j, rows in enumerate(self._rows):
+                head, count = self._gi[j, kernels.G_HEAD], self._gi[j, kernels.G_COUNT]
+                at = (head + np.arange(count)) % old[0].shape[0]
+                values[:count, rows] = old[0][at, rows]
+                steps[:count, j] = old[1][at, j]
+            self._gi[:, kernels.G_HEAD] = 0
+        self._fval, self._fstep = values, steps
+        self._out_rows = slots * n_ch
+        self._recs = np.zeros((slots * n_g, 4), dtype=np.int64)
+        self._state = (self._gi, self._ci, self._cf, self._history, self._noise_cols, values,
+                       steps)
+
+    def _sync(self, j):
+        """Group ``j``'s errors and faults into the compiled tables."""
+        g, rows = self._groups[j], self._rows[j]
+        w = g.width
+        cf = self._cf
+        cf[rows, kernels.F_BIAS, :w] = g.bias
+        cf[rows, kernels.F_SIGMA, :w] = g.sigma
+        cf[rows, kernels.F_QUANT, :w] = g.quantization
+        cf[rows, kernels.F_OFFSET, :w] = g.offset
+        self._ci[rows, kernels.C_MODE] = g.mode
+        self._gi[j, kernels.G_FAULTED] = g.faulted
+
+    def _builder(self, g, n):
+        """``build(stamp, out, row)``: the Readings of group ``g``'s values released into rows
+        ``row:row + n`` of ``out`` (one group at one stamp)."""
+        names = g.names
+        if g.kind == 0:
+            return lambda stamp, out, row: [_reading(
+                "encoders", stamp, names[:], position=out[row:row + n, 0],
+                velocity=out[row:row + n, 1])]
+        if g.kind == 1:
+            return lambda stamp, out, row: [_reading("strain", stamp, names[:],
+                                                     value=out[row:row + n, 0])]
+        gyros = [s.gyro for s in g.channels]
+
+        def build(stamp, out, row):
+            return [_reading("accel", stamp, [name], value=out[row + i, :2],
+                             angular_rate=float(out[row + i, 2]) if gyro else None)
+                    for i, (name, gyro) in enumerate(zip(names, gyros))]
+        return build
 
     @classmethod
     def from_yaml(cls, path, mech, dt, **kw):
@@ -400,8 +504,14 @@ class SensorSuite:
     def _seed(self, seed):
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ConfigurationError(f"seed must be an integer >= 0, got {seed!r}")
-        for g in self._groups:
+        for j, g in enumerate(self._groups):
             g.seed(int(seed))
+            if self.compiled:             # the group's block of noise: columns of one array
+                col, n, w = self._gi[j, kernels.G_NOISE], len(g.channels), g.width
+                g._noise = self._noise_cols[:, col:col + n * w].reshape(NOISE_BLOCK, n, w)
+                assert np.shares_memory(g._noise, self._noise_cols)
+                g.refill()                # now, not at the first sample: the same numbers
+                self._gi[j, kernels.G_DRAWN] = 0
 
     # -- state ---------------------------------------------------------------------------
     def reset(self, kin, seed=None):
@@ -416,6 +526,15 @@ class SensorSuite:
             g.last = None
             if g.kind == 0:
                 g.reset(angles)
+        if self.compiled:
+            gi = self._gi
+            for j, g in enumerate(self._groups):
+                if g.kind == 0:
+                    self._cf[self._rows[j], kernels.F_ENC, 0] = g.angle0
+            for col in (kernels.G_HEAD, kernels.G_COUNT, kernels.G_LAST, kernels.G_I):
+                gi[:, col] = 0
+            self._history[:] = 0.0
+            self._next = None
         self._pending, self._step, self._ready = [], None, True
 
     def set_fault(self, sensor_name, mode, value=None):
@@ -435,6 +554,8 @@ class SensorSuite:
                                      f"(sensors: {', '.join(self._where)})")
         g, i = self._where[sensor_name]
         g.set_fault(i, mode, value, f"set_fault on {sensor_name}")
+        if self.compiled:
+            self._sync(self._groups.index(g))
 
     # -- stepping ------------------------------------------------------------------------
     def update(self, t, kin):
@@ -446,16 +567,21 @@ class SensorSuite:
             In stamp order, kinds in :data:`KINDS` order at one stamp; the sensors of one kind
             sampled at one instant share a Reading (in config order), except accelerometers.
         """
-        if not self._ready:
-            raise SensorUsageError("SensorSuite.update before reset: call reset(kin) first")
-        k = round(t / self.dt)
-        if abs(t / self.dt - k) > 1e-6:
-            raise SensorUsageError(f"t = {t!r} s is not at a physics step (dt = {self.dt:g} s)")
-        if self._step is not None and k <= self._step:
-            raise SensorUsageError(f"update at t = {t:g} s: step {k} follows step {self._step}; "
-                                   "call update once per physics step")
+        k = self._step_of(t)
         self._step = k
         arrays = {key: self._kin(kin, key, n) for key, n in self._needs.items()}
+        if self.compiled:
+            if k < (self._first(k) if self._next is None else self._next):
+                return []
+            nf, none = self.mech.n_full, self._no_rate
+            bd = arrays.get("bd")
+            if bd is None:                # the accelerometers' unreported rate reads it too
+                bd = self._kin(kin, "bd", nf) if self.accelerometers and "bd" in kin else none
+            js = self._no_joint
+            return self._compiled_step(kernels.sense_kin, k, t, (
+                k, arrays.get("r", none), arrays.get("u", none), bd, arrays.get("bdd", none),
+                arrays.get("joint_position", js), arrays.get("joint_velocity", js),
+                *self._geometry, *self._state))
         truth = [None] * len(KINDS)
         for gi, g in enumerate(self._groups):
             if k % g.every:
@@ -475,6 +601,109 @@ class SensorSuite:
                 for r in self._readings(step * self.dt, kind, [
                     (self._groups[gi], self._groups[gi].release(v)) for *_, gi, v in items])]
 
+    def sense(self, t, r, b, bd, joint_position, joint_velocity, x, tau, disturbance, table):
+        """:meth:`update` from a plant's state, in one compiled call
+        (:func:`~flexmech_ros.core.kernels.sense_state`): ``u = b - r`` and, when an
+        accelerometer samples, ``bdd`` from the state derivative under ``tau + disturbance``
+        on the term table's kernels ``table`` (:class:`~flexmech_ros.core.kernels.TermKernels`,
+        as :meth:`~flexmech_ros.core.plant.Plant.kinematics` computes it).
+
+        Returns
+        -------
+        list of Reading, or None
+            None (and nothing changed) when this path cannot run: the suite is not compiled,
+            or the accelerations are needed and ``table`` cannot give them (no table, a cell
+            not filled, geometric stiffening); then call :meth:`update` with the kinematics.
+        """
+        if not self.compiled:
+            return None
+        k = self._step_of(t)
+        if k < (self._first(k) if self._next is None else self._next):
+            self._step = k
+            return []
+        stores = None if table is None or table.geometric else table._stores()
+        if stores is None:
+            if self._needs_bdd(k):
+                return None
+            stores = self._no_table
+        else:
+            stores = (stores[0], stores[1], stores[2], table.grid, table.dims, table.dofmap)
+        return self._compiled_step(kernels.sense_state, k, t, (
+            k, r, b, bd, joint_position, joint_velocity, x, tau, disturbance, *stores,
+            *self._geometry, *self._state), set_step=True)
+
+    def _step_of(self, t):
+        """The step of ``t``, after the usage checks of :meth:`update` (changes nothing)."""
+        if not self._ready:
+            raise SensorUsageError("SensorSuite.update before reset: call reset(kin) first")
+        k = round(t / self.dt)
+        if abs(t / self.dt - k) > 1e-6:
+            raise SensorUsageError(f"t = {t!r} s is not at a physics step (dt = {self.dt:g} s)")
+        if self._step is not None and k <= self._step:
+            raise SensorUsageError(f"update at t = {t:g} s: step {k} follows step {self._step}; "
+                                   "call update once per physics step")
+        return k
+
+    def _first(self, k):
+        """After a reset (nothing waits): the first step from ``k`` on at which a sensor samples."""
+        self._next = min((-(-k // g.every) * g.every for g in self._groups), default=math.inf)
+        return self._next
+
+    def _needs_bdd(self, k):
+        """Whether an accelerometer samples at step ``k``."""
+        return any(g.kind == 2 and k % g.every == 0 for g in self._groups)
+
+    def _compiled_step(self, kernel, k, t, args, set_step=False):
+        """Run ``kernel(*args, out, records, misc)`` (refilling noise blocks, growing queues
+        as it asks), set the step, return the Readings (None: :data:`kernels.SENSE_NO_CELL`)."""
+        while True:
+            out = np.empty((self._out_rows, 3))
+            status = kernel(*args, out, self._recs, self._misc)
+            if status >= 0:
+                break
+            if status == kernels.SENSE_REFILL:
+                for j, g in enumerate(self._groups):
+                    if self._gi[j, kernels.G_DRAWN] >= NOISE_BLOCK:
+                        g.refill()
+                        self._gi[j, kernels.G_DRAWN] = 0
+            elif status == kernels.SENSE_FULL:
+                self._queues(2 * self._fval.shape[0], (self._fval, self._fstep))
+            elif status == kernels.SENSE_NO_CELL:
+                return None
+            else:
+                if set_step:
+                    self._step = k
+                self._next = 0
+                j = kernels.SENSE_NONFINITE - status
+                g = self._groups[j]
+                v = self._cf[self._rows[j], kernels.F_SAMPLE, :g.width]
+                raise NonFiniteError(f"{KINDS[g.kind]} at t = {t:g} s: non-finite readings "
+                                     f"{v.tolist()} from kin {sorted(self._needs)}")
+            args = args[:len(args) - len(self._state)] + self._state
+        if set_step:
+            self._step = k
+        self._next = int(self._misc[0])
+        if status == 0:
+            return []
+        recs, dt = self._recs[:status].tolist(), self.dt
+        if status == 1:
+            s, _, j, row = recs[0]
+            return self._builders[j](s * dt, out, row)
+        readings, i = [], 0
+        while i < status:
+            s, kind, j, row = recs[i]
+            e = i + 1
+            while e < status and recs[e][0] == s and recs[e][1] == kind:
+                e += 1
+            if e == i + 1:
+                readings += self._builders[j](s * dt, out, row)
+            else:                         # groups of several rates met: one Reading
+                readings += self._readings(s * dt, kind, [
+                    (self._groups[jj], out[rr:rr + self._gi[jj, kernels.G_N],
+                                           :self._groups[jj].width]) for _, _, jj, rr in recs[i:e]])
+            i = e
+        return readings
+
     def _readings(self, stamp, kind, released):
         """The Readings of one kind at one stamp from ``[(group, values)]``."""
         names = [n for g, _ in released for n in g.names]
@@ -485,11 +714,11 @@ class SensorSuite:
             names, sensors = [names[i] for i in order], [sensors[i] for i in order]
             v = np.concatenate([v for _, v in released])[order]
         if kind == 0:
-            return [Reading("encoders", stamp, names, position=v[:, 0], velocity=v[:, 1])]
+            return [_reading("encoders", stamp, names, position=v[:, 0], velocity=v[:, 1])]
         if kind == 1:
-            return [Reading("strain", stamp, names, value=v[:, 0])]
-        return [Reading("accel", stamp, [s.name], value=row[:2],
-                        angular_rate=float(row[2]) if s.gyro else None)
+            return [_reading("strain", stamp, names, value=v[:, 0])]
+        return [_reading("accel", stamp, [s.name], value=row[:2],
+                         angular_rate=float(row[2]) if s.gyro else None)
                 for s, row in zip(sensors, v)]
 
     # -- the true values, every sensor of a kind at once ----------------------------------
@@ -509,10 +738,6 @@ class SensorSuite:
     def _strain_truth(self, kin):
         """Surface strain ``-c w''`` (or bridge output) of every gauge, shape (n_g, 1)."""
         d = self._g_dofs
-        if self.compiled:
-            out = np.empty((len(d), 1))
-            kernels.strain_truth(kin["r"], kin["u"], d, self._g_weights, out)
-            return out
         cs1 = _directions(kin["r"], d, self._g_cs1)
         return np.einsum("nk,nkj,nj->n", cs1, self._g_weights, kin["u"][d])[:, None]
 
@@ -533,11 +758,6 @@ class SensorSuite:
         (``omega_z`` is the rate of the tangent angle ``phi + w'``, to first order in ``u``.)
         """
         nf = self.mech.n_full
-        if self.compiled:
-            out = np.empty((len(self._a_dofs), 3))
-            kernels.accel_truth(kin["r"], kin["u"], kin["bdd"], kin.get("bd", self._no_rate),
-                                self._a_dofs, self._a_weights, self._gravity_local, out)
-            return out
         cs1 = _directions(kin["r"], self._a_dofs, self._a_cs1)
         x = np.concatenate([kin["u"], kin["bdd"], kin.get("bd", np.zeros(nf))])[self._a_x]
         q = np.einsum("nk,nkoj,nj->no", cs1, self._a_weights, x)
