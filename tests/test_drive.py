@@ -94,3 +94,52 @@ def test_plant_with_friction_holds_below_coulomb_and_reports_motor_torque():
             plant.command([0.2])
             plant.step()
     assert 0.3 * free.q < p.q < 0.9 * free.q, "friction slows it down"
+
+
+def _reference_step(d, state, command, omega, inertia):
+    """The drive's step as numpy arrays per input (the formulas of the module docstring)."""
+    line, k, current = state["line"], state["k"], state["current"]
+    line[k % len(line)] = np.array(command, dtype=float)
+    state["k"] = k + 1
+    out, tau_m, friction = (np.zeros(len(d.names)) for _ in range(3))
+    for j in range(len(d.names)):
+        delay = int(d._delay_each[j])
+        delayed = line[(k - delay) % len(line)][j] if k >= delay else 0.0
+        i_ref = min(max(delayed / d.k_t[j], -d.i_max[j]), d.i_max[j])
+        i = current[j]
+        current[j] = i_ref + (i - i_ref) * d._decay[j]
+        tau_m[j] = d.k_t[j] * (i_ref + (i - i_ref) * d._mean[j])
+        w = omega[j]
+        stop = inertia[j] * w / H + tau_m[j] - d.viscous[j] * w
+        friction[j] = d.viscous[j] * w + min(max(stop, -d.coulomb[j]), d.coulomb[j])
+        out[j] = tau_m[j] - friction[j]
+    return out, tau_m, friction
+
+
+def test_drive_step_equals_the_array_formulas_bit_for_bit():
+    config = {"a": {"torque_constant": 0.1, "current_limit": 3.0, "current_time_constant": 4e-4,
+                    "coulomb_friction": 0.01, "viscous_friction": 2e-5, "command_delay": 2e-3},
+              "b": {"torque_constant": 0.05, "coulomb_friction": 0.02}}
+    d = Drives(config, ["a", "b"], H)
+    state = {"line": [np.zeros(2) for _ in range(d.delay_steps + 1)], "k": 0,
+             "current": np.zeros(2)}
+    rng = np.random.default_rng(5)
+    for k in range(500):
+        command = rng.normal(0.0, 0.4, 2) if k % 7 else np.zeros(2)
+        omega = rng.normal(0.0, 2.0, 2) if k % 5 else np.array([0.0, -0.0])
+        inertia = rng.uniform(1e-4, 1e-2, 2)
+        got = d.step(command if k % 2 else command.tolist(), omega, inertia)
+        ref = _reference_step(d, state, command, omega, inertia)
+        for a, b, what in zip((got, d.motor_torque, d.friction, d.current),
+                              (*ref, state["current"]), ("torque", "motor", "friction", "current")):
+            np.testing.assert_array_equal(a, b, err_msg=f"{what} at step {k}")
+
+
+def test_plant_reads_the_input_rate_as_b_transpose_times_the_nodal_rates():
+    p = Plant(drive={"coulomb_friction": 0.01}, command_timeout=1e3)
+    assert p._rate_dofs is not None, "the crank's input selects one nodal DOF"
+    p.command([0.2])
+    for _ in range(100):
+        p.step()
+        bd = p._kin[1]
+        assert (p._B.T @ bd).tolist() == [bd[d] + 0.0 for d in p._rate_dofs]

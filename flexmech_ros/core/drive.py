@@ -150,7 +150,8 @@ class Drives:
             return self._motor
         k, line, h, current = self._k, self._line, self.dt, self._current
         n_line = len(line)
-        line[k % n_line] = [float(c) for c in command]
+        line[k % n_line] = command.tolist() if command.__class__ is np.ndarray else \
+            [float(c) for c in command]
         self._k = k + 1
         out, tau_ms, frictions = [], [], []
         j = 0

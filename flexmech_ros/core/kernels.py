@@ -491,6 +491,67 @@ F_BIAS, F_SIGMA, F_QUANT, F_OFFSET, F_LAST, F_SAMPLE, F_ENC = range(7)
 _F_DEAD, _F_STUCK = 1, 2          # as sampling.FAULTS
 
 
+#: Entries of the header of the sensors' integer buffer (its first :data:`SENSE_HEADER`):
+#: groups, channels, gauges, accelerometers, width of the encoders' count rings, noise
+#: columns, queue slots, noise rows.
+H_GROUPS, H_CHANNELS, H_GAUGES, H_ACCELS, H_RING, H_COLS, H_SLOTS, H_BLOCK = range(8)
+SENSE_HEADER = 8
+
+
+def sense_layout(header):
+    """The arrays of the sensors' integer and float buffers, in order: two lists of ``(name,
+    shape)`` (the integers after the header). :func:`_sense_unpack` reads them so.
+
+    Integers: the group table ``gi``, the channel table ``ci``, the gauges' and the
+    accelerometers' element DOFs, ``misc`` (the next step to call), the queues' sample steps
+    ``fstep`` (slots, groups) and the release records ``recs``. Floats: the channel floats
+    ``cf``, the encoders' count rings ``history``, the gauges' and accelerometers' weights,
+    gravity in the element frame, the noise blocks, the queues' values ``fval``.
+    """
+    G, N, NG, NA, H, COLS, C, B = (int(v) for v in header[:SENSE_HEADER])
+    ints = [("gi", (G, 14)), ("ci", (N, 3)), ("gdofs", (NG, 6)), ("adofs", (NA, 6)),
+            ("misc", (1,)), ("fstep", (C, G)), ("recs", (C * G, 4))]
+    floats = [("cf", (N, 7, 3)), ("history", (N, H)), ("gweights", (NG, 3, 6)),
+              ("aweights", (NA, 3, 4, 18)), ("gravity", (2, 2)), ("noise", (B, COLS)),
+              ("fval", (C, N, 3))]
+    return ints, floats
+
+
+@_jit
+def _sense_unpack(ib, fb):
+    """The arrays of :func:`sense_layout` as views of the buffers ``ib``, ``fb``."""
+    G, N, NG, NA, H, COLS, C, B = ib[0], ib[1], ib[2], ib[3], ib[4], ib[5], ib[6], ib[7]
+    o = SENSE_HEADER
+    gi = ib[o:o + G * 14].reshape((G, 14))
+    o += G * 14
+    ci = ib[o:o + N * 3].reshape((N, 3))
+    o += N * 3
+    gdofs = ib[o:o + NG * 6].reshape((NG, 6))
+    o += NG * 6
+    adofs = ib[o:o + NA * 6].reshape((NA, 6))
+    o += NA * 6
+    misc = ib[o:o + 1]
+    o += 1
+    fstep = ib[o:o + C * G].reshape((C, G))
+    o += C * G
+    recs = ib[o:o + C * G * 4].reshape((C * G, 4))
+    o = 0
+    cf = fb[o:o + N * 21].reshape((N, 7, 3))
+    o += N * 21
+    history = fb[o:o + N * H].reshape((N, H))
+    o += N * H
+    gw = fb[o:o + NG * 18].reshape((NG, 3, 6))
+    o += NG * 18
+    aw = fb[o:o + NA * 216].reshape((NA, 3, 4, 18))
+    o += NA * 216
+    gravity = fb[o:o + 4].reshape((2, 2))
+    o += 4
+    noise = fb[o:o + B * COLS].reshape((B, COLS))
+    o += B * COLS
+    fval = fb[o:o + C * N * 3].reshape((C, N, 3))
+    return gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval
+
+
 @_jit
 def _sense_check(k, gi, n_block, n_slots, need):
     """Which kinds sample at step ``k`` into ``need`` (3,), or a status that stops the step
@@ -510,9 +571,10 @@ def _sense_check(k, gi, n_block, n_slots, need):
 def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs, misc):
     """Sample the groups due at ``k`` from the true values (encoders: ``pos``, ``vel`` at their
     joint; gauges ``gt`` (n_g, 1); accelerometers ``at`` (n_a, 3)), queue the samples, release
-    the due ones (faults applied) into ``out`` in (stamp, group) order, one record ``(step,
-    kind, group, first row of out)`` each in ``recs``; ``misc[0]``: the next step at which a
-    group samples or a sample is due. Returns the records, or ``SENSE_NONFINITE - g``."""
+    the due ones (faults applied) into ``out`` in (stamp, group) order, channel by channel,
+    one record ``(step, kind, group, first index in out)`` each in ``recs``; ``misc[0]``: the
+    next step at which a group samples or a sample is due. Returns the records, or
+    ``SENSE_NONFINITE - g``."""
     n_slots = fval.shape[0]
     m = history.shape[1]
     n_groups = gi.shape[0]
@@ -555,7 +617,7 @@ def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, ou
         fstep[slot, g] = k
         gi[g, G_COUNT] += 1
     n_rec = 0
-    row_out = 0
+    o = 0
     while True:
         best, bs = -1, 0
         for g in range(n_groups):
@@ -568,6 +630,7 @@ def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, ou
         g = best
         h, c0, n, w = gi[g, G_HEAD], gi[g, G_C0], gi[g, G_N], gi[g, G_WIDTH]
         faulted, has_last = gi[g, G_FAULTED] != 0, gi[g, G_LAST] != 0
+        recs[n_rec, 0], recs[n_rec, 1], recs[n_rec, 2], recs[n_rec, 3] = bs, gi[g, G_KIND], g, o
         for c in range(c0, c0 + n):
             mode = ci[c, C_MODE]
             for j in range(w):
@@ -579,11 +642,10 @@ def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, ou
                     elif mode == _F_STUCK and has_last:
                         v = cf[c, F_LAST, j]
                 cf[c, F_LAST, j] = v
-                out[row_out + c - c0, j] = v
+                out[o] = v
+                o += 1
         gi[g, G_LAST] = 1
-        recs[n_rec, 0], recs[n_rec, 1], recs[n_rec, 2], recs[n_rec, 3] = bs, gi[g, G_KIND], g, row_out
         n_rec += 1
-        row_out += n
         gi[g, G_HEAD] = (h + 1) % n_slots
         gi[g, G_COUNT] -= 1
     nxt = k + 1
@@ -602,11 +664,13 @@ def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, ou
 
 
 @_jit
-def sense_kin(k, r, u, bd, bdd, pos, vel, gdofs, gweights, adofs, aweights, gravity_local,
-              gi, ci, cf, history, noise, fval, fstep, out, recs, misc):
+def sense_kin(k, r, u, bd, bdd, pos, vel, ibuf, fbuf, out):
     """The sensors' step ``k`` from the kinematics ``r``, ``u``, ``bd``, ``bdd``, ``pos``, ``vel``
-    (see :meth:`SensorSuite.update`): true values of the kinds that sample (gauges as
-    :func:`strain_truth`, accelerometers as :func:`accel_truth`), then :func:`_sense_rest`."""
+    (see :meth:`SensorSuite.update`) and their buffers (:func:`sense_layout`): true values of
+    the kinds that sample (gauges as :func:`strain_truth`, accelerometers as
+    :func:`accel_truth`), then :func:`_sense_rest`."""
+    gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval = \
+        _sense_unpack(ibuf, fbuf)
     need = np.zeros(3, np.int64)
     status = _sense_check(k, gi, noise.shape[0], fval.shape[0], need)
     if status < 0:
@@ -614,22 +678,23 @@ def sense_kin(k, r, u, bd, bdd, pos, vel, gdofs, gweights, adofs, aweights, grav
     gt = np.empty((gdofs.shape[0], 1))
     at = np.empty((adofs.shape[0], 3))
     if need[1] != 0:
-        strain_truth(r, u, gdofs, gweights, gt)
+        strain_truth(r, u, gdofs, gw, gt)
     if need[2] != 0:
-        accel_truth(r, u, bdd, bd, adofs, aweights, gravity_local, at)
+        accel_truth(r, u, bdd, bd, adofs, aw, gravity, at)
     return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
                        misc)
 
 
 @_jit
 def sense_state(k, r, b, bd, pos, vel, x, tau, disturbance, values, slopes, filled, grid, dims,
-                dofmap, gdofs, gweights, adofs, aweights, gravity_local, gi, ci, cf, history,
-                noise, fval, fstep, out, recs, misc):
+                dofmap, ibuf, fbuf, out):
     """:func:`sense_kin` from the plant's state: ``u = b - r``, and, when an accelerometer
     samples, ``bdd`` from the state derivative under ``tau + disturbance``
     (:func:`state_derivative`, :func:`nodal_kinematics` on the term table, as
     :meth:`~flexmech_ros.core.plant.Plant.kinematics`); :data:`SENSE_NO_CELL` when its cell is
     not filled."""
+    gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval = \
+        _sense_unpack(ibuf, fbuf)
     need = np.zeros(3, np.int64)
     status = _sense_check(k, gi, noise.shape[0], fval.shape[0], need)
     if status < 0:
@@ -651,9 +716,9 @@ def sense_state(k, r, b, bd, pos, vel, x, tau, disturbance, values, slopes, fill
             jet = np.empty((6, nf))
             if nodal_kinematics(x, x_dot, values, slopes, filled, grid, dims, dofmap, jet) != OK:
                 return SENSE_NO_CELL
-            accel_truth(r, u, jet[5], bd, adofs, aweights, gravity_local, at)
+            accel_truth(r, u, jet[5], bd, adofs, aw, gravity, at)
         if need[1] != 0:
-            strain_truth(r, u, gdofs, gweights, gt)
+            strain_truth(r, u, gdofs, gw, gt)
     return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
                        misc)
 
@@ -678,13 +743,11 @@ def _warm_up():
     sample(*[np.zeros((1, 1))] * 6)
     encoder_post(np.zeros((0, 2)), vec, vec, np.zeros(1, i8), vec, np.zeros((0, 1)), 1,
                  np.zeros((0, 2)))
-    geometry = (none, np.zeros((0, 3, 6)), none, np.zeros((0, 3, 4, 18)), np.zeros((2, 2)))
-    state = (np.zeros((0, 14), i8), np.zeros((0, 3), i8), np.zeros((0, 7, 3)), np.zeros((0, 1)),
-             np.zeros((1, 0)), np.zeros((1, 0, 3)), np.zeros((1, 0), i8), np.zeros((0, 3)),
-             np.zeros((0, 4), i8), np.zeros(1, i8))
-    sense_kin(1, vec, vec, vec, vec, vec, vec, *geometry, *state)
+    ibuf = np.zeros(SENSE_HEADER + 1, i8)         # no groups, no channels: misc only
+    ibuf[H_BLOCK] = 1
+    sense_kin(1, vec, vec, vec, vec, vec, vec, ibuf, np.zeros(4), np.zeros(0))
     sense_state(1, vec, vec, vec, vec, vec, np.zeros(2), vec, vec, *cell[:3], cell[3], cell[4],
-                np.zeros(1, i8), *geometry, *state)
+                np.zeros(1, i8), ibuf, np.zeros(4), np.zeros(0))
 
 
 class CompiledStep:

@@ -316,6 +316,12 @@ class Plant:
         self._B = mech.input_matrix
         if not self.drives.ideal:
             self._step_inertia = self._joint_step_inertia()
+            self._drive_args = self._step_inertia.tolist()
+            #: The nodal DOF of each input's rate when ``B`` selects it (``B.T @ b_dot`` is then
+            #: that entry, its zero positive), else None: the product.
+            cols = [np.flatnonzero(self._B[:, k]) for k in range(mech.n_in)]
+            self._rate_dofs = [int(c[0]) for c in cols] if all(
+                len(c) == 1 and self._B[c[0], k] == 1.0 for k, c in enumerate(cols)) else None
         self.sensors = None
         sensor_config = _section(sensors, "sensors")
         if sensor_config:
@@ -484,7 +490,9 @@ class Plant:
             elif self.drives.ideal:
                 self.tau = self._latched
             else:
-                self.tau = self.drives.step(self._latched, self._B.T @ self._kin[1], self._step_inertia)
+                bd, dofs = self._kin[1], self._rate_dofs
+                omega = self._B.T @ bd if dofs is None else [bd[d] + 0.0 for d in dofs]
+                self.tau = self.drives.step(self._latched, omega, self._drive_args)
             self._latched = self.applied_torque()
             x_before, chart_before = self.sim.x.copy(), self.sim.chart
             try:

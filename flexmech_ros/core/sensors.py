@@ -393,7 +393,8 @@ class SensorSuite:
 
     def _prepare_compiled(self):
         """The tables of the compiled step (:func:`~flexmech_ros.core.kernels.sense_kin`): the
-        groups' channels as rows, the noise blocks side by side, a queue of samples per group."""
+        groups' channels as rows, the noise blocks side by side, a queue of samples per group,
+        all views of one integer and one float buffer (:func:`~.kernels.sense_layout`)."""
         groups = self._groups
         n_ch = sum(len(g.channels) for g in groups)
         gi = np.zeros((len(groups), 14), dtype=np.int64)
@@ -415,35 +416,61 @@ class SensorSuite:
             self._rows.append(slice(c0, c0 + n))
             self._builders.append(self._builder(g, n))
             c0, col = c0 + n, col + n * w
-        self._gi, self._ci, self._cf = gi, ci, cf
-        self._noise_cols = np.empty((NOISE_BLOCK, col))
-        self._history = np.zeros((n_ch, ring))
         #: Samples waiting for their release: per group a ring of ``slots`` (grows when full).
         slots = max([g.lag // g.every + 2 for g in groups], default=1)
-        self._queues(slots)
-        self._misc = np.zeros(1, dtype=np.int64)
+        header = (len(groups), n_ch, len(self.gauges), len(self.accelerometers), ring, col, slots,
+                  NOISE_BLOCK)
+        self._pack(header, {"gi": gi, "ci": ci, "gdofs": self._g_dofs, "adofs": self._a_dofs,
+                            "cf": cf, "gweights": self._g_weights, "aweights": self._a_weights,
+                            "gravity": self._gravity_local})
         #: No call before this step (nothing samples or is due); None: after a reset.
         self._next = None
-        self._geometry = (self._g_dofs, self._g_weights, self._a_dofs, self._a_weights,
-                          self._gravity_local)
         for j in range(len(groups)):
             self._sync(j)
 
-    def _queues(self, slots, old=None):
-        n_g, n_ch = self._gi.shape[0], self._ci.shape[0]
-        values, steps = np.zeros((slots, n_ch, 3)), np.zeros((slots, n_g), dtype=np.int64)
-        if old is not None:               # the waiting samples, in order, from slot 0 on
-            for j, rows in enumerate(self._rows):
-                head, count = self._gi[j, kernels.G_HEAD], self._gi[j, kernels.G_COUNT]
-                at = (head + np.arange(count)) % old[0].shape[0]
-                values[:count, rows] = old[0][at, rows]
-                steps[:count, j] = old[1][at, j]
-            self._gi[:, kernels.G_HEAD] = 0
-        self._fval, self._fstep = values, steps
-        self._out_rows = slots * n_ch
-        self._recs = np.zeros((slots * n_g, 4), dtype=np.int64)
-        self._state = (self._gi, self._ci, self._cf, self._history, self._noise_cols, values,
-                       steps)
+    def _pack(self, header, arrays):
+        """New buffers of ``header``'s sizes holding ``arrays`` (name -> array, as
+        :func:`~.kernels.sense_layout` names them; the rest zero), their views as attributes."""
+        ints, floats = kernels.sense_layout(header)
+        self._ibuf = np.zeros(kernels.SENSE_HEADER + sum(math.prod(s) for _, s in ints),
+                              dtype=np.int64)
+        self._ibuf[:kernels.SENSE_HEADER] = header
+        self._fbuf = np.zeros(sum(math.prod(s) for _, s in floats))
+        views = {}
+        for buf, sections, o in ((self._ibuf, ints, kernels.SENSE_HEADER), (self._fbuf, floats, 0)):
+            for name, shape in sections:
+                size = math.prod(shape)
+                views[name] = buf[o:o + size].reshape(shape)
+                o += size
+        for name, v in arrays.items():
+            views[name][...] = v
+        self._views = views
+        self._gi, self._ci, self._cf = views["gi"], views["ci"], views["cf"]
+        self._history, self._misc, self._recs = views["history"], views["misc"], views["recs"]
+        self._fval, self._fstep = views["fval"], views["fstep"]
+        self._out_size = self._fval.size
+        self._noise_views = []
+        for j, g in enumerate(self._groups):      # the groups' blocks of noise: its columns
+            col, n, w = self._gi[j, kernels.G_NOISE], len(g.channels), g.width
+            g._noise = views["noise"][:, col:col + n * w].reshape(NOISE_BLOCK, n, w)
+            assert np.shares_memory(g._noise, self._fbuf)
+            self._noise_views.append(g._noise)
+
+    def _grow(self):
+        """Twice the queue slots, the waiting samples kept in order."""
+        old, header = self._views, self._ibuf[:kernels.SENSE_HEADER].copy()
+        slots = header[kernels.H_SLOTS]
+        header[kernels.H_SLOTS] = 2 * slots
+        gi = old["gi"].copy()
+        values, steps = np.zeros((2 * slots,) + old["fval"].shape[1:]), \
+            np.zeros((2 * slots, gi.shape[0]), dtype=np.int64)
+        for j, rows in enumerate(self._rows):       # from slot 0 on
+            at = (gi[j, kernels.G_HEAD] + np.arange(gi[j, kernels.G_COUNT])) % slots
+            values[:len(at), rows] = old["fval"][at, rows]
+            steps[:len(at), j] = old["fstep"][at, j]
+        gi[:, kernels.G_HEAD] = 0
+        keep = {name: v.copy() for name, v in old.items() if name not in ("fval", "fstep", "recs")}
+        self._pack(tuple(header), {**keep, "gi": gi, "fval": values, "fstep": steps})
 
     def _sync(self, j):
         """Group ``j``'s errors and faults into the compiled tables."""
@@ -458,22 +485,38 @@ class SensorSuite:
         self._gi[j, kernels.G_FAULTED] = g.faulted
 
     def _builder(self, g, n):
-        """``build(stamp, out, row)``: the Readings of group ``g``'s values released into rows
-        ``row:row + n`` of ``out`` (one group at one stamp)."""
+        """``build(stamp, out, at)``: the Readings of group ``g``'s values released into
+        ``out[at:at + n width]`` (row by row; one group at one stamp)."""
         names = g.names
         if g.kind == 0:
-            return lambda stamp, out, row: [_reading(
-                "encoders", stamp, names[:], position=out[row:row + n, 0],
-                velocity=out[row:row + n, 1])]
-        if g.kind == 1:
-            return lambda stamp, out, row: [_reading("strain", stamp, names[:],
-                                                     value=out[row:row + n, 0])]
-        gyros = [s.gyro for s in g.channels]
+            def build(stamp, out, at):
+                r = _new(Reading)
+                _set(r, "__dict__", {"kind": "encoders", "stamp": stamp, "names": names[:],
+                                     "position": out[at:at + 2 * n:2],
+                                     "velocity": out[at + 1:at + 2 * n:2], "value": None,
+                                     "angular_rate": None})
+                return [r]
+        elif g.kind == 1:
+            def build(stamp, out, at):
+                r = _new(Reading)
+                _set(r, "__dict__", {"kind": "strain", "stamp": stamp, "names": names[:],
+                                     "position": None, "velocity": None,
+                                     "value": out[at:at + n], "angular_rate": None})
+                return [r]
+        else:
+            gyros = [(name, s.gyro) for name, s in zip(names, g.channels)]
 
-        def build(stamp, out, row):
-            return [_reading("accel", stamp, [name], value=out[row + i, :2],
-                             angular_rate=float(out[row + i, 2]) if gyro else None)
-                    for i, (name, gyro) in enumerate(zip(names, gyros))]
+            def build(stamp, out, at):
+                readings = []
+                for name, gyro in gyros:
+                    r = _new(Reading)
+                    _set(r, "__dict__", {"kind": "accel", "stamp": stamp, "names": [name],
+                                         "position": None, "velocity": None,
+                                         "value": out[at:at + 2],
+                                         "angular_rate": out.item(at + 2) if gyro else None})
+                    readings.append(r)
+                    at += 3
+                return readings
         return build
 
     @classmethod
@@ -506,10 +549,8 @@ class SensorSuite:
             raise ConfigurationError(f"seed must be an integer >= 0, got {seed!r}")
         for j, g in enumerate(self._groups):
             g.seed(int(seed))
-            if self.compiled:             # the group's block of noise: columns of one array
-                col, n, w = self._gi[j, kernels.G_NOISE], len(g.channels), g.width
-                g._noise = self._noise_cols[:, col:col + n * w].reshape(NOISE_BLOCK, n, w)
-                assert np.shares_memory(g._noise, self._noise_cols)
+            if self.compiled:             # its block of noise (columns of the float buffer)
+                g._noise = self._noise_views[j]
                 g.refill()                # now, not at the first sample: the same numbers
                 self._gi[j, kernels.G_DRAWN] = 0
 
@@ -573,15 +614,21 @@ class SensorSuite:
         if self.compiled:
             if k < (self._first(k) if self._next is None else self._next):
                 return []
-            nf, none = self.mech.n_full, self._no_rate
+            none = self._no_rate
             bd = arrays.get("bd")
             if bd is None:                # the accelerometers' unreported rate reads it too
-                bd = self._kin(kin, "bd", nf) if self.accelerometers and "bd" in kin else none
+                bd = self._kin(kin, "bd", self.mech.n_full) \
+                    if self.accelerometers and "bd" in kin else none
             js = self._no_joint
-            return self._compiled_step(kernels.sense_kin, k, t, (
-                k, arrays.get("r", none), arrays.get("u", none), bd, arrays.get("bdd", none),
-                arrays.get("joint_position", js), arrays.get("joint_velocity", js),
-                *self._geometry, *self._state))
+            args = (k, arrays.get("r", none), arrays.get("u", none), bd,
+                    arrays.get("bdd", none), arrays.get("joint_position", js),
+                    arrays.get("joint_velocity", js))
+            out = np.empty(self._out_size)
+            status = kernels.sense_kin(*args, self._ibuf, self._fbuf, out)
+            if status < 0:
+                status, out = self._again(kernels.sense_kin, args, status, t)
+            self._next = self._misc.item(0)
+            return self._built(out, status) if status else []
         truth = [None] * len(KINDS)
         for gi, g in enumerate(self._groups):
             if k % g.every:
@@ -605,8 +652,8 @@ class SensorSuite:
         """:meth:`update` from a plant's state, in one compiled call
         (:func:`~flexmech_ros.core.kernels.sense_state`): ``u = b - r`` and, when an
         accelerometer samples, ``bdd`` from the state derivative under ``tau + disturbance``
-        on the term table's kernels ``table`` (:class:`~flexmech_ros.core.kernels.TermKernels`,
-        as :meth:`~flexmech_ros.core.plant.Plant.kinematics` computes it).
+        on the term table's kernels ``table`` (:class:`~flexmech_ros.core.kernels.TermKernels`),
+        as :meth:`~flexmech_ros.core.plant.Plant.kinematics` computes it.
 
         Returns
         -------
@@ -622,15 +669,22 @@ class SensorSuite:
             self._step = k
             return []
         stores = None if table is None or table.geometric else table._stores()
-        if stores is None:
-            if self._needs_bdd(k):
-                return None
-            stores = self._no_table
+        if stores is not None:
+            tables = (stores[0], stores[1], stores[2], table.grid, table.dims, table.dofmap)
+        elif self._needs_bdd(k):
+            return None
         else:
-            stores = (stores[0], stores[1], stores[2], table.grid, table.dims, table.dofmap)
-        return self._compiled_step(kernels.sense_state, k, t, (
-            k, r, b, bd, joint_position, joint_velocity, x, tau, disturbance, *stores,
-            *self._geometry, *self._state), set_step=True)
+            tables = self._no_table
+        args = (k, r, b, bd, joint_position, joint_velocity, x, tau, disturbance, *tables)
+        out = np.empty(self._out_size)
+        status = kernels.sense_state(*args, self._ibuf, self._fbuf, out)
+        if status < 0:
+            status, out = self._again(kernels.sense_state, args, status, t)
+            if status is None:
+                return None
+        self._step = k
+        self._next = self._misc.item(0)
+        return self._built(out, status) if status else []
 
     def _step_of(self, t):
         """The step of ``t``, after the usage checks of :meth:`update` (changes nothing)."""
@@ -653,54 +707,51 @@ class SensorSuite:
         """Whether an accelerometer samples at step ``k``."""
         return any(g.kind == 2 and k % g.every == 0 for g in self._groups)
 
-    def _compiled_step(self, kernel, k, t, args, set_step=False):
-        """Run ``kernel(*args, out, records, misc)`` (refilling noise blocks, growing queues
-        as it asks), set the step, return the Readings (None: :data:`kernels.SENSE_NO_CELL`)."""
-        while True:
-            out = np.empty((self._out_rows, 3))
-            status = kernel(*args, out, self._recs, self._misc)
-            if status >= 0:
-                break
+    def _again(self, kernel, args, status, t):
+        """``kernel(*args, ...)`` after it stopped with ``status`` before changing anything:
+        the noise blocks refilled or the queues grown as it asked, until it runs. Returns
+        ``(records, out)``; ``(None, None)`` on :data:`~.kernels.SENSE_NO_CELL`; raises on a
+        non-finite sample (the step is then done)."""
+        while status < 0:
             if status == kernels.SENSE_REFILL:
                 for j, g in enumerate(self._groups):
                     if self._gi[j, kernels.G_DRAWN] >= NOISE_BLOCK:
                         g.refill()
                         self._gi[j, kernels.G_DRAWN] = 0
             elif status == kernels.SENSE_FULL:
-                self._queues(2 * self._fval.shape[0], (self._fval, self._fstep))
+                self._grow()
             elif status == kernels.SENSE_NO_CELL:
-                return None
+                return None, None
             else:
-                if set_step:
-                    self._step = k
-                self._next = 0
+                self._step, self._next = args[0], 0
                 j = kernels.SENSE_NONFINITE - status
                 g = self._groups[j]
                 v = self._cf[self._rows[j], kernels.F_SAMPLE, :g.width]
                 raise NonFiniteError(f"{KINDS[g.kind]} at t = {t:g} s: non-finite readings "
                                      f"{v.tolist()} from kin {sorted(self._needs)}")
-            args = args[:len(args) - len(self._state)] + self._state
-        if set_step:
-            self._step = k
-        self._next = int(self._misc[0])
-        if status == 0:
-            return []
-        recs, dt = self._recs[:status].tolist(), self.dt
-        if status == 1:
-            s, _, j, row = recs[0]
-            return self._builders[j](s * dt, out, row)
-        readings, i = [], 0
-        while i < status:
-            s, kind, j, row = recs[i]
+            out = np.empty(self._out_size)
+            status = kernel(*args, self._ibuf, self._fbuf, out)
+        return status, out
+
+    def _built(self, out, n):
+        """The Readings of the ``n`` records of the last compiled step, values in ``out``."""
+        recs, dt = self._recs[:n].tolist(), self.dt
+        if n == 1:
+            s, _, j, at = recs[0]
+            return self._builders[j](s * dt, out, at)
+        readings, i, builders = [], 0, self._builders
+        while i < n:
+            s, kind, j, at = recs[i]
             e = i + 1
-            while e < status and recs[e][0] == s and recs[e][1] == kind:
+            while e < n and recs[e][0] == s and recs[e][1] == kind:
                 e += 1
             if e == i + 1:
-                readings += self._builders[j](s * dt, out, row)
+                readings += builders[j](s * dt, out, at)
             else:                         # groups of several rates met: one Reading
+                groups = self._groups
                 readings += self._readings(s * dt, kind, [
-                    (self._groups[jj], out[rr:rr + self._gi[jj, kernels.G_N],
-                                           :self._groups[jj].width]) for _, _, jj, rr in recs[i:e]])
+                    (groups[jj], out[aa:aa + len(groups[jj].channels) * groups[jj].width].reshape(
+                        -1, groups[jj].width)) for _, _, jj, aa in recs[i:e]])
             i = e
         return readings
 
