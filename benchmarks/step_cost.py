@@ -3,8 +3,10 @@
 
 Prints the cost of ``Plant.step`` plain, with the rig's sensors (config/rig.yaml), with the
 rig's sensors and drive, and of the stages those add, alone (``Plant.kinematics`` with
-accelerations, ``SensorSuite.update``, ``Drives.step``). Every figure is the minimum over ``--repeats`` runs
-of ``--steps`` steps under a torque that flips sign every 0.25 s. Usage:
+accelerations, ``SensorSuite.update`` on those kinematics, ``SensorSuite.sense`` from the
+plant's state as ``Plant.step`` calls it, ``Drives.step``). Every figure is the minimum over ``--repeats`` runs
+of ``--steps`` steps under a torque that flips sign every 0.25 s (the three plants' runs
+interleaved). Usage:
 
     python benchmarks/step_cost.py [--steps 2000] [--repeats 3]
 """
@@ -55,9 +57,11 @@ def main(argv=None):
     plants = {"plain": Plant(command_timeout=1e3),
               "rig sensors": Plant(command_timeout=1e3, sensors=RIG),
               "rig sensors + drive": Plant(command_timeout=1e3, sensors=RIG, drive=RIG)}
-    figures = {}
-    for label, plant in plants.items():
-        figures[f"Plant.step, {label}"] = _per_call(_stepping(plant), n, r, plant.reset)
+    figures = {f"Plant.step, {label}": np.inf for label in plants}
+    for _ in range(r):                        # interleaved: a shared machine's load hits all alike
+        for label, plant in plants.items():
+            key = f"Plant.step, {label}"
+            figures[key] = min(figures[key], _per_call(_stepping(plant), n, 1, plant.reset))
     plant = plants["rig sensors"]
     plant.reset()
     for k in range(FLIP // 2):                # a moving state, not the rest one
@@ -67,6 +71,11 @@ def main(argv=None):
     suite = SensorSuite.from_yaml(RIG, plant.mech, plant.dt)
     figures["SensorSuite.update (rig)"] = _per_call(
         lambda k: suite.update((k + 1) * plant.dt, kin), n, r, lambda: suite.reset(kin))
+    b, bd, rr = plant._kin
+    state = (rr, b, bd, plant._pos, plant._vel, plant.x, plant.tau, plant.disturbance,
+             plant.atlas.systems[plant.sim.chart].table.kernels)
+    figures["SensorSuite.sense (rig, state)"] = _per_call(
+        lambda k: suite.sense((k + 1) * plant.dt, *state), n, r, lambda: suite.reset(kin))
     drives = plants["rig sensors + drive"].drives
     torque, rate, inertia = np.array([TORQUE]), np.array([1.0]), np.array([1e-3])
     figures["Drives.step (rig)"] = _per_call(lambda k: drives.step(torque, rate, inertia), n, r)

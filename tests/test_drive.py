@@ -116,11 +116,15 @@ def _reference_step(d, state, command, omega, inertia):
     return out, tau_m, friction
 
 
-def test_drive_step_equals_the_array_formulas_bit_for_bit():
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python floats"])
+def test_drive_step_equals_the_array_formulas_bit_for_bit(compiled):
     config = {"a": {"torque_constant": 0.1, "current_limit": 3.0, "current_time_constant": 4e-4,
                     "coulomb_friction": 0.01, "viscous_friction": 2e-5, "command_delay": 2e-3},
               "b": {"torque_constant": 0.05, "coulomb_friction": 0.02}}
     d = Drives(config, ["a", "b"], H)
+    if compiled and not d.compiled:
+        pytest.skip("numba is not installed")
+    d.compiled = compiled
     state = {"line": [np.zeros(2) for _ in range(d.delay_steps + 1)], "k": 0,
              "current": np.zeros(2)}
     rng = np.random.default_rng(5)
@@ -128,7 +132,12 @@ def test_drive_step_equals_the_array_formulas_bit_for_bit():
         command = rng.normal(0.0, 0.4, 2) if k % 7 else np.zeros(2)
         omega = rng.normal(0.0, 2.0, 2) if k % 5 else np.array([0.0, -0.0])
         inertia = rng.uniform(1e-4, 1e-2, 2)
-        got = d.step(command if k % 2 else command.tolist(), omega, inertia)
+        if k % 3 == 0:                # the plant's call: the rate as a nodal entry
+            nodal = np.concatenate([omega[::-1], [7.0]])
+            got = d.step_nodal(command, nodal, np.array([1, 0]), inertia)
+            omega = omega + 0.0
+        else:
+            got = d.step(command if k % 2 else command.tolist(), omega, inertia)
         ref = _reference_step(d, state, command, omega, inertia)
         for a, b, what in zip((got, d.motor_torque, d.friction, d.current),
                               (*ref, state["current"]), ("torque", "motor", "friction", "current")):

@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 
+from . import kernels
 from .errors import ConfigurationError
 
 #: Keys of one drive, with their defaults (the ideal source) and meaning.
@@ -100,6 +101,13 @@ class Drives:
         self.ideal = (not np.any(col["current_time_constant"]) and not np.any(self.coulomb)
                       and not np.any(self.viscous) and self.delay_steps == 0
                       and not np.any(np.isfinite(self.i_max)))
+        #: Step with :func:`~flexmech_ros.core.kernels.drive_step` (numba installed): one call
+        #: per step; else Python floats (the same arithmetic, bit for bit).
+        self.compiled = not self.ideal and kernels.available()
+        self._params_array = np.column_stack([
+            self.k_t, self.i_max, self._mean, self._decay, self.viscous, self.coulomb,
+            self._delay_each, np.full(len(self.names), h)])
+        self._no_dofs = np.zeros(0, dtype=np.int64)
         self.reset()
 
     def reset(self):
@@ -109,6 +117,8 @@ class Drives:
         self._motor = np.zeros(n)
         self._friction = np.zeros(n)
         self._line = [[0.0] * n for _ in range(self.delay_steps + 1)]
+        self._line_array = np.zeros((self.delay_steps + 1, n))
+        self._current_array = np.zeros(n)
         self._k = 0
         # per input, as floats: a drive's step is a few scalar operations (numpy calls on
         # arrays of one or two inputs would cost more than the arithmetic)
@@ -118,7 +128,7 @@ class Drives:
     @property
     def current(self):
         """Motor current of each drive at the end of the last step [A], shape (n_in,)."""
-        return np.array(self._current)
+        return self._current_array.copy() if self.compiled else np.array(self._current)
 
     @property
     def motor_torque(self):
@@ -148,6 +158,10 @@ class Drives:
         if self.ideal:
             self._motor = np.array(command, dtype=float)
             return self._motor
+        if self.compiled:
+            return self._compiled_step(np.asarray(command, dtype=float),
+                                       np.asarray(omega, dtype=float), self._no_dofs,
+                                       np.asarray(inertia, dtype=float))
         k, line, h, current = self._k, self._line, self.dt, self._current
         n_line = len(line)
         line[k % n_line] = command.tolist() if command.__class__ is np.ndarray else \
@@ -170,3 +184,19 @@ class Drives:
             j += 1
         self._motor, self._friction = tau_ms, frictions
         return np.array(out)
+
+    def step_nodal(self, command, rates, dofs, inertia):
+        """:meth:`step` with each joint's rate the entry ``dofs[j]`` of the nodal rates
+        ``rates`` (plus 0.0: ``B.T @ rates`` for an input matrix ``B`` that selects them).
+        ``dofs`` (n_in,) int64; ``command``, ``inertia`` float arrays."""
+        if self.ideal or not self.compiled:
+            return self.step(command, [rates[d] + 0.0 for d in dofs], inertia)
+        return self._compiled_step(command, rates, dofs, inertia)
+
+    def _compiled_step(self, command, rate, dofs, inertia):
+        out = np.empty((3, len(self.names)))
+        kernels.drive_step(command, rate, dofs, inertia, self._params_array, self._line_array,
+                           self._k, self._current_array, out)
+        self._k += 1
+        self._motor, self._friction = out[1], out[2]
+        return out[0]

@@ -33,12 +33,21 @@ import numpy as np
 OK = 0
 
 _JITTED = []
+_EXACT = set()
 _STATE = {"compiled": False}
 
 
 def _jit(fn):
     """Mark ``fn`` for compilation by :func:`available` (it runs as Python until then)."""
     _JITTED.append(fn.__name__)
+    return fn
+
+
+def _jit_exact(fn):
+    """:func:`_jit` without ``fastmath``: IEEE arithmetic in the written order (no contraction
+    to fused multiply-adds), as Python's floats compute it."""
+    _JITTED.append(fn.__name__)
+    _EXACT.add(fn.__name__)
     return fn
 
 
@@ -51,7 +60,8 @@ def available():
 
         flags = {"reassoc", "contract"}
         for name in _JITTED:                         # callees first: numba binds globals at compile
-            globals()[name] = numba.njit(cache=True, nogil=True, fastmath=flags)(globals()[name])
+            fastmath = False if name in _EXACT else flags
+            globals()[name] = numba.njit(cache=True, nogil=True, fastmath=fastmath)(globals()[name])
         _warm_up()
         _STATE["compiled"] = True
     return True
@@ -723,6 +733,52 @@ def sense_state(k, r, b, bd, pos, vel, x, tau, disturbance, values, slopes, fill
                        misc)
 
 
+# -- the motor drives' step ------------------------------------------------------------------
+#: Columns of the drives' parameters (n_in, 8): torque constant, current limit, mean and end
+#: factors of the current's decay over a step, viscous and Coulomb friction, command delay
+#: [steps], physics step [s].
+D_KT, D_IMAX, D_MEAN, D_DECAY, D_VISCOUS, D_COULOMB, D_DELAY, D_H = range(8)
+
+
+@_jit_exact
+def drive_step(command, rate, dofs, inertia, params, line, k, current, out):
+    """One step of every drive (see :mod:`~flexmech_ros.core.drive`): the ``command`` (n_in,)
+    into row ``k mod`` of the delay ``line``, then per input the delayed current reference,
+    the exact current loop (``current`` updated), the motor torque and the friction at the
+    joint's rate: ``rate[dofs[j]] + 0.0`` (the nodal rates and the DOF ``B`` selects), or
+    ``rate[j]`` when ``dofs`` is empty. Rows of ``out`` (3, n_in): the torque on the joints,
+    the motor torques, the frictions. Python's ``min``/``max`` as comparisons, in their order."""
+    n_line = line.shape[0]
+    for j in range(command.shape[0]):
+        line[k % n_line, j] = command[j]
+    for j in range(command.shape[0]):
+        kt, i_max, mean, decay = params[j, D_KT], params[j, D_IMAX], params[j, D_MEAN], \
+            params[j, D_DECAY]
+        b, fc, d, h = params[j, D_VISCOUS], params[j, D_COULOMB], int(params[j, D_DELAY]), \
+            params[j, D_H]
+        delayed = line[(k - d) % n_line, j] if k >= d else 0.0
+        i_ref = delayed / kt
+        lo = -i_max
+        if lo > i_ref:                     # max(i_ref, -i_max)
+            i_ref = lo
+        if i_max < i_ref:                  # min(., i_max)
+            i_ref = i_max
+        i = current[j]
+        current[j] = i_ref + (i - i_ref) * decay
+        tau_m = kt * (i_ref + (i - i_ref) * mean)
+        w = rate[dofs[j]] + 0.0 if dofs.shape[0] > 0 else rate[j]
+        stop = inertia[j] * w / h + tau_m - b * w
+        lo = -fc
+        if lo > stop:
+            stop = lo
+        if fc < stop:
+            stop = fc
+        friction = b * w + stop
+        out[0, j] = tau_m - friction
+        out[1, j] = tau_m
+        out[2, j] = friction
+
+
 def _warm_up():
     """Compile (or load) the kernels for the argument types of the tables and sensors, on dummies:
     a plant's first step must not wait for the compiler."""
@@ -743,6 +799,8 @@ def _warm_up():
     sample(*[np.zeros((1, 1))] * 6)
     encoder_post(np.zeros((0, 2)), vec, vec, np.zeros(1, i8), vec, np.zeros((0, 1)), 1,
                  np.zeros((0, 2)))
+    drive_step(vec, vec, np.zeros(0, i8), vec, np.ones((1, 8)), np.zeros((1, 1)), 0, vec,
+               np.zeros((3, 1)))
     ibuf = np.zeros(SENSE_HEADER + 1, i8)         # no groups, no channels: misc only
     ibuf[H_BLOCK] = 1
     sense_kin(1, vec, vec, vec, vec, vec, vec, ibuf, np.zeros(4), np.zeros(0))

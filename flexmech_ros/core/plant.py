@@ -316,11 +316,11 @@ class Plant:
         self._B = mech.input_matrix
         if not self.drives.ideal:
             self._step_inertia = self._joint_step_inertia()
-            self._drive_args = self._step_inertia.tolist()
+            self._drive_args = np.ascontiguousarray(self._step_inertia, dtype=float)
             #: The nodal DOF of each input's rate when ``B`` selects it (``B.T @ b_dot`` is then
             #: that entry, its zero positive), else None: the product.
             cols = [np.flatnonzero(self._B[:, k]) for k in range(mech.n_in)]
-            self._rate_dofs = [int(c[0]) for c in cols] if all(
+            self._rate_dofs = np.array([c[0] for c in cols], dtype=np.int64) if all(
                 len(c) == 1 and self._B[c[0], k] == 1.0 for k, c in enumerate(cols)) else None
         self.sensors = None
         sensor_config = _section(sensors, "sensors")
@@ -491,8 +491,9 @@ class Plant:
                 self.tau = self._latched
             else:
                 bd, dofs = self._kin[1], self._rate_dofs
-                omega = self._B.T @ bd if dofs is None else [bd[d] + 0.0 for d in dofs]
-                self.tau = self.drives.step(self._latched, omega, self._drive_args)
+                self.tau = self.drives.step(self._latched, self._B.T @ bd, self._drive_args) \
+                    if dofs is None else self.drives.step_nodal(self._latched, bd, dofs,
+                                                                self._drive_args)
             self._latched = self.applied_torque()
             x_before, chart_before = self.sim.x.copy(), self.sim.chart
             try:

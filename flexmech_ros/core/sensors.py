@@ -414,7 +414,9 @@ class SensorSuite:
                     cf[c0 + i, kernels.F_ENC, 1:] = g.res[i], g.span[i]
                     ring = max(ring, ch.window + 1)
             self._rows.append(slice(c0, c0 + n))
-            self._builders.append(self._builder(g, n))
+            #: What a Reading of the group needs: its names; accelerometers: (name, gyro) each.
+            self._builders.append(g.names if g.kind < 2 else
+                                  [(ch.name, ch.gyro) for ch in g.channels])
             c0, col = c0 + n, col + n * w
         #: Samples waiting for their release: per group a ring of ``slots`` (grows when full).
         slots = max([g.lag // g.every + 2 for g in groups], default=1)
@@ -483,41 +485,6 @@ class SensorSuite:
         cf[rows, kernels.F_OFFSET, :w] = g.offset
         self._ci[rows, kernels.C_MODE] = g.mode
         self._gi[j, kernels.G_FAULTED] = g.faulted
-
-    def _builder(self, g, n):
-        """``build(stamp, out, at)``: the Readings of group ``g``'s values released into
-        ``out[at:at + n width]`` (row by row; one group at one stamp)."""
-        names = g.names
-        if g.kind == 0:
-            def build(stamp, out, at):
-                r = _new(Reading)
-                _set(r, "__dict__", {"kind": "encoders", "stamp": stamp, "names": names[:],
-                                     "position": out[at:at + 2 * n:2],
-                                     "velocity": out[at + 1:at + 2 * n:2], "value": None,
-                                     "angular_rate": None})
-                return [r]
-        elif g.kind == 1:
-            def build(stamp, out, at):
-                r = _new(Reading)
-                _set(r, "__dict__", {"kind": "strain", "stamp": stamp, "names": names[:],
-                                     "position": None, "velocity": None,
-                                     "value": out[at:at + n], "angular_rate": None})
-                return [r]
-        else:
-            gyros = [(name, s.gyro) for name, s in zip(names, g.channels)]
-
-            def build(stamp, out, at):
-                readings = []
-                for name, gyro in gyros:
-                    r = _new(Reading)
-                    _set(r, "__dict__", {"kind": "accel", "stamp": stamp, "names": [name],
-                                         "position": None, "velocity": None,
-                                         "value": out[at:at + 2],
-                                         "angular_rate": out.item(at + 2) if gyro else None})
-                    readings.append(r)
-                    at += 3
-                return readings
-        return build
 
     @classmethod
     def from_yaml(cls, path, mech, dt, **kw):
@@ -664,11 +631,16 @@ class SensorSuite:
         """
         if not self.compiled:
             return None
-        k = self._step_of(t)
+        k = round(t / self.dt)
+        if not self._ready or abs(t / self.dt - k) > 1e-6 or (
+                self._step is not None and k <= self._step):
+            self._step_of(t)              # raises
         if k < (self._first(k) if self._next is None else self._next):
             self._step = k
             return []
-        stores = None if table is None or table.geometric else table._stores()
+        stores = None if table is None or table.geometric else table._bound
+        if stores is None or stores[3] is not table.table._stores:
+            stores = None if table is None or table.geometric else table._stores()
         if stores is not None:
             tables = (stores[0], stores[1], stores[2], table.grid, table.dims, table.dofmap)
         elif self._needs_bdd(k):
@@ -735,23 +707,42 @@ class SensorSuite:
 
     def _built(self, out, n):
         """The Readings of the ``n`` records of the last compiled step, values in ``out``."""
-        recs, dt = self._recs[:n].tolist(), self.dt
-        if n == 1:
-            s, _, j, at = recs[0]
-            return self._builders[j](s * dt, out, at)
-        readings, i, builders = [], 0, self._builders
+        recs, dt, groups = self._recs[:n].tolist(), self.dt, self._groups
+        readings = []
+        i = 0
         while i < n:
             s, kind, j, at = recs[i]
             e = i + 1
             while e < n and recs[e][0] == s and recs[e][1] == kind:
                 e += 1
-            if e == i + 1:
-                readings += builders[j](s * dt, out, at)
-            else:                         # groups of several rates met: one Reading
-                groups = self._groups
+            if e > i + 1:                 # groups of several rates met: one Reading
                 readings += self._readings(s * dt, kind, [
                     (groups[jj], out[aa:aa + len(groups[jj].channels) * groups[jj].width].reshape(
                         -1, groups[jj].width)) for _, _, jj, aa in recs[i:e]])
+            elif kind == 2:
+                stamp = s * dt
+                for name, gyro in self._builders[j]:
+                    r = _new(Reading)
+                    _set(r, "__dict__", {"kind": "accel", "stamp": stamp, "names": [name],
+                                         "position": None, "velocity": None,
+                                         "value": out[at:at + 2],
+                                         "angular_rate": out.item(at + 2) if gyro else None})
+                    readings.append(r)
+                    at += 3
+            else:
+                names = self._builders[j]
+                m = len(names)
+                r = _new(Reading)
+                if kind == 0:
+                    _set(r, "__dict__", {"kind": "encoders", "stamp": s * dt, "names": names[:],
+                                         "position": out[at:at + 2 * m:2],
+                                         "velocity": out[at + 1:at + 2 * m:2], "value": None,
+                                         "angular_rate": None})
+                else:
+                    _set(r, "__dict__", {"kind": "strain", "stamp": s * dt, "names": names[:],
+                                         "position": None, "velocity": None,
+                                         "value": out[at:at + m], "angular_rate": None})
+                readings.append(r)
             i = e
         return readings
 
