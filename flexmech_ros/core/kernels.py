@@ -15,7 +15,10 @@ Around the step, each a few dozen numpy calls' work in one call, with the numpy 
 beside it (taken when numba is absent or a cell is not filled; ``tests/test_fast_paths.py``
 holds the two equal): the nodal kinematics and the state derivative on a term table
 (:class:`TermKernels`, for :meth:`~flexmech_ros.core.tables.TermTable.nodal` and the plant's
-accelerations), and the sensors' true values and sampling (:mod:`~flexmech_ros.core.sensors`).
+accelerations), and the sensors' step (:func:`sense_kin`, :func:`sense_state`: true values,
+noise, quantization, counts, queues, faults and release of every sensor that samples, in one
+call, :mod:`~flexmech_ros.core.sensors`). :func:`drive_step` is the motor drives' step, compiled
+without ``fastmath``: Python's float arithmetic bit for bit (:mod:`~flexmech_ros.core.drive`).
 
 numba is imported, and the functions compiled (or loaded from numba's on-disk cache, next to
 this file), when the first :class:`CompiledStep` or sensor suite is made: :func:`available`.

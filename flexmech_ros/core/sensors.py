@@ -104,6 +104,12 @@ class Reading:
 _new, _set = object.__new__, object.__setattr__
 
 
+def _fields(kind, names):
+    """A Reading's fields (``__dict__``) but its stamp and values."""
+    return {"kind": kind, "stamp": None, "names": names, "position": None, "velocity": None,
+            "value": None, "angular_rate": None}
+
+
 def _reading(kind, stamp, names, position=None, velocity=None, value=None, angular_rate=None):
     """``Reading(...)`` without the frozen dataclass's per-field ``__setattr__`` calls (the
     same object, a fifth of the cost: a step makes several)."""
@@ -414,9 +420,10 @@ class SensorSuite:
                     cf[c0 + i, kernels.F_ENC, 1:] = g.res[i], g.span[i]
                     ring = max(ring, ch.window + 1)
             self._rows.append(slice(c0, c0 + n))
-            #: What a Reading of the group needs: its names; accelerometers: (name, gyro) each.
-            self._builders.append(g.names if g.kind < 2 else
-                                  [(ch.name, ch.gyro) for ch in g.channels])
+            #: The fields of the group's Reading and its sensors; accelerometers: of each, and
+            #: whether it has a gyro.
+            self._builders.append((_fields(KINDS[g.kind], g.names), n) if g.kind < 2 else
+                                  [(_fields("accel", [ch.name]), ch.gyro) for ch in g.channels])
             c0, col = c0 + n, col + n * w
         #: Samples waiting for their release: per group a ring of ``slots`` (grows when full).
         slots = max([g.lag // g.every + 2 for g in groups], default=1)
@@ -721,27 +728,25 @@ class SensorSuite:
                         -1, groups[jj].width)) for _, _, jj, aa in recs[i:e]])
             elif kind == 2:
                 stamp = s * dt
-                for name, gyro in self._builders[j]:
+                for fields, gyro in self._builders[j]:
+                    d = fields.copy()     # kind, names, ... of this accelerometer
+                    d["stamp"], d["names"], d["value"] = stamp, d["names"][:], out[at:at + 2]
+                    if gyro:
+                        d["angular_rate"] = out.item(at + 2)
                     r = _new(Reading)
-                    _set(r, "__dict__", {"kind": "accel", "stamp": stamp, "names": [name],
-                                         "position": None, "velocity": None,
-                                         "value": out[at:at + 2],
-                                         "angular_rate": out.item(at + 2) if gyro else None})
+                    _set(r, "__dict__", d)
                     readings.append(r)
                     at += 3
             else:
-                names = self._builders[j]
-                m = len(names)
-                r = _new(Reading)
+                fields, m = self._builders[j]
+                d = fields.copy()
+                d["stamp"], d["names"] = s * dt, d["names"][:]
                 if kind == 0:
-                    _set(r, "__dict__", {"kind": "encoders", "stamp": s * dt, "names": names[:],
-                                         "position": out[at:at + 2 * m:2],
-                                         "velocity": out[at + 1:at + 2 * m:2], "value": None,
-                                         "angular_rate": None})
+                    d["position"], d["velocity"] = out[at:at + 2 * m:2], out[at + 1:at + 2 * m:2]
                 else:
-                    _set(r, "__dict__", {"kind": "strain", "stamp": s * dt, "names": names[:],
-                                         "position": None, "velocity": None,
-                                         "value": out[at:at + m], "angular_rate": None})
+                    d["value"] = out[at:at + m]
+                r = _new(Reading)
+                _set(r, "__dict__", d)
                 readings.append(r)
             i = e
         return readings
