@@ -15,7 +15,10 @@ Around the step, each a few dozen numpy calls' work in one call, with the numpy 
 beside it (taken when numba is absent or a cell is not filled; ``tests/test_fast_paths.py``
 holds the two equal): the nodal kinematics and the state derivative on a term table
 (:class:`TermKernels`, for :meth:`~flexmech_ros.core.tables.TermTable.nodal` and the plant's
-accelerations), and the sensors' true values and sampling (:mod:`~flexmech_ros.core.sensors`).
+accelerations), and the sensors' step (:func:`sense_kin`, :func:`sense_state`: true values,
+noise, quantization, counts, queues, faults and release of every sensor that samples, in one
+call, :mod:`~flexmech_ros.core.sensors`). :func:`drive_step` is the motor drives' step, compiled
+without ``fastmath``: Python's float arithmetic bit for bit (:mod:`~flexmech_ros.core.drive`).
 
 numba is imported, and the functions compiled (or loaded from numba's on-disk cache, next to
 this file), when the first :class:`CompiledStep` or sensor suite is made: :func:`available`.
@@ -33,12 +36,21 @@ import numpy as np
 OK = 0
 
 _JITTED = []
+_EXACT = set()
 _STATE = {"compiled": False}
 
 
 def _jit(fn):
     """Mark ``fn`` for compilation by :func:`available` (it runs as Python until then)."""
     _JITTED.append(fn.__name__)
+    return fn
+
+
+def _jit_exact(fn):
+    """:func:`_jit` without ``fastmath``: IEEE arithmetic in the written order (no contraction
+    to fused multiply-adds), as Python's floats compute it."""
+    _JITTED.append(fn.__name__)
+    _EXACT.add(fn.__name__)
     return fn
 
 
@@ -51,7 +63,8 @@ def available():
 
         flags = {"reassoc", "contract"}
         for name in _JITTED:                         # callees first: numba binds globals at compile
-            globals()[name] = numba.njit(cache=True, nogil=True, fastmath=flags)(globals()[name])
+            fastmath = False if name in _EXACT else flags
+            globals()[name] = numba.njit(cache=True, nogil=True, fastmath=fastmath)(globals()[name])
         _warm_up()
         _STATE["compiled"] = True
     return True
@@ -469,6 +482,306 @@ def encoder_post(v, angle0, res, window, span, history, i, out):
         out[e, 1] = (counts - history[e, (i - window[e]) % m]) * res[e] / span[e]
 
 
+# -- the sensors' step: sampling, errors, queueing and release in one call --------------------
+#: Statuses of :func:`sense_kin` and :func:`sense_state` below 0 (>= 0: the records written).
+#: Before any change of state: a group due to sample has used its block of noise
+#: (:data:`SENSE_REFILL`), a group's queue is full (:data:`SENSE_FULL`), the cell of ``q`` is
+#: not filled (:data:`SENSE_NO_CELL`). ``SENSE_NONFINITE - g``: group ``g`` sampled a
+#: non-finite value (the groups before it sampled, nothing was released).
+SENSE_REFILL, SENSE_FULL, SENSE_NO_CELL, SENSE_NONFINITE = -1, -2, -3, -4
+#: Columns of the group table ``gi`` (G, 14): kind, steps per sample, steps of delay, first
+#: channel row, channels, width, first noise column, counting encoders; then the state:
+#: noise rows drawn, queue head and length, a value released since the reset, samples since
+#: the reset (encoders), a fault set.
+(G_KIND, G_EVERY, G_LAG, G_C0, G_N, G_WIDTH, G_NOISE, G_COUNTED, G_DRAWN, G_HEAD, G_COUNT,
+ G_LAST, G_I, G_FAULTED) = range(14)
+#: Columns of the channel table ``ci`` (N, 3): index of its true value (encoders: the joint),
+#: fault mode, velocity window (encoders).
+C_TRUTH, C_MODE, C_WINDOW = range(3)
+#: Rows of the channel floats ``cf`` (N, 7, 3): bias, sigma, quantization, fault offset, last
+#: released value, the sample being taken, ``(angle0, resolution, window time)`` (encoders).
+F_BIAS, F_SIGMA, F_QUANT, F_OFFSET, F_LAST, F_SAMPLE, F_ENC = range(7)
+_F_DEAD, _F_STUCK = 1, 2          # as sampling.FAULTS
+
+
+#: Entries of the header of the sensors' integer buffer (its first :data:`SENSE_HEADER`):
+#: groups, channels, gauges, accelerometers, width of the encoders' count rings, noise
+#: columns, queue slots, noise rows.
+H_GROUPS, H_CHANNELS, H_GAUGES, H_ACCELS, H_RING, H_COLS, H_SLOTS, H_BLOCK = range(8)
+SENSE_HEADER = 8
+
+
+def sense_layout(header):
+    """The arrays of the sensors' integer and float buffers, in order: two lists of ``(name,
+    shape)`` (the integers after the header). :func:`_sense_unpack` reads them so.
+
+    Integers: the group table ``gi``, the channel table ``ci``, the gauges' and the
+    accelerometers' element DOFs, ``misc`` (the next step to call), the queues' sample steps
+    ``fstep`` (slots, groups) and the release records ``recs``. Floats: the channel floats
+    ``cf``, the encoders' count rings ``history``, the gauges' and accelerometers' weights,
+    gravity in the element frame, the noise blocks, the queues' values ``fval``.
+    """
+    G, N, NG, NA, H, COLS, C, B = (int(v) for v in header[:SENSE_HEADER])
+    ints = [("gi", (G, 14)), ("ci", (N, 3)), ("gdofs", (NG, 6)), ("adofs", (NA, 6)),
+            ("misc", (1,)), ("fstep", (C, G)), ("recs", (C * G, 4))]
+    floats = [("cf", (N, 7, 3)), ("history", (N, H)), ("gweights", (NG, 3, 6)),
+              ("aweights", (NA, 3, 4, 18)), ("gravity", (2, 2)), ("noise", (B, COLS)),
+              ("fval", (C, N, 3))]
+    return ints, floats
+
+
+@_jit
+def _sense_unpack(ib, fb):
+    """The arrays of :func:`sense_layout` as views of the buffers ``ib``, ``fb``."""
+    G, N, NG, NA, H, COLS, C, B = ib[0], ib[1], ib[2], ib[3], ib[4], ib[5], ib[6], ib[7]
+    o = SENSE_HEADER
+    gi = ib[o:o + G * 14].reshape((G, 14))
+    o += G * 14
+    ci = ib[o:o + N * 3].reshape((N, 3))
+    o += N * 3
+    gdofs = ib[o:o + NG * 6].reshape((NG, 6))
+    o += NG * 6
+    adofs = ib[o:o + NA * 6].reshape((NA, 6))
+    o += NA * 6
+    misc = ib[o:o + 1]
+    o += 1
+    fstep = ib[o:o + C * G].reshape((C, G))
+    o += C * G
+    recs = ib[o:o + C * G * 4].reshape((C * G, 4))
+    o = 0
+    cf = fb[o:o + N * 21].reshape((N, 7, 3))
+    o += N * 21
+    history = fb[o:o + N * H].reshape((N, H))
+    o += N * H
+    gw = fb[o:o + NG * 18].reshape((NG, 3, 6))
+    o += NG * 18
+    aw = fb[o:o + NA * 216].reshape((NA, 3, 4, 18))
+    o += NA * 216
+    gravity = fb[o:o + 4].reshape((2, 2))
+    o += 4
+    noise = fb[o:o + B * COLS].reshape((B, COLS))
+    o += B * COLS
+    fval = fb[o:o + C * N * 3].reshape((C, N, 3))
+    return gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval
+
+
+@_jit
+def _sense_check(k, gi, n_block, n_slots, need):
+    """Which kinds sample at step ``k`` into ``need`` (3,), or a status that stops the step
+    before any change: :data:`SENSE_REFILL`, :data:`SENSE_FULL`."""
+    need[0] = need[1] = need[2] = 0
+    for g in range(gi.shape[0]):
+        if k % gi[g, G_EVERY] == 0:
+            if gi[g, G_DRAWN] >= n_block:
+                return SENSE_REFILL
+            if gi[g, G_COUNT] >= n_slots:
+                return SENSE_FULL
+            need[gi[g, G_KIND]] = 1
+    return 0
+
+
+@_jit
+def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs, misc):
+    """Sample the groups due at ``k`` from the true values (encoders: ``pos``, ``vel`` at their
+    joint; gauges ``gt`` (n_g, 1); accelerometers ``at`` (n_a, 3)), queue the samples, release
+    the due ones (faults applied) into ``out`` in (stamp, group) order, channel by channel,
+    one record ``(step, kind, group, first index in out)`` each in ``recs``; ``misc[0]``: the
+    next step at which a group samples or a sample is due. Returns the records, or
+    ``SENSE_NONFINITE - g``."""
+    n_slots = fval.shape[0]
+    m = history.shape[1]
+    n_groups = gi.shape[0]
+    misc[0] = 0
+    for g in range(n_groups):
+        if k % gi[g, G_EVERY] != 0:
+            continue
+        kind, c0, n, w = gi[g, G_KIND], gi[g, G_C0], gi[g, G_N], gi[g, G_WIDTH]
+        row, off = gi[g, G_DRAWN], gi[g, G_NOISE]
+        gi[g, G_DRAWN] = row + 1
+        for c in range(c0, c0 + n):
+            t = ci[c, C_TRUTH]
+            for j in range(w):
+                if kind == 0:
+                    tv = pos[t] if j == 0 else vel[t]
+                elif kind == 1:
+                    tv = gt[t, 0]
+                else:
+                    tv = at[t, j]
+                v = tv + cf[c, F_BIAS, j] + cf[c, F_SIGMA, j] * noise[row, off + (c - c0) * w + j]
+                q = cf[c, F_QUANT, j]
+                cf[c, F_SAMPLE, j] = q * np.rint(v / q) if q > 0.0 else v
+        if gi[g, G_COUNTED] != 0:
+            i = gi[g, G_I] + 1
+            gi[g, G_I] = i
+            for c in range(c0, c0 + n):
+                a0, res, span = cf[c, F_ENC, 0], cf[c, F_ENC, 1], cf[c, F_ENC, 2]
+                counts = np.floor((cf[c, F_SAMPLE, 0] - a0) / res)     # a float: NaN stays NaN
+                history[c, i % m] = counts
+                cf[c, F_SAMPLE, 0] = a0 + counts * res
+                cf[c, F_SAMPLE, 1] = (counts - history[c, (i - ci[c, C_WINDOW]) % m]) * res / span
+        for c in range(c0, c0 + n):
+            for j in range(w):
+                if not math.isfinite(cf[c, F_SAMPLE, j]):
+                    return SENSE_NONFINITE - g
+        slot = (gi[g, G_HEAD] + gi[g, G_COUNT]) % n_slots
+        for c in range(c0, c0 + n):
+            for j in range(w):
+                fval[slot, c, j] = cf[c, F_SAMPLE, j]
+        fstep[slot, g] = k
+        gi[g, G_COUNT] += 1
+    n_rec = 0
+    o = 0
+    while True:
+        best, bs = -1, 0
+        for g in range(n_groups):
+            if gi[g, G_COUNT] > 0:
+                s = fstep[gi[g, G_HEAD], g]
+                if s + gi[g, G_LAG] <= k and (best < 0 or s < bs):
+                    best, bs = g, s
+        if best < 0:
+            break
+        g = best
+        h, c0, n, w = gi[g, G_HEAD], gi[g, G_C0], gi[g, G_N], gi[g, G_WIDTH]
+        faulted, has_last = gi[g, G_FAULTED] != 0, gi[g, G_LAST] != 0
+        recs[n_rec, 0], recs[n_rec, 1], recs[n_rec, 2], recs[n_rec, 3] = bs, gi[g, G_KIND], g, o
+        for c in range(c0, c0 + n):
+            mode = ci[c, C_MODE]
+            for j in range(w):
+                v = fval[h, c, j]
+                if faulted:
+                    v = v + cf[c, F_OFFSET, j]
+                    if mode == _F_DEAD:
+                        v = 0.0
+                    elif mode == _F_STUCK and has_last:
+                        v = cf[c, F_LAST, j]
+                cf[c, F_LAST, j] = v
+                out[o] = v
+                o += 1
+        gi[g, G_LAST] = 1
+        n_rec += 1
+        gi[g, G_HEAD] = (h + 1) % n_slots
+        gi[g, G_COUNT] -= 1
+    nxt = k + 1
+    first = True
+    for g in range(n_groups):
+        e = gi[g, G_EVERY]
+        cand = (k // e + 1) * e
+        if gi[g, G_COUNT] > 0:
+            due = fstep[gi[g, G_HEAD], g] + gi[g, G_LAG]
+            if due < cand:
+                cand = due
+        if first or cand < nxt:
+            nxt, first = cand, False
+    misc[0] = nxt
+    return n_rec
+
+
+@_jit
+def sense_kin(k, r, u, bd, bdd, pos, vel, ibuf, fbuf, out):
+    """The sensors' step ``k`` from the kinematics ``r``, ``u``, ``bd``, ``bdd``, ``pos``, ``vel``
+    (see :meth:`SensorSuite.update`) and their buffers (:func:`sense_layout`): true values of
+    the kinds that sample (gauges as :func:`strain_truth`, accelerometers as
+    :func:`accel_truth`), then :func:`_sense_rest`."""
+    gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval = \
+        _sense_unpack(ibuf, fbuf)
+    need = np.zeros(3, np.int64)
+    status = _sense_check(k, gi, noise.shape[0], fval.shape[0], need)
+    if status < 0:
+        return status
+    gt = np.empty((gdofs.shape[0], 1))
+    at = np.empty((adofs.shape[0], 3))
+    if need[1] != 0:
+        strain_truth(r, u, gdofs, gw, gt)
+    if need[2] != 0:
+        accel_truth(r, u, bdd, bd, adofs, aw, gravity, at)
+    return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
+                       misc)
+
+
+@_jit
+def sense_state(k, r, b, bd, pos, vel, x, tau, disturbance, values, slopes, filled, grid, dims,
+                dofmap, ibuf, fbuf, out):
+    """:func:`sense_kin` from the plant's state: ``u = b - r``, and, when an accelerometer
+    samples, ``bdd`` from the state derivative under ``tau + disturbance``
+    (:func:`state_derivative`, :func:`nodal_kinematics` on the term table, as
+    :meth:`~flexmech_ros.core.plant.Plant.kinematics`); :data:`SENSE_NO_CELL` when its cell is
+    not filled."""
+    gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval = \
+        _sense_unpack(ibuf, fbuf)
+    need = np.zeros(3, np.int64)
+    status = _sense_check(k, gi, noise.shape[0], fval.shape[0], need)
+    if status < 0:
+        return status
+    nf = r.shape[0]
+    gt = np.empty((gdofs.shape[0], 1))
+    at = np.empty((adofs.shape[0], 3))
+    if need[1] != 0 or need[2] != 0:
+        u = np.empty(nf)
+        for i in range(nf):
+            u[i] = b[i] - r[i]
+        if need[2] != 0:
+            v = np.empty(tau.shape[0])
+            for i in range(tau.shape[0]):
+                v[i] = tau[i] + disturbance[i]
+            x_dot = np.empty(2 * dims[4])
+            if state_derivative(x, v, values, slopes, filled, grid, dims, x_dot) != OK:
+                return SENSE_NO_CELL
+            jet = np.empty((6, nf))
+            if nodal_kinematics(x, x_dot, values, slopes, filled, grid, dims, dofmap, jet) != OK:
+                return SENSE_NO_CELL
+            accel_truth(r, u, jet[5], bd, adofs, aw, gravity, at)
+        if need[1] != 0:
+            strain_truth(r, u, gdofs, gw, gt)
+    return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
+                       misc)
+
+
+# -- the motor drives' step ------------------------------------------------------------------
+#: Columns of the drives' parameters (n_in, 8): torque constant, current limit, mean and end
+#: factors of the current's decay over a step, viscous and Coulomb friction, command delay
+#: [steps], physics step [s].
+D_KT, D_IMAX, D_MEAN, D_DECAY, D_VISCOUS, D_COULOMB, D_DELAY, D_H = range(8)
+
+
+@_jit_exact
+def drive_step(command, rate, dofs, inertia, params, line, k, current, out):
+    """One step of every drive (see :mod:`~flexmech_ros.core.drive`): the ``command`` (n_in,)
+    into row ``k mod`` of the delay ``line``, then per input the delayed current reference,
+    the exact current loop (``current`` updated), the motor torque and the friction at the
+    joint's rate: ``rate[dofs[j]] + 0.0`` (the nodal rates and the DOF ``B`` selects), or
+    ``rate[j]`` when ``dofs`` is empty. Rows of ``out`` (3, n_in): the torque on the joints,
+    the motor torques, the frictions. Python's ``min``/``max`` as comparisons, in their order."""
+    n_line = line.shape[0]
+    for j in range(command.shape[0]):
+        line[k % n_line, j] = command[j]
+    for j in range(command.shape[0]):
+        kt, i_max, mean, decay = params[j, D_KT], params[j, D_IMAX], params[j, D_MEAN], \
+            params[j, D_DECAY]
+        b, fc, d, h = params[j, D_VISCOUS], params[j, D_COULOMB], int(params[j, D_DELAY]), \
+            params[j, D_H]
+        delayed = line[(k - d) % n_line, j] if k >= d else 0.0
+        i_ref = delayed / kt
+        lo = -i_max
+        if lo > i_ref:                     # max(i_ref, -i_max)
+            i_ref = lo
+        if i_max < i_ref:                  # min(., i_max)
+            i_ref = i_max
+        i = current[j]
+        current[j] = i_ref + (i - i_ref) * decay
+        tau_m = kt * (i_ref + (i - i_ref) * mean)
+        w = rate[dofs[j]] + 0.0 if dofs.shape[0] > 0 else rate[j]
+        stop = inertia[j] * w / h + tau_m - b * w
+        lo = -fc
+        if lo > stop:
+            stop = lo
+        if fc < stop:
+            stop = fc
+        friction = b * w + stop
+        out[0, j] = tau_m - friction
+        out[1, j] = tau_m
+        out[2, j] = friction
+
+
 def _warm_up():
     """Compile (or load) the kernels for the argument types of the tables and sensors, on dummies:
     a plant's first step must not wait for the compiler."""
@@ -489,6 +802,13 @@ def _warm_up():
     sample(*[np.zeros((1, 1))] * 6)
     encoder_post(np.zeros((0, 2)), vec, vec, np.zeros(1, i8), vec, np.zeros((0, 1)), 1,
                  np.zeros((0, 2)))
+    drive_step(vec, vec, np.zeros(0, i8), vec, np.ones((1, 8)), np.zeros((1, 1)), 0, vec,
+               np.zeros((3, 1)))
+    ibuf = np.zeros(SENSE_HEADER + 1, i8)         # no groups, no channels: misc only
+    ibuf[H_BLOCK] = 1
+    sense_kin(1, vec, vec, vec, vec, vec, vec, ibuf, np.zeros(4), np.zeros(0))
+    sense_state(1, vec, vec, vec, vec, vec, np.zeros(2), vec, vec, *cell[:3], cell[3], cell[4],
+                np.zeros(1, i8), ibuf, np.zeros(4), np.zeros(0))
 
 
 class CompiledStep:

@@ -321,6 +321,12 @@ class Plant:
         self._B = mech.input_matrix
         if not self.drives.ideal:
             self._step_inertia = self._joint_step_inertia()
+            self._drive_args = np.ascontiguousarray(self._step_inertia, dtype=float)
+            #: The nodal DOF of each input's rate when ``B`` selects it (``B.T @ b_dot`` is then
+            #: that entry, its zero positive), else None: the product.
+            cols = [np.flatnonzero(self._B[:, k]) for k in range(mech.n_in)]
+            self._rate_dofs = np.array([c[0] for c in cols], dtype=np.int64) if all(
+                len(c) == 1 and self._B[c[0], k] == 1.0 for k, c in enumerate(cols)) else None
         self.sensors = None
         sensor_config = _section(sensors, "sensors")
         if sensor_config:
@@ -493,7 +499,10 @@ class Plant:
             elif self.drives.ideal:
                 self.tau = self._latched
             else:
-                self.tau = self.drives.step(self._latched, self._B.T @ self._kin[1], self._step_inertia)
+                bd, dofs = self._kin[1], self._rate_dofs
+                self.tau = self.drives.step(self._latched, self._B.T @ bd, self._drive_args) \
+                    if dofs is None else self.drives.step_nodal(self._latched, bd, dofs,
+                                                                self._drive_args)
             self._latched = self.applied_torque()
             x_before, chart_before = self.sim.x.copy(), self.sim.chart
             try:
@@ -516,11 +525,21 @@ class Plant:
                 held = True
         if self.sensors is not None:
             try:
-                self.readings.extend(self.sensors.update(self.t, self.kinematics()))
+                self.readings.extend(self._sense())
             except FlexmechError as exc:            # a sensor never stops the plant
                 self._fault(f"sensors: {exc}")
                 held = True
         return not held
+
+    def _sense(self):
+        """The sensors' readings at the end of the step: from the state in one compiled call
+        (:meth:`~flexmech_ros.core.sensors.SensorSuite.sense`, nothing at a step where no sensor
+        samples or releases), else from :meth:`kinematics`."""
+        b, bd, r = self._kin
+        table = None if self.atlas is None else self.atlas.systems[self.sim.chart].table.kernels
+        out = self.sensors.sense(self.t, r, b, bd, self._pos, self._vel, self.sim.x, self.tau,
+                                 self.disturbance, table)
+        return self.sensors.update(self.t, self.kinematics()) if out is None else out
 
     @property
     def motor_torque(self):
