@@ -103,7 +103,7 @@ class Drives:
                       and not np.any(np.isfinite(self.i_max)))
         #: Step with :func:`~flexmech_ros.core.kernels.drive_step` (numba installed): one call
         #: per step; else Python floats (the same arithmetic, bit for bit).
-        self.compiled = not self.ideal and kernels.available()
+        self.compiled = not self.ideal and kernels.available("drive")
         self._params_array = np.column_stack([
             self.k_t, self.i_max, self._mean, self._decay, self.viscous, self.coulomb,
             self._delay_each, np.full(len(self.names), h)])

@@ -38,6 +38,7 @@ OK = 0
 _JITTED = []
 _EXACT = set()
 _STATE = {"compiled": False}
+_WARM = {}
 
 
 def _jit(fn):
@@ -54,8 +55,11 @@ def _jit_exact(fn):
     return fn
 
 
-def available():
-    """Compile the kernels (once per process); False when numba is not installed."""
+def available(group="physics"):
+    """Compile the kernels (once per process) and load ``group``'s (once: ``'physics'``, the
+    step, ``'sensors'`` or ``'drive'``) so that a first call does not wait for them; False
+    when numba is not installed. A process loads only the groups it uses (each kernel costs
+    about 0.1 s to load from numba's cache)."""
     if not _STATE["compiled"]:
         if importlib.util.find_spec("numba") is None:
             return False
@@ -65,8 +69,10 @@ def available():
         for name in _JITTED:                         # callees first: numba binds globals at compile
             fastmath = False if name in _EXACT else flags
             globals()[name] = numba.njit(cache=True, nogil=True, fastmath=fastmath)(globals()[name])
-        _warm_up()
         _STATE["compiled"] = True
+    if group not in _WARM:
+        _WARM[group] = True
+        _WARM_UP[group]()
     return True
 
 
@@ -458,30 +464,6 @@ def accel_truth(r, u, bdd, bd, dofs, weights, gravity_local, out):
         out[i, 2] = q3
 
 
-@_jit
-def sample(true, bias, sigma, noise, quantization, out):
-    """``true + bias + sigma noise``, rounded to the nearest multiple of ``quantization`` where it
-    is positive, into ``out`` (all shape (n, width); see :meth:`ChannelGroup.sample`)."""
-    for i in range(out.shape[0]):
-        for j in range(out.shape[1]):
-            v = true[i, j] + bias[i, j] + sigma[i, j] * noise[i, j]
-            q = quantization[i, j]
-            out[i, j] = q * np.rint(v / q) if q > 0.0 else v
-
-
-@_jit
-def encoder_post(v, angle0, res, window, span, history, i, out):
-    """Counting encoders' angles and rates from their sampled angles ``v[:, 0]`` into ``out``
-    (n, 2) (see :meth:`_EncoderGroup.post`); the counts go to column ``i`` of the ring
-    ``history``."""
-    m = history.shape[1]
-    for e in range(v.shape[0]):
-        counts = np.floor((v[e, 0] - angle0[e]) / res[e])          # a float: NaN stays NaN
-        history[e, i % m] = counts
-        out[e, 0] = angle0[e] + counts * res[e]
-        out[e, 1] = (counts - history[e, (i - window[e]) % m]) * res[e] / span[e]
-
-
 # -- the sensors' step: sampling, errors, queueing and release in one call --------------------
 #: Statuses of :func:`sense_kin` and :func:`sense_state` below 0 (>= 0: the records written).
 #: Before any change of state: a group due to sample has used its block of noise
@@ -782,33 +764,45 @@ def drive_step(command, rate, dofs, inertia, params, line, k, current, out):
         out[2, j] = friction
 
 
-def _warm_up():
-    """Compile (or load) the kernels for the argument types of the tables and sensors, on dummies:
-    a plant's first step must not wait for the compiler."""
+def _warm_physics():
     f8, i8 = np.float64, np.int64
     one, f4 = np.zeros((1, 1, 1)), np.float32
     etd2rk_step(np.zeros(2), np.zeros(1), one[0], one[0].astype(f4), one, np.zeros(1, np.uint8),
                 one, one.astype(f4), one.astype(f4), np.zeros(1, np.uint8), np.array([0.0, 0.01], f8),
                 np.zeros(13, i8), np.zeros((0, 2), i8), 1.0, np.zeros(2))
     zoh_step(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros(1))
-    cell = (one[0], one[0].astype(f4), np.zeros(1, np.uint8), np.array([0.0, 0.01]),
-            np.zeros(13, i8))
-    nodal_kinematics(np.zeros(2), np.zeros(2), *cell, np.zeros(1, i8), np.zeros((5, 1)))
+    nodal_kinematics(np.zeros(2), np.zeros(2), *_dummy_cell(), np.zeros(1, i8), np.zeros((5, 1)))
+
+
+def _dummy_cell():
+    one = np.zeros((1, 1, 1))
+    return (one[0], one[0].astype(np.float32), np.zeros(1, np.uint8), np.array([0.0, 0.01]),
+            np.zeros(13, np.int64))
+
+
+def _warm_sensors():
+    i8, cell = np.int64, _dummy_cell()
     state_derivative(np.zeros(2), np.zeros(1), *cell, np.zeros(2))
     vec, none = np.zeros(1), np.zeros((0, 6), i8)
     strain_truth(vec, vec, none, np.zeros((0, 3, 6)), np.zeros((0, 1)))
     accel_truth(vec, vec, vec, vec, none, np.zeros((0, 3, 4, 18)), np.zeros((2, 2)),
                 np.zeros((0, 3)))
-    sample(*[np.zeros((1, 1))] * 6)
-    encoder_post(np.zeros((0, 2)), vec, vec, np.zeros(1, i8), vec, np.zeros((0, 1)), 1,
-                 np.zeros((0, 2)))
-    drive_step(vec, vec, np.zeros(0, i8), vec, np.ones((1, 8)), np.zeros((1, 1)), 0, vec,
-               np.zeros((3, 1)))
     ibuf = np.zeros(SENSE_HEADER + 1, i8)         # no groups, no channels: misc only
     ibuf[H_BLOCK] = 1
     sense_kin(1, vec, vec, vec, vec, vec, vec, ibuf, np.zeros(4), np.zeros(0))
     sense_state(1, vec, vec, vec, vec, vec, np.zeros(2), vec, vec, *cell[:3], cell[3], cell[4],
                 np.zeros(1, i8), ibuf, np.zeros(4), np.zeros(0))
+
+
+def _warm_drive():
+    vec = np.zeros(1)
+    drive_step(vec, vec, np.zeros(0, np.int64), vec, np.ones((1, 8)), np.zeros((1, 1)), 0, vec,
+               np.zeros((3, 1)))
+
+
+#: Compile (or load) each group's kernels for the argument types of the tables, sensors and
+#: drives, on dummies: a plant's first step must not wait for the compiler.
+_WARM_UP = {"physics": _warm_physics, "sensors": _warm_sensors, "drive": _warm_drive}
 
 
 class CompiledStep:

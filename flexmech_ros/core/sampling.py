@@ -16,7 +16,6 @@ import math
 
 import numpy as np
 
-from . import kernels
 from .errors import ConfigurationError, require_nonnegative, require_positive
 
 #: Fault modes (codes 1, 2, ... in this order; 0 is no fault).
@@ -120,12 +119,9 @@ class ChannelGroup:
         Their indices in the list of their kind.
     n_kind : int
         Channels of that kind.
-    compiled : bool
-        Sample with :func:`~flexmech_ros.core.kernels.sample` (numba compiled by the caller,
-        :func:`~flexmech_ros.core.kernels.available`); False: numpy.
     """
 
-    def __init__(self, kind, channels, order, n_kind, compiled=False):
+    def __init__(self, kind, channels, order, n_kind):
         self.kind, self.channels, self.names = kind, channels, [c.name for c in channels]
         self.every, self.lag, self.width = channels[0].every, channels[0].lag, channels[0].width
         self.order = np.array(order, dtype=int)
@@ -139,7 +135,6 @@ class ChannelGroup:
         n = len(channels)
         self.mode, self.offset = np.zeros(n, int), np.zeros((n, self.width))
         self.sigma, self.faulted, self.last, self.streams = self.noise.copy(), False, None, []
-        self.compiled = compiled
         #: ``0 v`` is 0 where ``v`` is finite, NaN elsewhere: :meth:`finite` is one product.
         self._zeros = np.zeros(n * self.width)
 
@@ -170,10 +165,6 @@ class ChannelGroup:
         Quantization rounds to the nearest multiple of the step (0: none).
         """
         v = true if self.idx is None else true[self.idx]
-        if self.compiled:
-            out = np.empty_like(self.bias)
-            kernels.sample(v, self.bias, self.sigma, self._draw(), self.quantization, out)
-            return out
         v = v + self.bias + self.sigma * self._draw()
         if self.quantized == "all":
             return self.quantization * np.rint(v / self.quantization)
@@ -222,9 +213,9 @@ class ChannelGroup:
         return v
 
 
-def grouped(kind, channels, cls=ChannelGroup, compiled=False):
+def grouped(kind, channels, cls=ChannelGroup):
     """The channels of one kind as groups of one ``group_key`` each, in key order."""
     keys = sorted({c.group_key for c in channels})
     return [cls(kind, [c for c in channels if c.group_key == key],
-                [i for i, c in enumerate(channels) if c.group_key == key], len(channels), compiled)
+                [i for i, c in enumerate(channels) if c.group_key == key], len(channels))
             for key in keys]

@@ -268,8 +268,8 @@ class Accelerometer(_OnLink):
 class _EncoderGroup(ChannelGroup):
     """Encoders sampled together, all counting or all ideal: their counts since the reset."""
 
-    def __init__(self, kind, sensors, order, n_kind, compiled=False):
-        super().__init__(kind, sensors, order, n_kind, compiled)
+    def __init__(self, kind, sensors, order, n_kind):
+        super().__init__(kind, sensors, order, n_kind)
         self.counted = sensors[0].resolution is not None
         self.joints = np.array([s.joint for s in sensors], dtype=int)
         self.res = np.array([s.resolution or 1.0 for s in sensors])
@@ -290,10 +290,6 @@ class _EncoderGroup(ChannelGroup):
             return v
         self.i += 1
         out = np.empty_like(v)
-        if self.compiled:
-            kernels.encoder_post(v, self.angle0, self.res, self.window, self.span, self.history,
-                                 self.i, out)
-            return out
         counts = np.floor((v[:, 0] - self.angle0) / self.res)
         h = self.history
         h[:, self.i % h.shape[1]] = counts
@@ -336,7 +332,7 @@ class SensorSuite:
 
     def __init__(self, config, mech, dt, *, seed=0, gravity=None, compiled=True):
         self.mech = mech
-        self.compiled = compiled and kernels.available()
+        self.compiled = compiled and kernels.available("sensors")
         self.dt = require_positive("physics step dt [s]", dt)
         cfg = {} if config is None else config
         _check_keys("sensors", cfg, SCHEMA["sensors"])
