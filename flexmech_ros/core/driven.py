@@ -11,10 +11,12 @@ import math
 import numpy as np
 
 from .atlas import Atlas
+from .dynamics import FlexibleModel
 from .errors import ConfigurationError
 from .plant import JointReadout
 from .simulator import Simulator
 from .stops import EndStops
+from .systems import NonlinearSystem
 
 
 class InputTable:
@@ -81,15 +83,9 @@ def simulate_inputs(mech, inputs, *, t_end, dt=1e-3, out_dt=1e-3, energy=False, 
         ``kinetic, elastic, potential, total`` [J].
     data : ndarray, shape (rows, len(columns))
     """
-    if mech.n_q != 1:
-        raise ConfigurationError(f"simulate --inputs steps mechanisms with one free coordinate; "
-                                 f"{mech.name} has {mech.n_q}")
     if not (t_end > 0 and math.isfinite(t_end)):
         raise ConfigurationError(f"t_end must be a positive duration [s], got {t_end}")
-    atlas = Atlas.of(mech, dt)
-    model0 = atlas.charts[0].model
     readout = JointReadout(mech)
-    q_dof = 3 * mech.link_nodes[mech.q_links[0]][0] + 2
     columns = (["t"] + [c for n in readout.names for c in (n, f"{n}_rate")] + list(mech.input_names)
                + [f"q_{n}" for n in mech.q_names]
                + [f"node{i + 1}_{c}" for i in range(mech.n_nodes) for c in ("s_x", "s_y", "theta")])
@@ -97,6 +93,12 @@ def simulate_inputs(mech, inputs, *, t_end, dt=1e-3, out_dt=1e-3, energy=False, 
         columns += ["kinetic", "elastic", "potential", "total"]
     rows = []
     every = max(1, int(round(out_dt / dt)))
+    if mech.n_q != 1:
+        return columns, _simulate_exact(mech, inputs, readout, rows, every, t_end=t_end, dt=dt,
+                                        energy=energy, progress=progress)
+    atlas = Atlas.of(mech, dt)
+    model0 = atlas.charts[0].model
+    q_dof = 3 * mech.link_nodes[mech.q_links[0]][0] + 2
 
     def sample(sim, v):
         b, rate, r = atlas.nodal_state(sim.chart, sim.x)
@@ -117,3 +119,33 @@ def simulate_inputs(mech, inputs, *, t_end, dt=1e-3, out_dt=1e-3, energy=False, 
                     stops=EndStops.of(mech))
     sim.advance_to(t_end, inputs.schedule, on_sample=sample, progress=progress)
     return columns, np.array(rows)
+
+
+def _simulate_exact(mech, inputs, readout, rows, every, *, t_end, dt, energy, progress):
+    """:func:`simulate_inputs` for several free coordinates: the table-free exact step
+    (:meth:`ExponentialIntegrator._exact_step`, milliseconds per step: an offline run)."""
+    if mech.n_stops:
+        raise ConfigurationError("end stops act on mechanisms with one free coordinate; "
+                                 f"{mech.name} has {mech.n_q}")
+    model = FlexibleModel(mech)
+    n, nu, P = model.n, model.n_u, model.P
+
+    def sample(sim, v):
+        x = sim.x
+        q = x[model.q_slice]
+        st = model.kin.solve(q)
+        b = st.r + P @ x[n:n + nu]
+        rate = st.S @ x[nu:n] + P @ x[:nu]
+        pos, vel = readout.read(b, rate)
+        if sim.steps % every:
+            return
+        row = [sim.t] + [w for pv in zip(pos, vel) for w in pv] + list(v) + list(q)
+        row += (P @ x[n:n + nu]).tolist()
+        if energy:
+            e = model.energy(model.terms(q), x)
+            row += list(e) + [sum(e)]
+        rows.append(row)
+
+    sim = Simulator(NonlinearSystem(model), model.rest_state(mech.reference_q), dt)
+    sim.advance_to(t_end, inputs.schedule, on_sample=sample, progress=progress)
+    return np.array(rows)

@@ -45,7 +45,7 @@ import scipy.linalg
 
 from . import kernels
 from .errors import IntegrationError, require_finite
-from .linearization import phi1_step
+from .linearization import exponential_phis, phi1_step
 from .systems import NonlinearSystem
 from .tables import PropagatorTable
 
@@ -77,6 +77,9 @@ class ExponentialIntegrator:
         self.max_state = max_state
         self._max2 = max_state * max_state
         self._zoh = {}
+        #: A system whose terms are exact at every call (several free coordinates): the
+        #: propagators come from its exact rest Jacobian at every step (see :meth:`_exact_step`).
+        self._exact = bool(getattr(system, "exact", False))
         if system.table is None:
             self.propagators = None
         else:
@@ -86,11 +89,13 @@ class ExponentialIntegrator:
         if compiled and isinstance(system, NonlinearSystem) and system.table is not None \
                 and not system.model.geometric and kernels.available():
             self._compiled = kernels.CompiledStep(system, self.propagators, max_state)
-        elif compiled and system.table is None and kernels.available():
+        elif compiled and system.table is None and not self._exact and kernels.available():
             self._zoh_kernel = kernels.zoh_step
 
     def prefill(self, q_min, q_max):
         """Compute the propagators (and terms) for ``q`` in ``[q_min, q_max]`` ahead of time."""
+        if self._exact:
+            return
         if self.propagators is None:
             self._discrete(None)
             return
@@ -107,6 +112,8 @@ class ExponentialIntegrator:
         OutOfRangeError
             If ``q`` left the tables of a frozen chart.
         """
+        if self._exact:
+            return self._exact_step(x, v, self.dt if h is None else h)
         if self.propagators is None:                       # constant Jacobian: exact ZOH
             Ad, Bd, cd = self._discrete(h)
             if self._zoh_kernel is not None:
@@ -145,6 +152,18 @@ class ExponentialIntegrator:
         xt_new = self._checked(at + correct(fta - ef), x)
         angles, d1, _ = system.table.angle_jet(xt_new[qi])
         return self._checked(rot.from_frame(xt_new, angles, d1), x)
+
+    def _exact_step(self, x, v, h):
+        """ETD2RK with ``e^{hJ}``, ``h phi_1``, ``h phi_2`` of the exact rest Jacobian at this
+        step's configuration, in world coordinates: no table, any number of free coordinates,
+        a few milliseconds per step (an offline step: the real-time path is tabulated)."""
+        system = self.system
+        model = system.model
+        J, _ = model.jacobian_at_rest(x[model.q_slice])
+        E, P, Q = exponential_phis(J, h)
+        f = system.rhs(x, v)
+        a = self._checked(x + P @ f, x)
+        return self._checked(a + Q @ (system.rhs(a, v) - E @ f), x)
 
     def _discrete(self, h):
         """Exact ZOH matrices of an affine system: ``x+ = Ad x + Bd v + cd``."""

@@ -269,6 +269,10 @@ class Plant:
             alpha, beta = rayleigh_for_damping(
                 Mechanism(with_overrides(desc, elements=elements, gravity=gravity)), float(initial_q), zeta)
         mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha, beta=beta))
+        if mech.n_q != 1:
+            raise ConfigurationError(
+                f"the plant steps mechanisms with one free coordinate; {mech.name} has {mech.n_q} "
+                "(`flexmech simulate --inputs` runs it offline with the table-free exact step)")
         self.model = FlexibleModel(mech)
         self.mech = mech
         self.model_kind = model_kind
@@ -280,7 +284,7 @@ class Plant:
         if model_kind == "linear":
             system = LinearSystem(linearize(self.model, q0))
             self.table = TermTable(self.model)
-        elif mech.n_q == 1:
+        else:
             # Charts over the whole configuration curve: the plant passes the singularities
             # of the YAML chart (and the linkage's toggles) by changing chart.
             self.atlas = Atlas.of(mech, self.dt)
@@ -292,9 +296,6 @@ class Plant:
             self.model = self.atlas.charts[0].model
             system = self.atlas
             self.table = self.atlas.systems[0].table
-        else:
-            raise ConfigurationError(
-                f"the plant steps mechanisms with one free coordinate; {mech.name} has {mech.n_q}")
         self.sim = Simulator(system, self.x0, self.dt)
         self.tables = None
         if self.atlas is not None and prebuild:

@@ -71,7 +71,7 @@ class NonlinearSystem:
 
     def rhs(self, x, v):
         if self.exact:
-            return self.model.rhs_from_terms(self.terms(x[self.q_index]), x, v)
+            return self.model.rhs_from_terms(self.model.terms(x[self.model.q_slice]), x, v)
         # eq. (31) as one product with the tabulated force matrix (see FORCE_FIELDS)
         n, nu = self.model.n, self.model.n_u
         Minv, F = self.table.split(self.table.flat(x[self.q_index]))
