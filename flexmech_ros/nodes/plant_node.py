@@ -78,7 +78,7 @@ LOCKSTEP_MATCH_WAIT = 3.0
 #: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
 SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "commands_accepted",
                 "commands_rejected", "watchdog_trips", "stretched_s", "lockstep_timeouts",
-                "lockstep_extra_commands", "lockstep_answer_us_p50", "step_us_p50")
+                "lockstep_extra_commands", "lockstep_answer_us_p50", "lockstep_answer_us_p99", "step_us_p50")
 
 def _doubles(values):
     """``array('d')`` of ``values``: a message's float64 sequence takes it as is (a list is
