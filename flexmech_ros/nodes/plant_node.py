@@ -436,8 +436,11 @@ class PlantNode(Node):
         erls.position = _doubles(m["erls_position"])
         erls.velocity = _doubles(m["erls_velocity"])
         # what controllers answer first (the sensors' readings of the step are out already):
-        # a controller computes while the plant publishes the ground truth
-        if self.pub_clock is not None:
+        # a controller computes while the plant publishes the ground truth; in lockstep /clock
+        # too comes after the measurements (a controller with use_sim_time would otherwise take
+        # the tick, in Python, before the measurement it answers: measured 0.1-0.7 ms a cycle)
+        clock_first = self.pub_clock is not None and not self.lockstep
+        if clock_first:
             self.pub_clock.publish(Clock(clock=stamp))
         self.pub_joints.publish(js)
         self.pub_erls.publish(erls)
@@ -449,6 +452,8 @@ class PlantNode(Node):
             el.position = _doubles(m["u"])
             el.velocity = _doubles(m["ud"])
             self.pub_elastic.publish(el)
+        if self.pub_clock is not None and not clock_first:
+            self.pub_clock.publish(Clock(clock=stamp))
         now = time.perf_counter()
         if not self.sim_clock:
             self._stamp_lag_us[self._n_pub % self._stamp_lag_us.size] = (
