@@ -52,8 +52,10 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point
 from rclpy.clock import Clock as RosClock, ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
@@ -132,11 +134,20 @@ class PlantNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.sim_clock else None
         self._publish_robot_description()
         self._tf = self._tf_publisher()
-        self.create_subscription(Float64MultiArray, topics.COMMANDS, self._on_command,
-                                 QoSProfile(depth=p["command_depth"], reliability=ReliabilityPolicy.BEST_EFFORT))
+        command_qos = QoSProfile(depth=p["command_depth"], reliability=ReliabilityPolicy.BEST_EFFORT)
+        self._command_handle = self._wait_set = None
+        if self.lockstep:
+            # The physics thread takes the commands itself (:meth:`_await_answer`): the same
+            # subscription of this node, outside the executor (its wake-up, wait-set rebuild and
+            # hand-over to this thread cost more than the controller's answer)
+            check_is_valid_msg_type(Float64MultiArray)        # imports its type support
+            with self.handle:
+                self._command_handle = _rclpy.Subscription(self.handle, Float64MultiArray, topics.COMMANDS,
+                                                           command_qos.get_c_qos_profile())
+            self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
+        else:
+            self.create_subscription(Float64MultiArray, topics.COMMANDS, self._on_command, command_qos)
         self.command_topic = self.resolve_topic_name(topics.COMMANDS)
-        self._answered = threading.Event()       # lockstep: the controller answered the last publication
-        self._awaiting = False
         self.lockstep_timeouts = 0
         self.lockstep_extra_commands = 0
         self.create_service(Trigger, "~/reset", self._on_reset)
@@ -214,12 +225,6 @@ class PlantNode(Node):
     def _on_command(self, msg):
         try:
             with self._lock:
-                if self.lockstep:
-                    if not self._awaiting:            # not an answer: one command per publication
-                        self.lockstep_extra_commands += 1
-                        return
-                    self._awaiting = False
-                    self._answered.set()
                 self.plant.command(msg.data)
         except CommandRejected as exc:
             self.commands_rejected += 1
@@ -337,26 +342,41 @@ class PlantNode(Node):
                 return
             time.sleep(0.01)
 
+    def _take_command(self):
+        """Lockstep: the next command waiting in the subscription's queue, or None."""
+        with self._command_handle:
+            taken = self._command_handle.take_message(Float64MultiArray, False)
+        return None if taken is None else taken[0]
+
     def _arm_answer(self):
         """Lockstep: from now on (before the publication: a fast controller may answer its first
-        topic while the others are still being published) the first command is the answer."""
+        topic while the others are still being published) the first command is the answer; the
+        commands received before it answer nothing (one command per publication)."""
         if self.lockstep:
-            with self._lock:
-                self._answered.clear()
-                self._awaiting = True
+            while self._take_command() is not None:
+                self.lockstep_extra_commands += 1
 
     def _await_answer(self, stopping, pub_every):
-        """Lockstep: wait for the controller's command answering the publication just made."""
+        """Lockstep: wait for the controller's command answering the publication just made
+        (taken and applied here, in the physics thread)."""
         t0 = time.perf_counter()
         deadline = t0 + self.params["lockstep_timeout"]
-        while not self._answered.wait(timeout=0.05):
+        handle, wait_set = self._command_handle, self._wait_set
+        while True:
+            msg = self._take_command()
+            if msg is not None:
+                self._on_command(msg)
+                break
             if stopping.is_set():
                 return
-            if time.perf_counter() >= deadline:
-                with self._lock:
-                    self._awaiting = False
+            left = deadline - time.perf_counter()
+            if left <= 0:
                 self.lockstep_timeouts += 1
                 break
+            with handle, self.context.handle:
+                wait_set.clear_entities()
+                wait_set.add_subscription(handle)
+                wait_set.wait(int(min(left, 0.05) * 1e9))
         self._answer_us[self._n_answers % self._answer_us.size] = (time.perf_counter() - t0) * 1e6
         self._n_answers += 1
         # the next publication's set-point now, well before its joint states
@@ -629,6 +649,8 @@ class PlantNode(Node):
 
     def destroy_node(self):
         self._worker.stop()
+        if self._command_handle is not None:
+            self._command_handle.destroy_when_not_in_use()
         d = self.diagnostics()
         # the counters at exit, one line (the last /diagnostics may be up to a period old)
         print("plant_node summary: " + json.dumps({k: d[k] for k in SUMMARY_KEYS}), file=sys.stderr, flush=True)
