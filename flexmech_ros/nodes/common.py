@@ -80,14 +80,18 @@ class SetpointSource:
     if any, else the ``setpoint`` parameter (NaN: the first measurement) plus the built-in profile,
     a step of ``step_size`` at ``step_time`` after the first measurement."""
 
-    def __init__(self, node, params):
+    def __init__(self, node, params, subscribe=True):
         from std_msgs.msg import Float64
 
         self.node, self.params = node, params
         self.base = None if math.isnan(params["setpoint"]) else float(params["setpoint"])
         self.external = None
         self.t_first = None
-        node.create_subscription(Float64, "crank_setpoint", self._on_message, 10)
+        #: ``(type, topic, qos, callback)`` of the set-point (``subscribe=False``: the node
+        #: subscribes it itself, e.g. with :class:`DirectSubscriptions`)
+        self.subscription = (Float64, "crank_setpoint", 10, self._on_message)
+        if subscribe:
+            node.create_subscription(*self.subscription)
 
     def _on_message(self, msg):
         if not math.isfinite(msg.data):
@@ -171,6 +175,62 @@ class Worker:
             self.thread.join(timeout=timeout)
 
 
+class DirectSubscriptions:
+    """Subscriptions of ``node`` taken by a thread of their own, outside the executor.
+
+    ``subscriptions``: ``(msg_type, topic, qos, callback)``, in priority order: after each
+    wake-up every waiting message of the first is handed to its callback, then of the second...
+    (a set-point sent before a measurement is applied before it). The executor's path for one
+    message (a wait set rebuilt from every entity of the node, a task, two guard-condition
+    triggers, so a second wake-up) costs more than a fast controller's whole answer; here a
+    message costs one wait and one take. The subscriptions are the node's own in the graph
+    (same names, types and QoS); ``node.subscriptions`` does not list them. :meth:`destroy`
+    (in the node's ``destroy_node``) stops the thread and destroys them.
+    """
+
+    #: The thread looks at ``stopping`` this often at least [s].
+    POLL = 0.1
+
+    def __init__(self, node, subscriptions, name="subscriptions"):
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        from rclpy.qos import QoSProfile
+        from rclpy.type_support import check_is_valid_msg_type
+
+        self.node = node
+        self.entries = []
+        for msg_type, topic, qos, callback in subscriptions:
+            if not isinstance(qos, QoSProfile):
+                qos = QoSProfile(depth=qos)
+            check_is_valid_msg_type(msg_type)            # imports its type support
+            with node.handle:
+                handle = _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
+            self.entries.append((handle, msg_type, callback))
+        self.wait_set = _rclpy.WaitSet(len(self.entries), 0, 0, 0, 0, 0, node.context.handle)
+        self.worker = Worker(node, self._run, name)
+
+    def _run(self, stopping):
+        wait_set, entries, context = self.wait_set, self.entries, self.node.context
+        while not stopping.is_set():
+            for handle, msg_type, callback in entries:
+                while True:
+                    with handle:
+                        taken = handle.take_message(msg_type, False)
+                    if taken is None:
+                        break
+                    callback(taken[0])
+            with context.handle:
+                wait_set.clear_entities()
+                for handle, _, _ in entries:
+                    wait_set.add_subscription(handle)
+                wait_set.wait(int(self.POLL * 1e9))
+
+    def destroy(self):
+        self.worker.stop()
+        for handle, _, _ in self.entries:
+            handle.destroy_when_not_in_use()
+        self.entries = []
+
+
 #: A draining node ends once no message arrived for this long after SIGINT/SIGTERM [s] ...
 DRAIN_IDLE = 0.5
 #: ... or after this long at most [s].
@@ -242,7 +302,9 @@ def run_node(factory, name, args=None, drain=False):
         code = getattr(exc, "exit_code", 2)
     finally:
         if node is not None:
-            if any(w.failed for w in vars(node).values() if isinstance(w, Worker)):
+            workers = [getattr(w, "worker", w) for w in vars(node).values()
+                       if isinstance(w, (Worker, DirectSubscriptions))]
+            if any(w.failed for w in workers):
                 code = 1
             node.destroy_node()
         rclpy.try_shutdown()

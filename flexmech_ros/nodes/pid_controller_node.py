@@ -27,7 +27,7 @@ from std_msgs.msg import Float64MultiArray
 from ..core.pid import DEFAULT_GAINS, Pid
 from ..core.plant import DeadlineClock
 from ..parameters import Param
-from .common import Parameters, SetpointSource, Worker, from_stamp, joint_position, run_node
+from .common import DirectSubscriptions, Parameters, SetpointSource, Worker, from_stamp, joint_position, run_node
 
 PARAMETERS = {
     "kp": Param(DEFAULT_GAINS["kp"], "proportional gain [N m/rad] (the paper: 10)", read_only=False,
@@ -73,13 +73,21 @@ class PidControllerNode(Node):
         self.pub_state = self.create_publisher(JointState, "~/controller_state", qos)
         topic = "ground_truth/erls" if p["feedback_joint"].endswith("_erls") else "joint_states"
         # Sensor QoS: only the newest measurement matters; a backlog after a stall is not answered.
-        self.create_subscription(JointState, topic, self._on_joint_state,
-                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.setpoints = SetpointSource(self, p)
+        sensor_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
         self._latest = None            # (stamp [s], measurement [rad], header stamp)
         self._used_stamp = None
         self.command = 0.0
         self.bad_measurements = 0
+        self._direct = None
+        if p["trigger"] == "measurement":
+            # the answer to each measurement on a thread of its own, outside the executor
+            # (DirectSubscriptions): the set-point first, then the measurement
+            self.setpoints = SetpointSource(self, p, subscribe=False)
+            self._direct = DirectSubscriptions(self, [
+                self.setpoints.subscription, (JointState, topic, sensor_qos, self._on_joint_state)], "pid")
+        else:
+            self.create_subscription(JointState, topic, self._on_joint_state, sensor_qos)
+            self.setpoints = SetpointSource(self, p)
         self._worker = Worker(self, self._run, "pid") if p["trigger"] == "timer" else None
 
     @staticmethod
@@ -148,6 +156,8 @@ class PidControllerNode(Node):
     def destroy_node(self):
         if self._worker is not None:
             self._worker.stop()
+        if self._direct is not None:
+            self._direct.destroy()
         return super().destroy_node()
 
 
