@@ -57,6 +57,41 @@ PARAMETERS = {
 }
 
 
+#: Receive buffer asked for the recorder's UDP sockets [bytes] (the kernel caps it at
+#: ``net.core.rmem_max``; Linux's default, 208 kB, holds ~85 datagrams: 10 ms of a lockstep run).
+RECEIVE_BUFFER = 8 * 1024 * 1024
+
+
+def enlarge_receive_buffers(size=RECEIVE_BUFFER):
+    """Give this process's UDP sockets (the middleware's, opened when the node was created) a
+    receive buffer of ``size`` bytes where the kernel allows; returns how many were changed.
+
+    A recorder takes every message of every topic: while the machine does not schedule it
+    for a few ms, the datagrams wait in its sockets, and those that do not fit are dropped
+    (``/proc/net/udp`` drops). Fast DDS repairs a reliable topic late, or never (measured:
+    lockstep runs whose ``ground_truth/erls`` or commands stopped being recorded mid-run after
+    768-1659 drops on the recorder's port)."""
+    import socket
+
+    changed = 0
+    for fd in os.listdir("/proc/self/fd") if os.path.isdir("/proc/self/fd") else []:
+        try:
+            if not os.readlink(f"/proc/self/fd/{fd}").startswith("socket:"):
+                continue
+            sock = socket.socket(fileno=int(fd))
+        except (OSError, ValueError):
+            continue
+        try:
+            if sock.type == socket.SOCK_DGRAM and sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) < size:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+                changed += 1
+        except OSError:
+            pass
+        finally:
+            sock.detach()              # the middleware's socket: left open
+    return changed
+
+
 class RecorderFull(FlexmechError):
     """The disk filled: the bag is closed, the recorder ends (exit code 1)."""
 
@@ -159,6 +194,7 @@ class RecorderNode(Node):
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._discover()
+        enlarge_receive_buffers()
         self.get_logger().info(f"recording to {out}: subscribed to {sorted(self.subs)}")
 
     def _discover(self):
