@@ -91,7 +91,7 @@ class SetpointSource:
         #: subscribes it itself, e.g. with :class:`DirectSubscriptions`)
         self.subscription = (Float64, "crank_setpoint", 10, self._on_message)
         if subscribe:
-            node.create_subscription(*self.subscription)
+            node.create_subscription(Float64, "crank_setpoint", self._on_message, 10)
 
     def _on_message(self, msg):
         if not math.isfinite(msg.data):
