@@ -12,7 +12,8 @@ error, effort = command). The law is :class:`flexmech_ros.core.pid.Pid`.
 ``trigger: timer`` runs at ``rate`` on absolute deadlines in its own thread
 (each update uses the newest measurement; no new measurement, no update, the
 last command is repeated); ``trigger: measurement`` updates on every joint
-state. A built-in profile steps the set-point by ``step_size`` at
+state, in a thread that takes the set-point and the measurement itself
+(:class:`~flexmech_ros.nodes.common.DirectSubscriptions`; the executor serves the rest). A built-in profile steps the set-point by ``step_size`` at
 ``step_time`` seconds after the first measurement.
 """
 

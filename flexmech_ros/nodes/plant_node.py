@@ -26,7 +26,11 @@ Topics and services are relative (``-r __ns:=/r1`` moves them all); the contract
 ``lockstep``: simulated time advances only when the controller has answered the last
 publication (the first command after it; one command per ``joint_states`` message), or after
 ``lockstep_timeout`` (counted in the diagnostics); stamps are simulated time, ``/clock`` is
-published. A run is then deterministic: the same stamps and payloads every time.
+published. A run is then deterministic: the same stamps and payloads every time. In lockstep
+the physics thread takes the commands itself (the executor never sees that subscription), and
+publishes ``joint_states`` and ``ground_truth/erls`` first, ``/clock`` last; a command that
+arrives before a publication answers nothing (``lockstep_extra_commands``, counted when the
+next publication is armed).
 
 The device never falls silent: running, watchdog, paused or faulted, the physics thread
 keeps simulated time going and publishes at the configured rates; a fault holds the

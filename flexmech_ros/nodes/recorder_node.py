@@ -10,7 +10,7 @@ and type hash, ``publish_time`` from the message's own stamp where it has one.
 
 Nothing is lost silently: gaps in the publishers' sequence numbers (from the message
 info) are counted per topic, logged, published on ``/diagnostics`` and printed in the
-summary at exit. A full disk ends the recorder with one error line and exit code 1, the
+summary at exit. Its UDP sockets get large receive buffers (:func:`enlarge_receive_buffers`). A full disk ends the recorder with one error line and exit code 1, the
 bag closed and readable up to its last complete chunk, with its metadata.
 """
 
