@@ -10,7 +10,7 @@ and type hash, ``publish_time`` from the message's own stamp where it has one.
 
 Nothing is lost silently: gaps in the publishers' sequence numbers (from the message
 info) are counted per topic, logged, published on ``/diagnostics`` and printed in the
-summary at exit. A full disk ends the recorder with one error line and exit code 1, the
+summary at exit. Its UDP sockets get large receive buffers (:func:`enlarge_receive_buffers`). A full disk ends the recorder with one error line and exit code 1, the
 bag closed and readable up to its last complete chunk, with its metadata.
 """
 
@@ -55,6 +55,41 @@ PARAMETERS = {
     "qos_depth": Param(5000, "subscription history depth (a backlog after a stall must fit: 10 s at 500 Hz)",
                        lo=1, hi=100000),
 }
+
+
+#: Receive buffer asked for the recorder's UDP sockets [bytes] (the kernel caps it at
+#: ``net.core.rmem_max``; Linux's default, 208 kB, holds ~85 datagrams: 10 ms of a lockstep run).
+RECEIVE_BUFFER = 8 * 1024 * 1024
+
+
+def enlarge_receive_buffers(size=RECEIVE_BUFFER):
+    """Give this process's UDP sockets (the middleware's, opened when the node was created) a
+    receive buffer of ``size`` bytes where the kernel allows; returns how many were changed.
+
+    A recorder takes every message of every topic: while the machine does not schedule it
+    for a few ms, the datagrams wait in its sockets, and those that do not fit are dropped
+    (``/proc/net/udp`` drops). Fast DDS repairs a reliable topic late, or never (measured:
+    lockstep runs whose ``ground_truth/erls`` or commands stopped being recorded mid-run after
+    768-1659 drops on the recorder's port)."""
+    import socket
+
+    changed = 0
+    for fd in os.listdir("/proc/self/fd") if os.path.isdir("/proc/self/fd") else []:
+        try:
+            if not os.readlink(f"/proc/self/fd/{fd}").startswith("socket:"):
+                continue
+            sock = socket.socket(fileno=int(fd))
+        except (OSError, ValueError):
+            continue
+        try:
+            if sock.type == socket.SOCK_DGRAM and sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) < size:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+                changed += 1
+        except OSError:
+            pass
+        finally:
+            sock.detach()              # the middleware's socket: left open
+    return changed
 
 
 class RecorderFull(FlexmechError):
@@ -159,6 +194,7 @@ class RecorderNode(Node):
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._discover()
+        enlarge_receive_buffers()
         self.get_logger().info(f"recording to {out}: subscribed to {sorted(self.subs)}")
 
     def _discover(self):
