@@ -6,6 +6,7 @@ Every run starts at rest in the static equilibrium of its operating point
 """
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -119,20 +120,21 @@ class FourBarOutputs:
         self.node_mid_cd = mech.midspan_node("rocker")
         self.node_D = mech.link_nodes[names["rocker"].index][-1]
         self.node_A = mech.input_nodes[0]
+        #: The full DOFs a row reads, in its order: the crank's and the rocker's angle, x and y
+        #: of B, C and the midspans of BC and CD.
+        self.dofs = np.array([3 * self.node_A + 2, 3 * self.node_D + 2]
+                             + [3 * n + c for n in (self.node_B, self.node_C, self.node_mid_bc,
+                                                    self.node_mid_cd) for c in (0, 1)])
+        self._P = model.P[self.dofs]
 
     def row(self, x, r, tau, q=None):
-        """One CSV row (without ``t``) from state ``x`` and ERLS positions ``r`` (``q``: the crank
-        angle, when the state's own coordinate is another link's)."""
+        """One CSV row (without ``t``) from state ``x`` and the ERLS positions ``r`` of
+        :attr:`dofs` (``q``: the crank angle, when the state's own coordinate is another link's)."""
         q = x[self.n + self.nu] if q is None else q
-        U = self.model.P @ x[self.n:self.n + self.nu]
+        U = self._P @ x[self.n:self.n + self.nu]
         b = r + U
-        rocker = np.angle(np.exp(1j * (b[3 * self.node_D + 2] + np.pi)))
-        out = [tau, q, b[3 * self.node_A + 2], rocker]
-        for node in (self.node_B, self.node_C, self.node_mid_bc, self.node_mid_cd):
-            out += [b[3 * node], b[3 * node + 1]]
-        for node in (self.node_mid_bc, self.node_mid_cd):
-            out += [U[3 * node], U[3 * node + 1]]
-        return out
+        rocker = math.remainder(b[1] + math.pi, 2 * math.pi)
+        return [tau, q, b[0], rocker, *b[2:].tolist(), *U[6:].tolist()]
 
 
 #: Energy columns [J] added by ``simulate(..., energy=True)`` (``flexmech simulate --energy``).
@@ -272,12 +274,15 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
     n_plant = model.n_state
     table = system.table
 
+    dofs = outputs.dofs
     if table is None:                      # the linear model: its positions are linear in q too
         st_e = model.kin.solve([experiment.q_e])
-        r_e, S_e = st_e.r.copy(), st_e.S[:, 0].copy()
+        r_e, S_e = st_e.r[dofs].copy(), st_e.S[dofs, 0].copy()
+    else:
+        r_entries = table._slices["r"][0].start + dofs
 
     def positions(q):
-        return table.field(q, "r") if table is not None else r_e + S_e * (q - experiment.q_e)
+        return table.flat(q, r_entries) if table is not None else r_e + S_e * (q - experiment.q_e)
 
     rows = []
 
@@ -330,7 +335,7 @@ def _simulate_over_charts(experiment, parts, *, dt, t_end, feedback, cache, prog
         r = atlas.systems[c].table.field(q, "r")
         crank = float(np.remainder(r[3 * node + 2] + np.pi, 2 * np.pi) - np.pi)
         tau = system.systems[c].torque(sim.x, v[0]) if closed else v[0]
-        rows.append([sim.t] + outputs[c].row(sim.x[:m.n_state], r, tau, q=crank))
+        rows.append([sim.t] + outputs[c].row(sim.x[:m.n_state], r[outputs[c].dofs], tau, q=crank))
 
     sim = Simulator(system, parts["x0"], dt)
     x_final = sim.advance_to(t_end, schedule, on_sample=on_sample, out_dt=OUTPUT_DT,

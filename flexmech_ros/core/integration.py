@@ -89,7 +89,7 @@ class ExponentialIntegrator:
         if compiled and isinstance(system, NonlinearSystem) and system.table is not None \
                 and not system.model.geometric and kernels.available():
             self._compiled = kernels.CompiledStep(system, self.propagators, max_state)
-        elif compiled and system.table is None and not self._exact and kernels.available():
+        elif compiled and system.table is None and not self._exact and kernels.available("zoh"):
             self._zoh_kernel = kernels.zoh_step
 
     def prefill(self, q_min, q_max):

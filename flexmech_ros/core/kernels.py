@@ -55,11 +55,13 @@ def _jit_exact(fn):
     return fn
 
 
-def available(group="physics"):
-    """Compile the kernels (once per process) and load ``group``'s (once: ``'physics'``, the
-    step, ``'sensors'`` or ``'drive'``) so that a first call does not wait for them; False
-    when numba is not installed. A process loads only the groups it uses (each kernel costs
-    about 0.1 s to load from numba's cache)."""
+def available(group="step"):
+    """Compile the kernels (once per process) and load ``group``'s (once: ``'step'``, the
+    tabulated step; ``'zoh'``, the linear one; ``'nodal'``, the nodal kinematics a plant reads
+    every step; ``'sensors'``; ``'drive'``) so that a first call does not wait for them; False
+    when numba is not installed. A process loads only the groups it uses (a kernel costs
+    about 0.06 s to load from numba's cache; a kernel of a group not loaded is loaded at its
+    first call)."""
     if not _STATE["compiled"]:
         if importlib.util.find_spec("numba") is None:
             return False
@@ -764,14 +766,20 @@ def drive_step(command, rate, dofs, inertia, params, line, k, current, out):
         out[2, j] = friction
 
 
-def _warm_physics():
+def _warm_step():
     f8, i8 = np.float64, np.int64
     one, f4 = np.zeros((1, 1, 1)), np.float32
     etd2rk_step(np.zeros(2), np.zeros(1), one[0], one[0].astype(f4), one, np.zeros(1, np.uint8),
                 one, one.astype(f4), one.astype(f4), np.zeros(1, np.uint8), np.array([0.0, 0.01], f8),
                 np.zeros(13, i8), np.zeros((0, 2), i8), 1.0, np.zeros(2))
+
+
+def _warm_zoh():
     zoh_step(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros(1))
-    nodal_kinematics(np.zeros(2), np.zeros(2), *_dummy_cell(), np.zeros(1, i8), np.zeros((5, 1)))
+
+
+def _warm_nodal():
+    nodal_kinematics(np.zeros(2), np.zeros(2), *_dummy_cell(), np.zeros(1, np.int64), np.zeros((5, 1)))
 
 
 def _dummy_cell():
@@ -802,7 +810,8 @@ def _warm_drive():
 
 #: Compile (or load) each group's kernels for the argument types of the tables, sensors and
 #: drives, on dummies: a plant's first step must not wait for the compiler.
-_WARM_UP = {"physics": _warm_physics, "sensors": _warm_sensors, "drive": _warm_drive}
+_WARM_UP = {"step": _warm_step, "zoh": _warm_zoh, "nodal": _warm_nodal, "sensors": _warm_sensors,
+            "drive": _warm_drive}
 
 
 class CompiledStep:

@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from . import kernels
 from .drive import Drives
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, require_positive
@@ -306,6 +307,7 @@ class Plant:
             if self.atlas is None:
                 raise ConfigurationError("end stops need the non-linear model")
             self.sim.stops = EndStops.of(mech)
+        kernels.available("nodal")                 # read every step: loaded before the first
         n, nu = self.model.n, self.model.n_u
         self._n, self._nu = n, nu
         self._q_angle_dof = 3 * mech.link_nodes[mech.q_links[0]][0] + 2
