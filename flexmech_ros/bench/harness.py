@@ -112,6 +112,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         if not wait_for(lambda: probe.sim_time is not None or not plant.alive(), start_timeout) or not plant.alive():
             raise ConfigurationError(f"the plant did not start:\n{plant.output()[-1500:]}")
         t_start = time.monotonic()
+        sim0 = probe.sim_time                  # the plant may have stepped before we heard it
         def silent():
             return ControllerError(f"the controller never published on {probe.command_topic} (within "
                                    f"{first_command_timeout:g} s of the plant's first measurement, or the run); "
@@ -132,7 +133,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
             if now - last > 0.5:
                 last = now
                 t = probe.sim_time or 0.0
-                say(f"t = {t:6.2f} / {scenario.duration:g} s simulated, {t / max(now - t_start, 1e-9):4.2f}x "
+                say(f"t = {t:6.2f} / {scenario.duration:g} s simulated, {(t - sim0) / max(now - t_start, 1e-9):4.2f}x "
                     f"real time, {probe.commands} commands", end="\r")
             time.sleep(0.02)
         t_run = time.monotonic() - t_start
@@ -140,12 +141,14 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         if not wait_for(lambda: probe.commands > 0 or (probe.diag_sim_time or 0.0) >= scenario.duration, 2.0) \
                 or probe.commands == 0:
             raise silent()
+        sim_run = probe.sim_time - sim0
         say(f"t = {probe.sim_time:6.2f} / {scenario.duration:g} s simulated, done in {t_run:.1f} s "
-            f"({probe.sim_time / t_run:.2f}x real time), {probe.commands} commands")
+            f"({sim_run / t_run:.2f}x real time)")
         _stop(ctrl)
         plant_code = plant.stop()
         time.sleep(0.3)
         rec_code = rec.stop(timeout=40.0)      # it first records what it still holds (drain)
+        commands = probe.commands              # the plant's count (its diagnostics) up to its end
     plant_log = _tail(os.path.join(out_dir, "plant_node.log"), 10**8).splitlines()
     faults = [line.split("]: ", 1)[-1] for line in plant_log if "ERROR" in line and "fault at t" in line]
     summary = next((json.loads(line.split("summary: ", 1)[1]) for line in plant_log
@@ -159,7 +162,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                     results=results, path=os.path.abspath(scenario_path),
                     info={"duration_s": scenario.duration, "wall_time_s": round(wall, 2),
                           "run_wall_time_s": round(t_run, 2), "overhead_s": round(wall - t_run, 2),
-                          "real_time_factor": round(scenario.duration / t_run, 3), "commands": probe.commands,
+                          "real_time_factor": round(sim_run / t_run, 3), "commands": commands,
                           "plant_exit_code": plant_code, "recorder_exit_code": rec_code,
                           **{f"plant_{k}" if not k.startswith("lockstep") else k: v for k, v in summary.items()},
                           "ros_domain_id": domain, "bag": os.path.abspath(bag)})

@@ -88,12 +88,20 @@ FAULTS_DEFINITION = "faults the plant latched (overspeed, overdeflection, diverg
 
 def _fmt(v):
     if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "NaN"
+        return "not reached"
     return f"{v:.4g}"
 
 
 def _json_value(v):
-    return None if isinstance(v, float) and not math.isfinite(v) else v
+    """``v`` with every non-finite float (a metric that could not be measured) as None, so
+    that the file is strict JSON."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _json_value(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
+    return v
 
 
 def write_report(report, out_dir, run=None, scenario=None, mech=None):
@@ -101,11 +109,9 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
     :class:`~flexmech_ros.bench.judge.RunData`, its scenario and mechanism, and matplotlib)
     ``report.png`` in ``out_dir``."""
     os.makedirs(out_dir, exist_ok=True)
-    d = report.as_dict()
-    for c in d["criteria"]:
-        c["value"] = _json_value(c["value"])
+    d = _json_value(report.as_dict())
     with open(os.path.join(out_dir, "report.json"), "w") as fh:
-        json.dump(d, fh, indent=2, default=str)
+        json.dump(d, fh, indent=2, default=str, allow_nan=False)
     rows = "\n".join(f"| {r.name} | {_fmt(r.value)} | {_unit(r.name)} | {r.bound} | "
                      f"{'pass' if r.passed else '**FAIL**'} |" for r in report.results)
     info = "\n".join(f"- {k}: {v}" for k, v in report.info.items() if not isinstance(v, (dict, list)))

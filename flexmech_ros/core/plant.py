@@ -19,7 +19,7 @@ import numpy as np
 from . import kernels
 from .drive import Drives
 from .dynamics import FlexibleModel
-from .errors import ConfigurationError, FlexmechError, require_positive
+from .errors import ConfigurationError, FlexmechError, IntegrationError, require_positive
 from .systems import LinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import Mechanism, load_mechanism, read_yaml, with_overrides
@@ -266,14 +266,14 @@ class Plant:
             desc = load_mechanism(config).description
         desc = with_overrides(desc, payload=payload,
                               stiffness_scale=None if stiffness_scale == 1.0 else stiffness_scale)
-        if zeta > 0:
-            alpha, beta = rayleigh_for_damping(
-                Mechanism(with_overrides(desc, elements=elements, gravity=gravity)), float(initial_q), zeta)
-        mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha, beta=beta))
+        mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity))
         if mech.n_q != 1:
             raise ConfigurationError(
                 f"the plant steps mechanisms with one free coordinate; {mech.name} has {mech.n_q} "
                 "(`flexmech simulate --inputs` runs it offline with the table-free exact step)")
+        if zeta > 0:
+            alpha, beta = rayleigh_for_damping(mech, float(initial_q), zeta)
+        mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha, beta=beta))
         self.model = FlexibleModel(mech)
         self.mech = mech
         self.model_kind = model_kind
@@ -512,7 +512,10 @@ class Plant:
                 self.sim.step(self.tau + self.disturbance)
             except Exception as exc:  # noqa: BLE001 - any failure of a step is a fault, never an exit
                 self.sim.set_state(x_before, chart=chart_before)
-                self._fault(str(exc) if isinstance(exc, FlexmechError) else f"{type(exc).__name__}: {exc}")
+                reason = str(exc) if isinstance(exc, FlexmechError) else f"{type(exc).__name__}: {exc}"
+                if isinstance(exc, IntegrationError):
+                    reason += f"; {self._deflection_before()}"
+                self._fault(reason)
                 held = True
         self.steps += 1
         self.t = self.steps * self.dt
@@ -564,6 +567,14 @@ class Plant:
     def _read(self):
         self._kin = self._nodal()
         self._pos, self._vel = self.readout.read(*self._kin[:2])
+
+    def _deflection_before(self):
+        """The state before a diverged step, for its fault's reason."""
+        m, x = self._chart_model(), self.sim.x
+        U = m.P @ x[m.n:m.n + m.n_u]
+        d = float(np.max(np.hypot(U[0::3], U[1::3])))
+        return (f"before it the largest elastic displacement was {d:.3g} m and the fastest joint "
+                f"turned at {float(np.max(np.abs(self._vel))):.3g} rad/s")
 
     def _limit_violation(self):
         m, x = self._chart_model(), self.sim.x
