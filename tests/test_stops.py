@@ -155,3 +155,33 @@ def test_the_experiments_refuse_a_mechanism_with_stops(tmp_path):
     path.write_text(yaml.safe_dump({"mechanism": with_stop(FOURBAR, "A", lower=-1, upper=1)}))
     with pytest.raises(ConfigurationError, match="without end stops"):
         simulate("E1", config=str(path), t_end=0.01)
+
+
+def test_the_rig_sensors_read_a_mechanism_in_contact():
+    """Accelerometers take the state derivative under every input, the stops' included: the
+    plant's compiled sensor step from its state and the same suite on Plant.kinematics agree
+    while the rocker presses on its stop."""
+    import os
+
+    rig = os.path.join(config_dir(), "rig.yaml")
+    desc = with_stop(FOURBAR, "D", lower=0.8136594 - 0.3, upper=0.8136594 + 0.3)
+    plants = [Plant(mechanism=desc, command_timeout=100, damping_ratio=0.01, sensors=rig, drive=rig)
+              for _ in range(2)]
+    plants[1].sensors.sense = lambda *args: None           # the path through Plant.kinematics
+    readings = []
+    for p in plants:
+        p.command([1.0])
+        out = []
+        for _ in range(800):
+            p.step()
+            out += p.take_readings()
+        assert p.status == "running" and p.sim.stops.contact_steps > 0, p.error
+        readings.append(out)
+    a, b = readings
+    assert {r.kind for r in a} == {"encoders", "strain", "accel"}
+    assert len(a) == len(b) > 0
+    for ra, rb in zip(a, b):
+        assert (ra.kind, ra.stamp) == (rb.kind, rb.stamp)
+        for field in ("position", "velocity", "value"):
+            if getattr(ra, field, None) is not None:
+                np.testing.assert_allclose(getattr(ra, field), getattr(rb, field), rtol=1e-9, atol=1e-12)

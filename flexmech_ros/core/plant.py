@@ -543,8 +543,9 @@ class Plant:
         samples or releases), else from :meth:`kinematics`."""
         b, bd, r = self._kin
         table = None if self.atlas is None else self.atlas.systems[self.sim.chart].table.kernels
-        out = self.sensors.sense(self.t, r, b, bd, self._pos, self._vel, self.sim.x, self.tau,
-                                 self.disturbance, table)
+        tau = self._inputs()
+        out = self.sensors.sense(self.t, r, b, bd, self._pos, self._vel, self.sim.x, tau,
+                                 np.zeros_like(tau), table)
         return self.sensors.update(self.t, self.kinematics()) if out is None else out
 
     @property
@@ -552,6 +553,12 @@ class Plant:
         """Torque each drive's motor gives over the last step [N m] (its reported effort: the
         applied torque before the joint's friction; the applied torque for an ideal source)."""
         return self.tau if self.drives.ideal else self.drives.motor_torque
+
+    def _inputs(self):
+        """The model's inputs over the last step: the motors' torques and disturbances, then the
+        end stops' torques."""
+        v = self.tau + self.disturbance
+        return v if self.sim.stops is None else np.concatenate([v, self.sim.stops.torque])
 
     @property
     def stop_torque(self):
@@ -637,7 +644,7 @@ class Plant:
         if accelerations is None:
             accelerations = self.sensors is not None and bool(self.sensors.accelerometers)
         if accelerations:
-            x, v = self.x, self.tau + self.disturbance
+            x, v = self.x, self._inputs()
             if self.atlas is None:
                 table, x_dot = self.table, self.sim.system.rhs(x, v)
             else:
