@@ -47,14 +47,15 @@ def test_lqg_node_damps_the_refined_plant_over_topics(env, tmp_path):
     assert np.abs(run.tau[live]).max() < 2.0
     tail = run.shaft[live][-250:]
     assert abs(tail.mean() - 0.02) < 0.02 * 0.02, tail.mean()
-    if "torque ramped to zero" in lqg.output():
+    # the PID's figures over ROS divided by 3: a margin for a loaded machine's timing
+    bound = np.array([31.5, 1.25, 20.5]) * 1e-6 / 3
+    if not np.all(rms < bound) and "torque ramped to zero" in lqg.output():
         # an OS stall of more than 40 ms between two measurements (seen once in CI: 23 um at
         # AB, 40x the quiet figure): the node did what it must; the vibration is then not its
         # design's
         pytest.skip(f"the OS stalled the measurements past the LQG node's timeout (RMS {rms}); "
                     "settling checked above")
-    # the PID's figures over ROS divided by 3: a margin for a loaded machine's timing
-    assert np.all(rms < np.array([31.5, 1.25, 20.5]) * 1e-6 / 3), rms
+    assert np.all(rms < bound), rms
 
 
 def test_lost_measurements_ramp_the_torque_to_zero_and_control_resumes(env, domain_id, tmp_path):
