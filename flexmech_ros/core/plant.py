@@ -543,9 +543,14 @@ class Plant:
         samples or releases), else from :meth:`kinematics`."""
         b, bd, r = self._kin
         table = None if self.atlas is None else self.atlas.systems[self.sim.chart].table.kernels
-        tau = self._inputs()
+        stops = self.sim.stops
+        if stops is None:                          # the kernel adds them: nothing allocated
+            tau, disturbance = self.tau, self.disturbance
+        else:                                      # the model's inputs: the stops' follow
+            tau = np.concatenate([self.tau, stops.torque])
+            disturbance = np.concatenate([self.disturbance, np.zeros(len(stops.torque))])
         out = self.sensors.sense(self.t, r, b, bd, self._pos, self._vel, self.sim.x, tau,
-                                 np.zeros_like(tau), table)
+                                 disturbance, table)
         return self.sensors.update(self.t, self.kinematics()) if out is None else out
 
     @property

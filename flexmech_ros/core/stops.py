@@ -82,6 +82,9 @@ class EndStops:
         self.torque = np.zeros(len(self.specs))
         #: Steps that had a stop in contact.
         self.contact_steps = 0
+        #: ``(state, angles)`` of the last step's end when it had no contact: the next step
+        #: starts from that very state object (its angles are not computed again).
+        self._last = None
 
     @classmethod
     def of(cls, mech):
@@ -110,10 +113,12 @@ class EndStops:
         v0 = np.concatenate([v, np.zeros(n_s)])
         x0 = integrator.step(x, v0, h)
         theta0, rate0 = self.angles(table.nodal(x0))
-        start, _ = self.angles(table.nodal(x))
+        last, self._last = self._last, None
+        start = last[1] if last is not None and last[0] is x else self.angles(table.nodal(x))[0]
         inside = (theta0 > self.upper) | (theta0 < self.lower) | (start > self.upper) | (start < self.lower)
         if not inside.any():
             self.torque = np.zeros(n_s)
+            self._last = (x0, theta0)
             return x0, v0
         self.contact_steps += 1
         active = np.flatnonzero(inside)
@@ -150,3 +155,4 @@ class EndStops:
 
     def reset(self):
         self.torque = np.zeros(len(self.specs))
+        self._last = None
