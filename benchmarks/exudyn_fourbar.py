@@ -94,13 +94,20 @@ def parse_args(argv=None):
                    help="ObjectANCFCable2D.useReducedOrderIntegration (0: full Gauss order 9/5)")
     p.add_argument("--restart", action="store_true",
                    help="restart the solver at the torque's jumps (0.1 s, 0.2 s) instead of one run")
+    p.add_argument("--gravity", type=float, default=0.0, help="gravity along -Y [m/s^2] (0: none, as E1)")
+    p.add_argument("--free", action="store_true", help="no crank torque (the linkage moves under gravity alone)")
+    p.add_argument("--pulse", action="append", default=None, metavar="T0,T1,TAU",
+                   help="crank torque TAU [N m] on [T0, T1) s instead of E1's pulse (repeatable)")
     p.add_argument("--eigen", type=int, default=0,
                    help="print the lowest N natural frequencies at q = 0 (constrained eigenproblem)")
     return p.parse_args(argv)
 
 
-def build(mbs, exu, eii, np, elements, inertia, reduced=0):
-    """Add the four-bar to ``mbs``; return the handles needed for output and input."""
+def build(mbs, exu, eii, np, elements, inertia, reduced=0, gravity=0.0):
+    """Add the four-bar to ``mbs``; return the handles needed for output and input.
+
+    ``gravity`` [m/s^2] acts along -Y on the beams and the point masses at B and C (the hubs
+    at A and D do not move)."""
     n_cr, n_co, n_ro = elements
     B = (A[0] + L_CRANK, A[1])
     C = joint_c(B)
@@ -118,9 +125,12 @@ def build(mbs, exu, eii, np, elements, inertia, reduced=0):
             nodes.append(mbs.AddNode(eii.NodePoint2DSlope1(
                 referenceCoordinates=[p0[0] + s * ex, p0[1] + s * ey, ex, ey])))
         for k in range(n_el):
-            mbs.AddObject(eii.ObjectANCFCable2D(
+            element = mbs.AddObject(eii.ObjectANCFCable2D(
                 length=length / n_el, massPerLength=MU, bendingStiffness=EJ, axialStiffness=EA,
                 nodeNumbers=[nodes[k], nodes[k + 1]], useReducedOrderIntegration=reduced))
+            if gravity:
+                mass = mbs.AddMarker(eii.MarkerBodyMass(bodyNumber=element))
+                mbs.AddLoad(eii.LoadMassProportional(markerNumber=mass, loadVector=[0.0, -gravity, 0.0]))
         return nodes, math.atan2(ey, ex)
 
     crank, phi_cr = link(A, B, n_cr)
@@ -145,6 +155,9 @@ def build(mbs, exu, eii, np, elements, inertia, reduced=0):
 
     for node, m in ((crank[-1], M_B), (coupler[-1], M_C)):
         mbs.AddObject(eii.ObjectGenericODE2(nodeNumbers=[node], massMatrix=np.diag([m, m, 0.0, 0.0])))
+        if gravity:
+            position = mbs.AddMarker(eii.MarkerNodePosition(nodeNumber=node))
+            mbs.AddLoad(eii.LoadForceVector(markerNumber=position, loadVector=[0.0, -m * gravity, 0.0]))
 
     def rotary(node, J, pos, phi0):
         """Rotary inertia J on the section of ``node``; returns (marker, kind) the torque acts on."""
@@ -204,7 +217,12 @@ def main(argv=None):
 
     SC = exu.SystemContainer()
     mbs = SC.AddSystem()
-    parts = build(mbs, exu, eii, np, elements, args.inertia, args.reduced_integration)
+    global PULSE
+    if args.free:
+        PULSE = ()
+    elif args.pulse:
+        PULSE = tuple(tuple(float(v) for v in p.split(",")) for p in args.pulse)
+    parts = build(mbs, exu, eii, np, elements, args.inertia, args.reduced_integration, args.gravity)
     half_h = 0.5 * args.h
     current = [torque(0.0)]
 

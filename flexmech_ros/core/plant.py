@@ -3,12 +3,34 @@
 :class:`Plant` wraps the model and the fixed-step integrator with what a real
 drive does: it holds the last torque command, saturates it at the torque
 limit, zeroes it when commands stop (watchdog), rejects malformed commands,
-and latches a fault (overspeed, overdeflection, divergence, a configuration no
+and latches a fault (overspeed of the linkage, overdeflection, a configuration no
 chart resolves) instead of stopping: time goes on, the state is held at rest
 with zero torque and the reason is kept until :meth:`Plant.reset`, as a real
 drive keeps reporting its encoders while faulted. :class:`DeadlineClock`
 gives absolute deadlines and says how many steps are due. The ROS node only
 moves data between these and messages.
+
+The model's range
+-----------------
+The model is linear elasticity about the ERLS. A linkage driven or dropped through a toggle at
+speed leaves that range: a geometrically exact code (Exudyn, ANCF cables) gives the paper's
+four-bar, slammed into its crank toggle by 2 N m held for 0.3 s, vibrations of 20-33 mm at the
+midspans, where this model, at any step, gains energy it was not given and diverges. The plant
+then goes on as the machine would, with what the model cannot follow taken out and counted
+(:attr:`Plant.model_limit_events`, :attr:`Plant.model_limit`; the node's ``/diagnostics`` warn):
+
+* **Passivity.** Every :data:`ENERGY_CHECK_STEPS` steps (and before an overspeed or
+  overdeflection fault), the mechanism's energy (kinetic, elastic, gravitational) may exceed that
+  of the last check plus the work its inputs (motors, disturbances, end stops) did since by at
+  most :data:`ENERGY_TOLERANCE` of its kinetic and elastic energy. A gain beyond that is the
+  model's: it is removed by scaling the velocities (positions kept) or, when that does not
+  suffice or a limit was crossed, by zeroing the elastic state and scaling the rigid rate.
+* **A diverged step** is taken again from its start with the elastic state zeroed (the rigid
+  motion kept; in parts if that fails).
+
+On the paper's path (E1-E6 on the plant, a PID's steps, end stops, the rig's sensors and drive)
+neither happens (tested). The overspeed fault is on the linkage's rigid rates; a node's
+vibration is the energy balance's.
 """
 
 import math
@@ -177,6 +199,22 @@ class JointReadout:
         self._prev = pos
         return pos, self._gather.dot(rate)
 
+    def rates(self, rate):
+        """The joints' rates [rad/s] of nodal velocities ``rate`` (after a first :meth:`read`)."""
+        return self._gather.dot(rate)
+
+
+#: Steps between two checks of the energy balance (see :meth:`Plant._balance`).
+ENERGY_CHECK_STEPS = 10
+#: Energy a check lets the mechanism gain beyond its inputs' work, relative to its kinetic and
+#: elastic energy (the fixed step's truncation error: a crank-rocker turning at 10-12 rad/s
+#: drifts by 3 % per turn, 0.05 % per check; a toggle passed beyond the model's range gains
+#: 10 % within 4 ms).
+ENERGY_TOLERANCE = 0.03
+#: A step from the rigid state (:meth:`Plant._integrate`) that fails is taken again in this
+#: many parts, with a change of chart allowed between them.
+RIGID_SPLIT = 4
+
 
 class CommandRejected(FlexmechError, ValueError):
     """A torque command was malformed (wrong length, NaN or infinite)."""
@@ -255,6 +293,9 @@ class Plant:
             raise ConfigurationError("give a mechanism or a config file, not both")
         self.fault_max_rate = require_positive("fault_max_rate [rad/s]", fault_max_rate)
         self.fault_max_deflection = require_positive("fault_max_deflection [m]", fault_max_deflection)
+        #: Steps where the model left its range (the module notes), and the last one's reason.
+        self.model_limit_events = 0
+        self.model_limit = ""
         zeta = float(damping_ratio)
         if not 0.0 <= zeta < 1.0:
             raise ConfigurationError(f"damping_ratio must be in [0, 1), got {damping_ratio}")
@@ -320,6 +361,8 @@ class Plant:
         self.joint_inputs = np.array([[1.0 if mech.input_nodes[k] in (a, b) else 0.0
                                        for k in range(mech.n_in)] for _, a, b, _ in js]).reshape(
                                            len(js), mech.n_in)
+        #: The model's inputs' nodal directions (motors, then stops), for their work.
+        self._load_T = np.ascontiguousarray(mech.load_matrix.T)
         self.drives = Drives(_section(drive, "drive"), mech.input_names, self.dt)
         self._B = mech.input_matrix
         if not self.drives.ideal:
@@ -440,6 +483,7 @@ class Plant:
             self.sim.stops.reset()
         self.readout.reset()
         self._read()
+        self._watch_restart()
         if self.sensors is not None:
             self.sensors.reset(self.kinematics())
 
@@ -508,13 +552,8 @@ class Plant:
                                                                 self._drive_args)
             self._latched = self.applied_torque()
             x_before, chart_before = self.sim.x.copy(), self.sim.chart
-            try:
-                self.sim.step(self.tau + self.disturbance)
-            except Exception as exc:  # noqa: BLE001 - any failure of a step is a fault, never an exit
-                self.sim.set_state(x_before, chart=chart_before)
-                reason = str(exc) if isinstance(exc, FlexmechError) else f"{type(exc).__name__}: {exc}"
-                if isinstance(exc, IntegrationError):
-                    reason += f"; {self._deflection_before()}"
+            reason = self._integrate(x_before, chart_before)
+            if reason is not None:
                 self._fault(reason)
                 held = True
         self.steps += 1
@@ -522,7 +561,14 @@ class Plant:
         if not held:
             try:
                 self._read()
+                watched = self._energy_ref is not None
+                if watched:
+                    self._count_work()
                 reason = self._limit_violation()
+                if reason and watched and self._balance(rigid=True):    # the model's, not the inputs'
+                    reason = self._limit_violation()
+                elif watched and self._energy_count >= ENERGY_CHECK_STEPS:
+                    self._balance()
             except Exception as exc:  # noqa: BLE001
                 reason = f"{type(exc).__name__}: {exc}"
             if reason:
@@ -536,6 +582,114 @@ class Plant:
                 self._fault(f"sensors: {exc}")
                 held = True
         return not held
+
+    def _integrate(self, x_before, chart_before):
+        """The step from ``x_before``; if it diverges, again from it with the elastic state
+        zeroed (module notes). Returns None, or the reason of a fault (the state restored)."""
+        v = self.tau + self.disturbance
+        try:
+            self.sim.step(v)
+            return None
+        except Exception as exc:  # noqa: BLE001 - any failure of a step is a fault, never an exit
+            reason = str(exc) if isinstance(exc, FlexmechError) else f"{type(exc).__name__}: {exc}"
+            self.sim.set_state(x_before, chart=chart_before)
+            if isinstance(exc, IntegrationError):
+                reason += f"; {self._deflection_before()}"
+            if self.atlas is None or not isinstance(exc, FlexmechError):
+                return reason
+        m = self.atlas.charts[chart_before].model
+        rigid = x_before.copy()
+        rigid[:m.n_u] = 0.0
+        rigid[m.n:m.n + m.n_u] = 0.0
+        self.model_limit_events += 1
+        self.model_limit = f"t = {self.t:.4f} s: the step diverged ({reason}): stepped again with the elastic state zeroed"
+        if self._energy_ref is not None:          # the step's work from the rigid state, and a check
+            self._input_angles = self._load_T @ self.atlas.nodal_state(chart_before, rigid)[0]
+            self._energy_count = ENERGY_CHECK_STEPS
+        for parts in (1, RIGID_SPLIT):     # in parts, the chart may change between them
+            self.sim.set_state(rigid, chart=chart_before)
+            try:
+                for _ in range(parts):
+                    self.sim.step(v, None if parts == 1 else self.dt / parts)
+                return None
+            except Exception as exc:  # noqa: BLE001
+                failure = exc
+        self.sim.set_state(x_before, chart=chart_before)
+        return f"{reason}, and the step without the elastic state failed too: {failure}"
+
+    # -- the model's range -------------------------------------------------------------------
+    def _energy(self):
+        """Kinetic, elastic and gravitational energy of the present state [J]."""
+        m = self._chart_model()
+        x = self.sim.x
+        return m.energy(self.atlas.systems[self.sim.chart].table.at(x[m.n + m.n_u]), x)
+
+    def _watch_restart(self):
+        """Start the energy balance from the present state (None: not watched)."""
+        self._energy_ref = None
+        if self.atlas is None:
+            return
+        self._energy_ref = sum(self._energy())
+        self._work = 0.0
+        self._input_angles = self._load_T @ self._kin[0]
+        self._energy_count = 0
+
+    def _count_work(self):
+        """Add the inputs' work over the last step (held over it) to the energy balance."""
+        angles = self._load_T @ self._kin[0]
+        turn = angles - self._input_angles
+        if np.abs(turn).max() > math.pi:                  # charts may differ by 2 pi
+            turn = np.remainder(turn + math.pi, 2.0 * math.pi) - math.pi
+        self._work += float(self._inputs() @ turn)
+        self._input_angles = angles
+        self._energy_count += 1
+
+    def _balance(self, rigid=False):
+        """The energy balance (every :data:`ENERGY_CHECK_STEPS` steps, and before an overspeed
+        fault): the mechanism's energy may exceed that of the last check plus its inputs' work
+        since by no more than :data:`ENERGY_TOLERANCE` of its kinetic and elastic energy. A
+        mechanism is passive: a gain beyond that is the model's (a toggle passed beyond its
+        range, a change of chart there) and is taken out; the reference of the next check is the
+        lower of the energy and that budget, so the tolerance does not add up over checks (:meth:`_drop_energy`; with ``rigid``,
+        by zeroing the elastic state first). Returns whether it was."""
+        self._energy_count = 0
+        kinetic, elastic, potential = self._energy()
+        budget = self._energy_ref + self._work
+        total = kinetic + elastic + potential
+        gain = total - budget
+        dropped = gain > ENERGY_TOLERANCE * (kinetic + elastic) + 1e-9 * (abs(total) + 1e-3)
+        if dropped:
+            self._drop_energy(budget, gain, rigid)
+            self._watch_restart()
+        else:          # the budget follows a loss, never a gain within the tolerance (no creep)
+            self._energy_ref, self._work = min(total, budget), 0.0
+        return dropped
+
+    def _drop_energy(self, budget, gain, rigid=False):
+        """Bring the mechanism's energy down to ``budget`` [J]: the velocities scaled (the
+        positions kept) where that suffices and not ``rigid``, else the elastic state zeroed and
+        the rigid rate scaled."""
+        m = self._chart_model()
+        x = self.sim.x.copy()
+        kinetic, elastic, potential = self._energy()
+        if not rigid and budget - elastic - potential >= 0.0:
+            scale = math.sqrt((budget - elastic - potential) / kinetic) if kinetic > 0 else 0.0
+            x[:m.n] *= scale
+            how = f"the velocities scaled by {scale:.4g}"
+        else:
+            x[:m.n_u] = 0.0
+            x[m.n:m.n + m.n_u] = 0.0
+            self.sim.set_state(x, chart=self.sim.chart)
+            kinetic, elastic, potential = self._energy()
+            room = budget - elastic - potential
+            scale = min(1.0, math.sqrt(room / kinetic)) if kinetic > 0 and room > 0 else 0.0
+            x[m.n_u:m.n] *= scale
+            how = f"the elastic state zeroed and the rigid rate scaled by {scale:.4g}"
+        self.sim.set_state(x, chart=self.sim.chart)
+        self._read()
+        self.model_limit_events += 1
+        self.model_limit = (f"t = {self.t:.4f} s: the energy grew by {gain:.3g} J more than the inputs' "
+                            f"work since the last check: {how}")
 
     def _sense(self):
         """The sensors' readings at the end of the step: from the state in one compiled call
@@ -598,8 +752,14 @@ class Plant:
             return None
         rates = np.concatenate([self._vel, qd])
         if not np.all(np.abs(rates) <= self.fault_max_rate):
-            return (f"overspeed: a joint rate reached {np.nanmax(np.abs(rates)):.4g} rad/s "
-                    f"(fault_max_rate {self.fault_max_rate:g} rad/s)")
+            # the linkage's speed: the joints' rates in the rigid motion (the elastic part of a
+            # node's rotation rate, its vibration, is the energy balance's: see _balance)
+            table = self.table if self.atlas is None else self.atlas.systems[self.sim.chart].table
+            S = table.slope(x[m.n + m.n_u], "r").reshape(-1)           # one free coordinate
+            rigid = np.concatenate([self.readout.rates(S * qd[0]), qd])
+            if not np.all(np.abs(rigid) <= self.fault_max_rate):
+                return (f"overspeed: a joint turned at {np.nanmax(np.abs(rigid)):.4g} rad/s "
+                        f"(fault_max_rate {self.fault_max_rate:g} rad/s)")
         U = m.P @ u
         d = np.hypot(U[0::3], U[1::3])          # nodal translations (not the rotations)
         if not np.all(d <= self.fault_max_deflection):

@@ -82,7 +82,7 @@ SETPOINT_REFRESH = 1.0
 #: Lockstep: wall time [s] the first publication waits for its topics' subscribers.
 LOCKSTEP_MATCH_WAIT = 3.0
 #: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
-SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "commands_accepted",
+SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "model_limit_events", "commands_accepted",
                 "commands_rejected", "watchdog_trips", "stretched_s", "lockstep_timeouts",
                 "lockstep_extra_commands", "lockstep_answer_us_p50", "lockstep_answer_us_p99", "step_us_p50")
 
@@ -164,6 +164,7 @@ class PlantNode(Node):
         self.pacer = None
         self.wrong_type = []
         self._last_rejection = ""
+        self._model_limit_seen = 0
         self._step_us = np.zeros(10000)
         self._answer_us = np.zeros(10000)      # lockstep: wait for the controller's answer
         self._n_answers = 0
@@ -620,6 +621,8 @@ class PlantNode(Node):
             "applied_torque_nm": float(np.abs(plant.tau).max()),
             "faults": plant.faults,
             "fault": plant.error or "",
+            "model_limit_events": plant.model_limit_events,
+            "model_limit": plant.model_limit,
         }
 
     def _publish_diagnostics(self):
@@ -642,6 +645,10 @@ class PlantNode(Node):
         if self._last_rejection:
             warn.append(f"{self.commands_rejected} command(s) rejected, last: {self._last_rejection}")
             self._last_rejection = ""
+        if d["model_limit_events"] > self._model_limit_seen:
+            warn.append(f"beyond the model's range {d['model_limit_events'] - self._model_limit_seen} "
+                        f"time(s) since the last report, last at {d['model_limit']}")
+            self._model_limit_seen = d["model_limit_events"]
         if d["fault"]:
             st.level, st.message = DiagnosticStatus.ERROR, d["fault"] + " (call ~/reset)"
         elif warn:

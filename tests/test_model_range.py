@@ -1,0 +1,94 @@
+"""The plant beyond the model's range (``core/plant.py``, "The model's range"): a controller
+that slams the linkage through its toggles, or a linkage falling freely under gravity, leaves the
+linear-elastic model; the plant keeps running, passive, and counts it. On the paper's path
+nothing of it happens."""
+
+import numpy as np
+
+from flexmech_ros.core import Pid, Plant
+from flexmech_ros.core.pid import DEFAULT_GAINS
+from flexmech_ros.core.plant import ENERGY_TOLERANCE
+
+TAU = 2.0                                  # the plant's default torque limit [N m]
+
+
+def energy(plant):
+    model, x = plant._chart_model(), plant.sim.x
+    table = plant.atlas.systems[plant.sim.chart].table
+    return model.energy(table.at(x[model.n + model.n_u]), x)
+
+
+def run(plant, torque, seconds):
+    """Step ``plant`` with ``torque(t, plant)`` on its crank; check the energy balance between
+    model-range events from the test's own accounting (work = torque x turn of the crank's joint,
+    whose angle is the node the torque acts on), at the steps the plant checks it (a gain within
+    a check's interval is its to take out). Returns the largest unexplained gain relative to
+    the tolerance of the plant's check (<= 1: passive)."""
+    crank = plant.joint_names.index("crank_joint")
+    worst = 0.0
+    e0, angle0, work, events = sum(energy(plant)), plant._pos[crank], 0.0, plant.model_limit_events
+    for k in range(int(round(seconds / plant.dt))):
+        plant.command([torque(k * plant.dt, plant)])
+        plant.step()
+        assert plant.status == "running", plant.error
+        kinetic, elastic, potential = energy(plant)
+        angle = plant._pos[crank]
+        if plant.model_limit_events != events:       # the plant took energy out: a new stretch
+            e0, work, events = kinetic + elastic + potential, 0.0, plant.model_limit_events
+        else:
+            work += plant.tau[0] * (angle - angle0)
+            if plant._energy_count == 0:                 # the plant has just checked
+                gain = kinetic + elastic + potential - e0 - work
+                worst = max(worst, gain / (ENERGY_TOLERANCE * (kinetic + elastic) + 1e-6))
+        angle0 = angle
+    return worst
+
+
+def test_a_bang_bang_crank_keeps_the_plant_running_and_passive():
+    """+-2 N m at 1 Hz, the plant's defaults (1 % damping): before, the model diverged at 0.33 s
+    (a joint 'at 750 rad/s') and the plant faulted. The toggles are hit at 20-30 rad/s, where a
+    geometrically exact code gives 20-33 mm vibrations."""
+    plant = Plant(damping_ratio=0.01, command_timeout=100)
+    worst = run(plant, lambda t, _: TAU if t % 1.0 < 0.5 else -TAU, 8.0)
+    assert plant.faults == 0
+    assert plant.model_limit_events > 0 and "energy" in plant.model_limit + "diverged"
+    assert worst <= 1.0
+
+
+def test_the_four_bar_falls_freely_through_its_toggles_under_gravity():
+    """Zero torque, gravity, 1 % damping: before, the plant faulted at 4.23 s (diverged at 24
+    rad/s near a toggle)."""
+    plant = Plant(gravity=True, damping_ratio=0.01, command_timeout=100)
+    worst = run(plant, lambda t, _: 0.0, 12.0)
+    assert plant.faults == 0 and worst <= 1.0
+
+
+def test_a_diverging_step_is_taken_again_from_the_rigid_state():
+    plant = Plant(command_timeout=100)
+    m = plant._chart_model()
+    x = plant.sim.x.copy()
+    x[:m.n_u] = 2e3                                   # the step leaves |x| <= 1000: diverged
+    x[m.n_u] = 1.0                                    # the crank turning at 1 rad/s
+    plant.sim.set_state(x)
+    plant._watch_restart()                            # the energy balance from this state on
+    plant.step()
+    assert plant.status == "running" and plant.faults == 0
+    assert plant.model_limit_events == 1 and "diverged" in plant.model_limit
+    ud, qd = plant.sim.x[:m.n_u], plant.sim.x[m.n_u]
+    assert np.max(np.abs(ud)) < 1.0 and 0.9 < qd < 1.1   # the rigid motion kept, the vibration not
+
+
+def test_the_papers_path_never_meets_the_limit():
+    """E1's pulse undamped, the built-in PID's 0.3 rad step, and the PID holding the linkage
+    against gravity: no model-range event, and the balance holds."""
+    plant = Plant(command_timeout=100)
+    assert run(plant, lambda t, _: 0.05 if t < 0.1 else (-0.05 if t < 0.2 else 0.0), 2.0) <= 1.0
+    assert plant.model_limit_events == 0
+    plant = Plant(damping_ratio=0.01, command_timeout=100)
+    pid = Pid(u_min=-TAU, u_max=TAU, **DEFAULT_GAINS)
+    run(plant, lambda t, p: pid.update(0.3, p.q, p.dt), 3.0)
+    assert plant.model_limit_events == 0 and abs(plant.q - 0.3) < 0.02
+    plant = Plant(gravity=True, damping_ratio=0.01, command_timeout=100)
+    pid.reset()
+    run(plant, lambda t, p: pid.update(0.0, p.q, p.dt), 2.0)
+    assert plant.model_limit_events == 0 and abs(plant.q) < 0.3
