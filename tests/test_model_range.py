@@ -7,7 +7,7 @@ import numpy as np
 
 from flexmech_ros.core import Pid, Plant
 from flexmech_ros.core.pid import DEFAULT_GAINS
-from flexmech_ros.core.plant import ENERGY_TOLERANCE
+from flexmech_ros.core.plant import ENERGY_FLOOR, ENERGY_TOLERANCE
 
 TAU = 2.0                                  # the plant's default torque limit [N m]
 
@@ -39,7 +39,8 @@ def run(plant, torque, seconds):
             work += plant.tau[0] * (angle - angle0)
             if plant._energy_count == 0:                 # the plant has just checked
                 gain = kinetic + elastic + potential - e0 - work
-                worst = max(worst, gain / (ENERGY_TOLERANCE * (kinetic + elastic) + 1e-6))
+                allowed = ENERGY_TOLERANCE * (kinetic + elastic) + ENERGY_FLOOR * plant._peak
+                worst = max(worst, gain / (allowed + 1e-9))
         angle0 = angle
     return worst
 

@@ -211,6 +211,12 @@ ENERGY_CHECK_STEPS = 10
 #: drifts by 3 % per turn, 0.05 % per check; a toggle passed beyond the model's range gains
 #: 10 % within 4 ms).
 ENERGY_TOLERANCE = 0.03
+#: Fraction of the recent peak of the kinetic and elastic energy a check lets pass too (a PID
+#: holding the four-bar near rest: the model's energy error is 5 % of 1e-5 J, after a step of
+#: 1e-3 J).
+ENERGY_FLOOR = 1e-3
+#: Time constant [s] of the decay of that peak.
+ENERGY_SCALE_TIME = 2.0
 #: A step from the rigid state (:meth:`Plant._integrate`) that fails is taken again in this
 #: many parts, with a change of chart allowed between them.
 RIGID_SPLIT = 4
@@ -565,7 +571,7 @@ class Plant:
                 if watched:
                     self._count_work()
                 reason = self._limit_violation()
-                if reason and watched and self._balance(rigid=True):    # the model's, not the inputs'
+                if reason and watched and self._balance(rigid=True):   # the model's, not the inputs'
                     reason = self._limit_violation()
                 elif watched and self._energy_count >= ENERGY_CHECK_STEPS:
                     self._balance()
@@ -624,15 +630,18 @@ class Plant:
         x = self.sim.x
         return m.energy(self.atlas.systems[self.sim.chart].table.at(x[m.n + m.n_u]), x)
 
-    def _watch_restart(self):
+    def _watch_restart(self, keep_peak=False):
         """Start the energy balance from the present state (None: not watched)."""
         self._energy_ref = None
         if self.atlas is None:
             return
-        self._energy_ref = sum(self._energy())
+        kinetic, elastic, potential = self._energy()
+        self._energy_ref = kinetic + elastic + potential
         self._work = 0.0
         self._input_angles = self._load_T @ self._kin[0]
         self._energy_count = 0
+        if not keep_peak:
+            self._peak, self._peak_t = kinetic + elastic, self.t
 
     def _count_work(self):
         """Add the inputs' work over the last step (held over it) to the energy balance."""
@@ -646,50 +655,62 @@ class Plant:
 
     def _balance(self, rigid=False):
         """The energy balance (every :data:`ENERGY_CHECK_STEPS` steps, and before an overspeed
-        fault): the mechanism's energy may exceed that of the last check plus its inputs' work
-        since by no more than :data:`ENERGY_TOLERANCE` of its kinetic and elastic energy. A
-        mechanism is passive: a gain beyond that is the model's (a toggle passed beyond its
-        range, a change of chart there) and is taken out; the reference of the next check is the
-        lower of the energy and that budget, so the tolerance does not add up over checks (:meth:`_drop_energy`; with ``rigid``,
-        by zeroing the elastic state first). Returns whether it was."""
+        or overdeflection fault): the mechanism's energy may exceed that of the last check plus
+        its inputs' work since by at most :data:`ENERGY_TOLERANCE` of its kinetic and elastic
+        energy, plus :data:`ENERGY_FLOOR` of their recent peak (decaying over
+        :data:`ENERGY_SCALE_TIME`: near rest the model's own energy error is a larger part of a
+        smaller energy). A mechanism is passive: a gain beyond that is the model's and is taken
+        out (:meth:`_drop_energy`; ``rigid``: with the elastic state). The next check's reference
+        is the lower of the energy and that budget: the tolerance does not add up over checks.
+        Returns whether energy was taken out."""
         self._energy_count = 0
         kinetic, elastic, potential = self._energy()
         budget = self._energy_ref + self._work
         total = kinetic + elastic + potential
         gain = total - budget
-        dropped = gain > ENERGY_TOLERANCE * (kinetic + elastic) + 1e-9 * (abs(total) + 1e-3)
+        peak = max(min(kinetic + elastic, self._peak + max(self._work, 0.0)),
+                   self._peak * math.exp(-(self.t - self._peak_t) / ENERGY_SCALE_TIME))
+        allowed = ENERGY_TOLERANCE * (kinetic + elastic) + ENERGY_FLOOR * peak + 1e-12 * (abs(total) + 1.0)
+        dropped = gain > allowed
         if dropped:
             self._drop_energy(budget, gain, rigid)
-            self._watch_restart()
-        else:          # the budget follows a loss, never a gain within the tolerance (no creep)
+            self._watch_restart(keep_peak=True)
+        else:
             self._energy_ref, self._work = min(total, budget), 0.0
+        self._peak, self._peak_t = peak, self.t
         return dropped
 
     def _drop_energy(self, budget, gain, rigid=False):
-        """Bring the mechanism's energy down to ``budget`` [J]: the velocities scaled (the
-        positions kept) where that suffices and not ``rigid``, else the elastic state zeroed and
-        the rigid rate scaled."""
+        """Bring the mechanism's energy down to ``budget`` [J] with the least change: the
+        velocities and the elastic displacements scaled by one factor ``s`` (the rigid
+        configuration kept; with ``rigid`` the elastic state zeroed first and the rigid rate
+        scaled). Kinetic and elastic energy go with ``s^2``, the gravitational energy of the
+        deflection with ``s``: ``s`` is the root in [0, 1] of that quadratic."""
         m = self._chart_model()
         x = self.sim.x.copy()
-        kinetic, elastic, potential = self._energy()
-        if not rigid and budget - elastic - potential >= 0.0:
-            scale = math.sqrt((budget - elastic - potential) / kinetic) if kinetic > 0 else 0.0
-            x[:m.n] *= scale
-            how = f"the velocities scaled by {scale:.4g}"
-        else:
+        u = slice(m.n, m.n + m.n_u)
+        if rigid:
             x[:m.n_u] = 0.0
-            x[m.n:m.n + m.n_u] = 0.0
+            x[u] = 0.0
             self.sim.set_state(x, chart=self.sim.chart)
-            kinetic, elastic, potential = self._energy()
-            room = budget - elastic - potential
-            scale = min(1.0, math.sqrt(room / kinetic)) if kinetic > 0 and room > 0 else 0.0
-            x[m.n_u:m.n] *= scale
-            how = f"the elastic state zeroed and the rigid rate scaled by {scale:.4g}"
+        kinetic, elastic, potential = self._energy()
+        rest = x.copy()
+        rest[:m.n] = 0.0
+        rest[u] = 0.0
+        self.sim.set_state(rest, chart=self.sim.chart)
+        base = sum(self._energy())                       # the rigid configuration at rest
+        moving, linear = kinetic + elastic, potential - base   # linear: gravity on the deflection
+        disc = linear * linear + 4.0 * moving * (budget - base)
+        scale = 0.0 if moving <= 0.0 or disc < 0.0 else \
+            min(1.0, max(0.0, (-linear + math.sqrt(disc)) / (2.0 * moving)))
+        x[:m.n] *= scale
+        x[u] *= scale
         self.sim.set_state(x, chart=self.sim.chart)
         self._read()
         self.model_limit_events += 1
+        what = "the elastic state zeroed, the rigid rate" if rigid else "velocities and deflection"
         self.model_limit = (f"t = {self.t:.4f} s: the energy grew by {gain:.3g} J more than the inputs' "
-                            f"work since the last check: {how}")
+                            f"work since the last check: {what} scaled by {scale:.4g}")
 
     def _sense(self):
         """The sensors' readings at the end of the step: from the state in one compiled call
