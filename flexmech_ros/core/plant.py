@@ -22,9 +22,10 @@ then goes on as the machine would, with what the model cannot follow taken out a
 * **Passivity.** Every :data:`ENERGY_CHECK_STEPS` steps (and before an overspeed or
   overdeflection fault), the mechanism's energy (kinetic, elastic, gravitational) may exceed that
   of the last check plus the work its inputs (motors, disturbances, end stops) did since by at
-  most :data:`ENERGY_TOLERANCE` of its kinetic and elastic energy. A gain beyond that is the
-  model's: it is removed by scaling the velocities (positions kept) or, when that does not
-  suffice or a limit was crossed, by zeroing the elastic state and scaling the rigid rate.
+  most :data:`ENERGY_TOLERANCE` of its kinetic and elastic energy plus :data:`ENERGY_FLOOR` of
+  their recent peak. A gain beyond that is the model's: it is removed by scaling the velocities
+  and the elastic displacements by one factor (the rigid configuration kept; before a fault,
+  the elastic state is zeroed and the rigid rate scaled).
 * **A diverged step** is taken again from its start with the elastic state zeroed (the rigid
   motion kept; in parts if that fails).
 
