@@ -79,11 +79,48 @@ def _newton_fixed(kin, z, link, value, max_iter=30):
     raise AssemblyError(f"continuation of the configuration curve failed at link {link} angle {value:.4f}")
 
 
+def _drive_jacobian(kin, z, drive):
+    """The loop Jacobian at ``z`` with its drive row holding the angle ``drive`` (an index of ``z``):
+    square, regular where that angle moves along the curve."""
+    J = kin.jacobian(z)
+    J[2 * kin.n_pairs:] = 0.0
+    J[2 * kin.n_pairs, drive] = 1.0
+    return J
+
+
+def _trace_step(kin, z, drive, value, max_iter=30):
+    """:func:`_newton_fixed` with the angle of index ``drive`` held at ``value``, and the unit tangent
+    of the curve at the solution (up to sign): both from square solves, the curve's driving angle
+    being the fastest (so regular); None when a solve fails (the caller takes the general path)."""
+    n_rows = 2 * kin.n_pairs
+    q0 = np.zeros(kin.n_q)
+    try:
+        for _ in range(max_iter):
+            res = kin.residual(z, q0)
+            res[n_rows] = z[drive] - value
+            if np.max(np.abs(res)) < 1e-13:
+                break
+            z = z - np.linalg.solve(_drive_jacobian(kin, z, drive), res)
+        else:
+            return None
+        e = np.zeros(kin.n_z)
+        e[n_rows] = 1.0
+        t = np.linalg.solve(_drive_jacobian(kin, z, drive), e)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(t)):
+        return None
+    return z, t / np.linalg.norm(t)
+
+
 def trace_curve(mech, step=TRACE_STEP, max_points=20000):
     """Points ``z`` (shape (m, 3 n_links)) and unit tangents along the closed configuration curve.
 
     Starts at the reference configuration and walks in the direction in which
     the YAML free coordinate increases, until it comes back to the start.
+    Each step predicts along the tangent and corrects by Newton with the fastest link angle
+    held (square solves: the same points and tangents as :func:`_newton_fixed` and
+    :func:`_curve_tangent` to rounding, at a third of their cost).
     """
     kin = ErlsKinematics(mech)
     if kin.n_q != 1:
@@ -94,6 +131,7 @@ def trace_curve(mech, step=TRACE_STEP, max_points=20000):
     if t[3 * ql + 2] < 0:
         t = -t
     angles = 3 * np.arange(len(mech.links)) + 2
+    scale = float(np.mean([link.length for link in mech.links]))
     z0 = z.copy()
     points, tangents = [z.copy()], [t.copy()]
     left = False
@@ -101,12 +139,16 @@ def trace_curve(mech, step=TRACE_STEP, max_points=20000):
         drive = angles[np.argmax(np.abs(t[angles]))]
         ds = step / abs(t[drive])
         z_pred = z + ds * t
-        z = _newton_fixed(kin, z_pred, drive // 3, z_pred[drive])
-        t_new = _curve_tangent(kin, z)
+        fast = _trace_step(kin, z_pred, drive, z_pred[drive])
+        if fast is not None:
+            z, t_new = fast
+        else:
+            z = _newton_fixed(kin, z_pred, drive // 3, z_pred[drive])
+            t_new = _curve_tangent(kin, z)
         if t_new @ t < 0:
             t_new = -t_new
         t = t_new
-        d = _config_distance(z, z0, mech)
+        d = _config_distance(z, z0, mech, scale)
         if d > 5 * step:
             left = True
         elif left and d < 1.5 * step:
@@ -118,9 +160,10 @@ def trace_curve(mech, step=TRACE_STEP, max_points=20000):
     return np.array(points), np.array(tangents), z0
 
 
-def _config_distance(z, z0, mech):
+def _config_distance(z, z0, mech, scale=None):
     """Distance of two rigid configurations: positions [m] / mean link length and angles mod 2 pi."""
-    scale = np.mean([link.length for link in mech.links])
+    if scale is None:
+        scale = np.mean([link.length for link in mech.links])
     d = z - z0
     d[2::3] = np.angle(np.exp(1j * d[2::3])) * scale
     return float(np.max(np.abs(d))) / scale
