@@ -1,6 +1,6 @@
 """Mechanisms with two free coordinates (config/two_link_arm.yaml, config/five_bar.yaml): the
 model in the rigid-link limit against independent rigid models written here (Lagrange), with
-the table-free exact step; the plant refuses them with the reason."""
+the table-free exact step; the plant steps them with it."""
 
 import os
 
@@ -130,9 +130,39 @@ def test_rigid_link_limit_matches_an_independent_rigid_model(config, rigid, tau)
     assert err < 1e-5, f"max |q - phi_rigid| = {err:.2e} rad"
 
 
-def test_the_plant_refuses_two_free_coordinates_with_the_reason():
-    with pytest.raises(ConfigurationError, match="one free coordinate; two_link_flexible_arm has 2"):
-        Plant(config=ARM, prebuild=False)
+@pytest.mark.parametrize("config", [ARM, FIVE_BAR], ids=["two-link-arm", "five-bar"])
+def test_the_plant_steps_two_free_coordinates_as_simulate_does(config, tmp_path):
+    """The plant of a mechanism with two free coordinates (the exact step): its joints, inputs
+    and ERLS coordinates by the YAML's names; driven by the torques of a CSV, the same joint
+    angles as `simulate --inputs` (the same step) to 1e-12."""
+    from flexmech_ros.core.driven import InputTable, simulate_inputs
+
+    mech = load_mechanism(config)
+    a, b = mech.input_names
+    csv_path = tmp_path / "torques.csv"
+    csv_path.write_text(f"t,{a},{b}\n0,0.02,-0.01\n0.05,0,0\n")
+    columns, data = simulate_inputs(mech, InputTable.from_csv(str(csv_path), mech.input_names), t_end=0.1)
+    plant = Plant(config=config, command_timeout=100)
+    assert plant.mech.input_names == [a, b] and len(plant.erls_names) == 2
+    got = []
+    for k in range(100):
+        plant.step(torque=[0.02, -0.01] if k < 50 else [0.0, 0.0])
+        got.append(plant.measurements()["joint_position"])
+    want = data[1:, [columns.index(name) for name in plant.joint_names]]
+    assert np.abs(np.array(got) - want).max() < 1e-12
+    assert np.abs(want[-1] - want[0]).max() > 1e-3                # it moved
+    assert plant.status == "running" and plant.model_limit_events == 0
+    pos, rate = plant.erls
+    assert pos.shape == rate.shape == (2,)
+
+
+def test_the_plant_of_two_coordinates_refuses_what_it_does_not_take():
+    with pytest.raises(ConfigurationError, match="2 free coordinates: its plant does not take initial_q"):
+        Plant(config=ARM, initial_q=0.3)
+    with pytest.raises(ConfigurationError, match="does not take the linear model"):
+        Plant(config=ARM, model_kind="linear")
+    with pytest.raises(ConfigurationError, match="does not take a rig's sensors"):
+        Plant(config=ARM, drive={"shoulder": {"torque_constant": 0.1}})
 
 
 @pytest.mark.parametrize("config", [ARM, FIVE_BAR], ids=["two-link-arm", "five-bar"])

@@ -43,7 +43,7 @@ from . import kernels
 from .drive import Drives
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, IntegrationError, require_positive
-from .systems import LinearSystem
+from .systems import LinearSystem, NonlinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import Mechanism, load_mechanism, read_yaml, with_overrides
 from .atlas import Atlas
@@ -218,6 +218,9 @@ ENERGY_TOLERANCE = 0.03
 ENERGY_FLOOR = 1e-3
 #: Time constant [s] of the decay of that peak.
 ENERGY_SCALE_TIME = 2.0
+#: Time constant [s] of a budget's approach to a lower energy (the fixed step's energy swings by
+#: 3 % both ways within a crank-rocker's turn at 10-12 rad/s, 0.55 s).
+BUDGET_RELAX_TIME = 0.5
 #: A step from the rigid state (:meth:`Plant._integrate`) that fails is taken again in this
 #: many parts, with a change of chart allowed between them.
 RIGID_SPLIT = 4
@@ -303,6 +306,7 @@ class Plant:
         #: Steps where the model left its range (the module notes), and the last one's reason.
         self.model_limit_events = 0
         self.model_limit = ""
+        self._redone = False
         zeta = float(damping_ratio)
         if not 0.0 <= zeta < 1.0:
             raise ConfigurationError(f"damping_ratio must be in [0, 1), got {damping_ratio}")
@@ -315,22 +319,25 @@ class Plant:
         desc = with_overrides(desc, payload=payload,
                               stiffness_scale=None if stiffness_scale == 1.0 else stiffness_scale)
         mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity))
-        if mech.n_q != 1:
-            raise ConfigurationError(
-                f"the plant steps mechanisms with one free coordinate; {mech.name} has {mech.n_q} "
-                "(`flexmech simulate --inputs` runs it offline with the table-free exact step)")
+        #: Several free coordinates: the table-free exact step (module notes), no chart atlas.
+        self.exact = mech.n_q != 1
+        if self.exact:
+            _several_coordinates(mech, model_kind, initial_q, sensors, drive)
+        q0 = mech.reference_q.copy() if self.exact else np.array([float(initial_q)])
         if zeta > 0:
-            alpha, beta = rayleigh_for_damping(mech, float(initial_q), zeta)
+            alpha, beta = rayleigh_for_damping(mech, q0 if self.exact else float(initial_q), zeta)
         mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha, beta=beta))
         self.model = FlexibleModel(mech)
         self.mech = mech
         self.model_kind = model_kind
         self.initial_q = float(initial_q)
-        q0 = np.array([self.initial_q])
         u_e, _ = static_equilibrium(self.model, q0)
         self.x0 = self.model.rest_state(q0, u_e if gravity else None)
         self.atlas = None
-        if model_kind == "linear":
+        if self.exact:
+            system = NonlinearSystem(self.model)
+            self.table = None
+        elif model_kind == "linear":
             system = LinearSystem(linearize(self.model, q0))
             self.table = TermTable(self.model)
         else:
@@ -349,7 +356,7 @@ class Plant:
         self.tables = None
         if self.atlas is not None and prebuild:
             self.tables = self.atlas.build(progress)
-        else:
+        elif not self.exact:
             self.sim.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
         if mech.n_stops:
             if self.atlas is None:
@@ -571,6 +578,10 @@ class Plant:
                 watched = self._energy_ref is not None
                 if watched:
                     self._count_work()
+                if watched and self._redone:
+                    self._balance(rigid=True)
+                    self._watch_restart(keep_peak=True)
+                self._redone = False
                 reason = self._limit_violation()
                 if reason and watched and self._balance(rigid=True):   # the model's, not the inputs'
                     reason = self._limit_violation()
@@ -602,17 +613,17 @@ class Plant:
             self.sim.set_state(x_before, chart=chart_before)
             if isinstance(exc, IntegrationError):
                 reason += f"; {self._deflection_before()}"
-            if self.atlas is None or not isinstance(exc, FlexmechError):
+            if self._energy_ref is None or not isinstance(exc, FlexmechError):
                 return reason
-        m = self.atlas.charts[chart_before].model
+        m = self.atlas.charts[chart_before].model if self.atlas is not None else self.model
         rigid = x_before.copy()
         rigid[:m.n_u] = 0.0
         rigid[m.n:m.n + m.n_u] = 0.0
         self.model_limit_events += 1
         self.model_limit = f"t = {self.t:.4f} s: the step diverged ({reason}): stepped again with the elastic state zeroed"
-        if self._energy_ref is not None:          # the step's work from the rigid state, and a check
-            self._input_angles = self._load_T @ self.atlas.nodal_state(chart_before, rigid)[0]
-            self._energy_count = ENERGY_CHECK_STEPS
+        self._redone = True                      # the balance checks and restarts after it,
+        if self._energy_ref is not None:          # with the step's work from the rigid state
+            self._input_angles = self._load_T @ self._nodal(rigid, chart_before)[0]
         for parts in (1, RIGID_SPLIT):     # in parts, the chart may change between them
             self.sim.set_state(rigid, chart=chart_before)
             try:
@@ -629,29 +640,39 @@ class Plant:
         """Kinetic, elastic and gravitational energy of the present state [J]."""
         m = self._chart_model()
         x = self.sim.x
+        if self.exact:
+            return m.energy(m.terms(x[m.q_slice]), x)
         return m.energy(self.atlas.systems[self.sim.chart].table.at(x[m.n + m.n_u]), x)
 
     def _watch_restart(self, keep_peak=False):
         """Start the energy balance from the present state (None: not watched)."""
         self._energy_ref = None
-        if self.atlas is None:
+        if self.atlas is None and not self.exact:              # the linear model: no need
             return
         kinetic, elastic, potential = self._energy()
         self._energy_ref = kinetic + elastic + potential
-        self._work = 0.0
+        self._work = self._work_rigid = 0.0
         self._input_angles = self._load_T @ self._kin[0]
+        self._input_rigid = self._load_T @ self._kin[2]
         self._energy_count = 0
         if not keep_peak:
             self._peak, self._peak_t = kinetic + elastic, self.t
 
     def _count_work(self):
-        """Add the inputs' work over the last step (held over it) to the energy balance."""
-        angles = self._load_T @ self._kin[0]
-        turn = angles - self._input_angles
-        if np.abs(turn).max() > math.pi:                  # charts may differ by 2 pi
-            turn = np.remainder(turn + math.pi, 2.0 * math.pi) - math.pi
-        self._work += float(self._inputs() @ turn)
-        self._input_angles = angles
+        """Add the inputs' work over the last step (held over it) to the energy balance: on the
+        turn of the deformed nodes they act on, and on their rigid (ERLS) turn."""
+        v = self._inputs()
+        works = []
+        for angles, last in ((self._load_T @ self._kin[0], self._input_angles),
+                             (self._load_T @ self._kin[2], self._input_rigid)):
+            turn = angles - last
+            if np.abs(turn).max() > math.pi:              # charts may differ by 2 pi
+                turn = np.remainder(turn + math.pi, 2.0 * math.pi) - math.pi
+            works.append(float(v @ turn))
+        self._work += works[0]
+        self._work_rigid += works[1]
+        self._input_angles = self._load_T @ self._kin[0]
+        self._input_rigid = self._load_T @ self._kin[2]
         self._energy_count += 1
 
     def _balance(self, rigid=False):
@@ -662,8 +683,10 @@ class Plant:
         :data:`ENERGY_SCALE_TIME`: near rest the model's own energy error is a larger part of a
         smaller energy). A mechanism is passive: a gain beyond that is the model's and is taken
         out (:meth:`_drop_energy`; ``rigid``: with the elastic state). The next check's reference
-        is the lower of the energy and that budget: the tolerance does not add up over checks.
-        Returns whether energy was taken out."""
+        is that budget, lowered towards a lower energy over :data:`BUDGET_RELAX_TIME` (the fixed
+        step's energy swings by 3 % within a turn of a crank-rocker, both ways): a gain within the
+        tolerance does not raise it, so the tolerance does not add up over checks. Returns
+        whether energy was taken out."""
         self._energy_count = 0
         kinetic, elastic, potential = self._energy()
         budget = self._energy_ref + self._work
@@ -673,11 +696,13 @@ class Plant:
                    self._peak * math.exp(-(self.t - self._peak_t) / ENERGY_SCALE_TIME))
         allowed = ENERGY_TOLERANCE * (kinetic + elastic) + ENERGY_FLOOR * peak + 1e-12 * (abs(total) + 1.0)
         dropped = gain > allowed
-        if dropped:
-            self._drop_energy(budget, gain, rigid)
+        if dropped:    # the nodes' turn is the model's too then: the rigid work, if less, counts
+            self._drop_energy(self._energy_ref + min(self._work, self._work_rigid), gain, rigid)
             self._watch_restart(keep_peak=True)
-        else:
-            self._energy_ref, self._work = min(total, budget), 0.0
+        else:          # a loss lowers the budget over BUDGET_RELAX_TIME: the step's error swings
+            relax = math.exp(-(self.t - self._peak_t) / BUDGET_RELAX_TIME)
+            self._energy_ref = min(total, budget) + max(0.0, budget - total) * relax
+            self._work = self._work_rigid = 0.0
         self._peak, self._peak_t = peak, self.t
         return dropped
 
@@ -764,6 +789,14 @@ class Plant:
         return (f"before it the largest elastic displacement was {d:.3g} m and the fastest joint "
                 f"turned at {float(np.max(np.abs(self._vel))):.3g} rad/s")
 
+    def _rigid_state(self, x):
+        """``x`` with its elastic state zeroed (the rigid motion kept)."""
+        m = self._chart_model()
+        out = x.copy()
+        out[:m.n_u] = 0.0
+        out[m.n:m.n + m.n_u] = 0.0
+        return out
+
     def _limit_violation(self):
         m, x = self._chart_model(), self.sim.x
         # no entry exceeds the 2-norm of its vector, nor a nodal translation the 2-norm of u:
@@ -776,9 +809,7 @@ class Plant:
         if not np.all(np.abs(rates) <= self.fault_max_rate):
             # the linkage's speed: the joints' rates in the rigid motion (the elastic part of a
             # node's rotation rate, its vibration, is the energy balance's: see _balance)
-            table = self.table if self.atlas is None else self.atlas.systems[self.sim.chart].table
-            S = table.slope(x[m.n + m.n_u], "r").reshape(-1)           # one free coordinate
-            rigid = np.concatenate([self.readout.rates(S * qd[0]), qd])
+            rigid = np.concatenate([self.readout.rates(self._nodal(self._rigid_state(x))[1]), qd])
             if not np.all(np.abs(rigid) <= self.fault_max_rate):
                 return (f"overspeed: a joint turned at {np.nanmax(np.abs(rigid)):.4g} rad/s "
                         f"(fault_max_rate {self.fault_max_rate:g} rad/s)")
@@ -793,7 +824,7 @@ class Plant:
     @property
     def q(self):
         """ERLS free coordinate of the mechanism's own chart [rad] (in another chart: the rigid
-        angle of the same link)."""
+        angle of the same link); the first of several (:attr:`erls`)."""
         if self.atlas is None or self.sim.chart == 0:
             return float(self.x[self._n + self._nu])
         return float(self._nodal()[2][self._q_angle_dof])
@@ -808,11 +839,26 @@ class Plant:
         S = self.atlas.systems[self.sim.chart].table.slope(self.x[m.n + m.n_u], "r")
         return float(S[self._q_angle_dof] * self.x[m.n_u])
 
-    def _nodal(self):
-        """``(b, b_dot, r)``: deformed nodal positions and velocities, ERLS positions."""
+    @property
+    def erls(self):
+        """The ERLS coordinates [rad] and their rates [rad/s] (:attr:`erls_names`), shape (n_q,) each."""
+        if self.exact:
+            n, nu = self._n, self._nu
+            return self.x[n + nu:].copy(), self.x[nu:n].copy()
+        return np.array([self.q]), np.array([self.qd])
+
+    def _nodal(self, x=None, chart=None):
+        """``(b, b_dot, r)``: deformed nodal positions and velocities, ERLS positions (of the
+        present state, or of ``x`` in ``chart``)."""
+        x = self.x if x is None else x
+        chart = self.sim.chart if chart is None else chart
         if self.atlas is not None:
-            return self.atlas.nodal_state(self.sim.chart, self.x)
-        kin = self.table.nodal(self.x)
+            return self.atlas.nodal_state(chart, x)
+        if self.exact:
+            m = self.model
+            st = m.kin.solve(x[m.q_slice])
+            return st.r + m.P @ x[m.n:m.n + m.n_u], st.S @ x[m.n_u:m.n] + m.P @ x[:m.n_u], st.r
+        kin = self.table.nodal(x)
         return kin[3], kin[4], kin[0]
 
     def kinematics(self, accelerations=None):
@@ -861,8 +907,25 @@ class Plant:
         n, nu = model.n, model.n_u
         U, Ud = model.P @ self.x[n:n + nu], model.P @ self.x[:nu]
         return {"joint_position": self._pos.copy(), "joint_velocity": self._vel.copy(),
-                "erls_position": np.array([self.q]), "erls_velocity": np.array([self.qd]),
+                "erls_position": self.erls[0], "erls_velocity": self.erls[1],
                 "u": U, "ud": Ud, "r": r, "b": b}
+
+
+def _several_coordinates(mech, model_kind, initial_q, sensors, drive):
+    """What the plant of a mechanism with several free coordinates does not take, refused."""
+    what = None
+    if model_kind != "nonlinear":
+        what = "the linear model (`flexmech linearize` gives it)"
+    elif float(initial_q) != 0.0:
+        what = (f"initial_q (one coordinate; it starts at the YAML's reference_q "
+                f"{mech.reference_q.tolist()})")
+    elif sensors or drive:
+        what = "a rig's sensors and drives"
+    elif mech.n_stops:
+        what = "end stops"
+    if what is not None:
+        raise ConfigurationError(f"{mech.name} has {mech.n_q} free coordinates: its plant does not "
+                                 f"take {what}")
 
 
 def _section(spec, key):
