@@ -615,10 +615,7 @@ class Plant:
                 reason += f"; {self._deflection_before()}"
             if self._energy_ref is None or not isinstance(exc, FlexmechError):
                 return reason
-        m = self.atlas.charts[chart_before].model if self.atlas is not None else self.model
-        rigid = x_before.copy()
-        rigid[:m.n_u] = 0.0
-        rigid[m.n:m.n + m.n_u] = 0.0
+        rigid = self._rigid_state(x_before)          # in the chart of x_before: it is current
         self.model_limit_events += 1
         self.model_limit = f"t = {self.t:.4f} s: the step diverged ({reason}): stepped again with the elastic state zeroed"
         self._redone = True                      # the balance checks and restarts after it,
