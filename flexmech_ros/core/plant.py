@@ -375,8 +375,10 @@ class Plant:
         self.joint_inputs = np.array([[1.0 if mech.input_nodes[k] in (a, b) else 0.0
                                        for k in range(mech.n_in)] for _, a, b, _ in js]).reshape(
                                            len(js), mech.n_in)
-        #: The model's inputs' nodal directions (motors, then stops), for their work.
-        self._load_T = np.ascontiguousarray(mech.load_matrix.T)
+        #: The nodal DOFs (with their signs) each of the model's inputs (motors, then stops)
+        #: turns: for their work (a few scalars: faster than a product of small arrays).
+        self._load_terms = [[(int(d), float(col[d])) for d in np.flatnonzero(col)]
+                            for col in mech.load_matrix.T]
         self.drives = Drives(_section(drive, "drive"), mech.input_names, self.dt)
         self._B = mech.input_matrix
         if not self.drives.ideal:
@@ -620,7 +622,7 @@ class Plant:
         self.model_limit = f"t = {self.t:.4f} s: the step diverged ({reason}): stepped again with the elastic state zeroed"
         self._redone = True                      # the balance checks and restarts after it,
         if self._energy_ref is not None:          # with the step's work from the rigid state
-            self._input_angles = self._load_T @ self._nodal(rigid, chart_before)[0]
+            self._input_angles = self._angles(self._nodal(rigid, chart_before)[0])
         for parts in (1, RIGID_SPLIT):     # in parts, the chart may change between them
             self.sim.set_state(rigid, chart=chart_before)
             try:
@@ -649,27 +651,25 @@ class Plant:
         kinetic, elastic, potential = self._energy()
         self._energy_ref = kinetic + elastic + potential
         self._work = self._work_rigid = 0.0
-        self._input_angles = self._load_T @ self._kin[0]
-        self._input_rigid = self._load_T @ self._kin[2]
+        self._input_angles = self._angles(self._kin[0])
+        self._input_rigid = self._angles(self._kin[2])
         self._energy_count = 0
         if not keep_peak:
             self._peak, self._peak_t = kinetic + elastic, self.t
 
+    def _angles(self, nodal):
+        """The angle each of the model's inputs turns, from nodal positions."""
+        return [sum(c * nodal[d] for d, c in terms) for terms in self._load_terms]
+
     def _count_work(self):
         """Add the inputs' work over the last step (held over it) to the energy balance: on the
         turn of the deformed nodes they act on, and on their rigid (ERLS) turn."""
-        v = self._inputs()
-        works = []
-        for angles, last in ((self._load_T @ self._kin[0], self._input_angles),
-                             (self._load_T @ self._kin[2], self._input_rigid)):
-            turn = angles - last
-            if np.abs(turn).max() > math.pi:              # charts may differ by 2 pi
-                turn = np.remainder(turn + math.pi, 2.0 * math.pi) - math.pi
-            works.append(float(v @ turn))
-        self._work += works[0]
-        self._work_rigid += works[1]
-        self._input_angles = self._load_T @ self._kin[0]
-        self._input_rigid = self._load_T @ self._kin[2]
+        v = self._inputs().tolist()
+        deformed, rigid = self._angles(self._kin[0]), self._angles(self._kin[2])
+        for k, (a, b, a0, b0) in enumerate(zip(deformed, rigid, self._input_angles, self._input_rigid)):
+            self._work += v[k] * math.remainder(a - a0, 2.0 * math.pi)    # charts may differ by 2 pi
+            self._work_rigid += v[k] * math.remainder(b - b0, 2.0 * math.pi)
+        self._input_angles, self._input_rigid = deformed, rigid
         self._energy_count += 1
 
     def _balance(self, rigid=False):
