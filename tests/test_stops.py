@@ -139,6 +139,7 @@ def test_the_four_bar_survives_a_saturated_crank_against_its_rocker_stop():
         assert plant.status == "running", plant.error
         rocker.append(out[:, k])
     rocker = np.concatenate(rocker)
+    assert plant.model_limit_events == 0                # within the model's range throughout
     assert rocker.min() > lower - 0.02 and rocker.max() < upper + 0.02
     assert rocker.min() < lower + 0.01 and rocker.max() > upper - 0.01     # both stops reached
 

@@ -29,9 +29,9 @@ then goes on as the machine would, with what the model cannot follow taken out a
 * **A diverged step** is taken again from its start with the elastic state zeroed (the rigid
   motion kept; in parts if that fails).
 
-On the paper's path (E1-E6 on the plant, a PID's steps, end stops, the rig's sensors and drive)
-neither happens (tested). The overspeed fault is on the linkage's rigid rates; a node's
-vibration is the energy balance's.
+On the paper's path neither happens (tested: E1's pulse, the PID's step and its hold against
+gravity, the loop-growth study, the four-bar's crank saturated against a rocker stop). The
+overspeed fault is on the linkage's rigid rates; a node's vibration is the energy balance's.
 """
 
 import math
@@ -499,6 +499,7 @@ class Plant:
             self.sim.stops.reset()
         self.readout.reset()
         self._read()
+        self._redone = False
         self._watch_restart()
         if self.sensors is not None:
             self.sensors.reset(self.kinematics())
