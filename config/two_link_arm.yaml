@@ -4,8 +4,8 @@
 # Gasparetto (2001) (steel, 6 mm x 6 mm). Units: SI.
 # ERLS: each link's rotation at its motor is zeroed, so q1 and q2 are the absolute angles of
 # the two motor shafts' links. Two free coordinates: `flexmech modes`, `linearize` and
-# `simulate --inputs` (the table-free exact step, offline) take it; the real-time plant does not
-# step it yet.
+# `simulate --inputs` take it, and the plant steps it with the same table-free exact step
+# (2.4 ms per 1 ms step: 0.4x real time; lockstep suits it).
 mechanism:
   name: two_link_flexible_arm
   material: {EJ: 20.142, EA: 6.714e+6, mu: 0.272}

@@ -2,6 +2,7 @@
 model in the rigid-link limit against independent rigid models written here (Lagrange), with
 the table-free exact step; the plant steps them with it."""
 
+import json
 import os
 
 import numpy as np
@@ -194,3 +195,20 @@ def test_simulate_inputs_runs_two_coordinates_offline_and_keeps_the_energy(tmp_p
     after = total[data[:, 0] >= 0.1]
     assert after[0] > 1e-4
     assert np.abs(after / after[0] - 1).max() < 1e-3
+
+
+def test_modes_linearize_and_damping_take_two_coordinates(tmp_path, capsys):
+    """`flexmech modes`/`linearize` take one angle per coordinate (default: the YAML's
+    reference_q), drop the two rigid modes, and the plant's damping ratio fits Rayleigh damping at
+    the first two elastic modes (before, mode 1 was a rigid one at 0 Hz and the plant refused)."""
+    from flexmech_ros.cli.main import main
+
+    assert main(["modes", "--config", ARM, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["q"] == [0.0, 0.0] and out["frequencies_hz"][0] > 1.0
+    assert main(["modes", "--config", ARM, "--q", "0.3,-0.2", "--json"]) == 0
+    assert main(["modes", "--config", ARM, "--q", "0.3"]) == 2
+    assert "--q needs 2 angle(s) [rad], one per free coordinate (q1, q2)" in capsys.readouterr().err
+    assert main(["linearize", "--config", FIVE_BAR, "--out", str(tmp_path / "lin.npz")]) == 0
+    plant = Plant(config=FIVE_BAR, damping_ratio=0.01)
+    assert plant.mech.alpha > 0 and plant.mech.beta > 0

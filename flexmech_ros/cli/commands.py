@@ -26,7 +26,7 @@ def cmd_modes(args):
         print_json(result)
     else:
         kind = "clamped" if args.clamp_crank else "free"
-        print(f"q = {args.q:g} rad (branch {args.branch}), crank {kind}, elements {result['elements']}")
+        print(f"q = {result['q']} rad (branch {args.branch}), crank {kind}, elements {result['elements']}")
         for k, f in enumerate(result["frequencies_hz"], 1):
             print(f"  mode {k:2d}: {f:10.3f} Hz")
     return 0
@@ -35,20 +35,33 @@ def cmd_modes(args):
 def _on_branch(mech, q, branch):
     if branch == 0:
         return mech
+    if mech.n_q != 1:
+        raise CliError(f"--branch is for one free coordinate; {mech.name} has {mech.n_q}")
     from ..core.atlas import mechanism_on_branch
-    return mechanism_on_branch(mech, q, branch)
+    return mechanism_on_branch(mech, float(q[0]), branch)
+
+
+def _operating_point(mech, q):
+    """``q`` (a number, a list, or None: the YAML's reference_q) as one angle per coordinate."""
+    qv = np.array(mech.reference_q if q is None else np.atleast_1d(q), dtype=float)
+    if qv.shape != (mech.n_q,):
+        names = ", ".join(mech.q_names)
+        raise CliError(f"--q needs {mech.n_q} angle(s) [rad], one per free coordinate ({names}), "
+                       f"comma-separated; got {qv.tolist()}")
+    return qv
 
 
 def modes(*, q, clamp_crank=False, gravity=False, elements=None, config=None, count=10, shapes=False,
           branch=0):
     """Natural frequencies (and shapes) as a JSON-ready dict; ``branch``: the assembly branch at ``q``
     (0: the YAML's)."""
-    mech = _on_branch(load_mechanism(config, elements=elements, gravity=gravity), q, branch)
+    mech = load_mechanism(config, elements=elements, gravity=gravity)
+    qv = _operating_point(mech, q)
+    mech = _on_branch(mech, qv, branch)
     model = FlexibleModel(mech)
-    qv = np.array([q])
     u_e, tau_e = static_equilibrium(model, qv) if gravity else (None, None)
     res = modal_analysis(model, qv, clamp_crank=clamp_crank, u=u_e, tau=tau_e)
-    out = {"q": q, "branch": int(branch), "clamped": bool(clamp_crank), "gravity": bool(gravity),
+    out = {"q": float(qv[0]) if mech.n_q == 1 else qv.tolist(), "branch": int(branch), "clamped": bool(clamp_crank), "gravity": bool(gravity),
            "elements": [link.n_elements for link in mech.links],
            "frequencies_hz": [float(f) for f in res.frequencies_hz[:count]]}
     if shapes:
@@ -62,9 +75,10 @@ def cmd_linearize(args):
     if not (out.endswith(".npz") or out.endswith(".mat")):
         raise CliError(f"--out must end in .npz or .mat, got {out!r}")
     mech = load_mechanism(args.config, elements=parse_elements(args.elements), gravity=args.gravity)
-    lin = linearize(FlexibleModel(_on_branch(mech, args.q, args.branch)), [args.q])
+    qv = _operating_point(mech, args.q)
+    lin = linearize(FlexibleModel(_on_branch(mech, qv, args.branch)), qv)
     data = lin.as_dict()
-    data["q_e"] = np.array([args.q])
+    data["q_e"] = qv
     data["branch"] = np.array(args.branch)
     if out.endswith(".mat"):
         import scipy.io

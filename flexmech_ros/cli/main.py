@@ -23,6 +23,15 @@ def _float(name):
     return conv
 
 
+def _angles(name):
+    """``A`` or ``A,B,...``: one angle per free coordinate [rad]."""
+    one = _float(name)
+
+    def conv(text):
+        return [one(part) for part in text.split(",")]
+    return conv
+
+
 def _add_model_args(p, gravity=True):
     p.add_argument("--config", help="mechanism YAML (default: the paper's four-bar)")
     p.add_argument("--elements", help="elements per link, e.g. 1,2,2 (the paper's mesh)")
@@ -46,7 +55,8 @@ def build_parser():
     sub.required = True
 
     p = sub.add_parser("modes", help="natural frequencies [Hz] at an operating point")
-    p.add_argument("--q", type=_float("--q"), default=0.0, help="crank angle q [rad]")
+    p.add_argument("--q", type=_angles("--q"), default=None,
+                   help="the free coordinates [rad], comma-separated (default: the YAML's reference_q)")
     p.add_argument("--clamp-crank", action="store_true", help="lock the crank shaft")
     p.add_argument("--shapes", action="store_true", help="include mode shapes")
     p.add_argument("--count", type=int, default=10, help="how many frequencies (>= 6)")
@@ -57,7 +67,8 @@ def build_parser():
     p.set_defaults(func=commands.cmd_modes)
 
     p = sub.add_parser("linearize", help="linear state-space model about a static equilibrium")
-    p.add_argument("--q", type=_float("--q"), default=0.0, help="operating point q_e [rad]")
+    p.add_argument("--q", type=_angles("--q"), default=None,
+                   help="operating point q_e [rad], comma-separated (default: the YAML's reference_q)")
     p.add_argument("--out", required=True, help="output .npz or .mat")
     p.add_argument("--branch", type=int, default=0, help="assembly branch at q (0: the YAML's)")
     _add_model_args(p)

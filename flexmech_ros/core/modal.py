@@ -76,8 +76,8 @@ def modal_analysis(model, q, *, clamp_crank=False, u=None, tau=None):
         lam, vec = scipy.linalg.eigh(Ks, 0.5 * (M + M.T))
     order = np.argsort(lam)
     lam, vec = lam[order], vec[:, order]
-    if not clamp_crank:
-        lam, vec = lam[1:], vec[:, 1:]       # the rigid-body (or pendulum) mode of the ERLS
+    if not clamp_crank:                     # the rigid-body (or pendulum) modes of the ERLS
+        lam, vec = lam[model.n_q:], vec[:, model.n_q:]
     freqs = np.sqrt(np.clip(lam, 0.0, None)) / (2.0 * np.pi)
     shapes = Z @ vec
     return Modes(freqs, shapes, names)

@@ -634,7 +634,7 @@ class PlantNode(Node):
         warn = []
         if d["watchdog_active"]:
             warn.append("no torque command: watchdog holds zero torque")
-        if d["real_time_factor"] < 0.95 and self.params["real_time_factor"] == 1.0:
+        if d["real_time_factor"] < 0.95 and self.params["real_time_factor"] == 1.0 and not self.lockstep:
             warn.append(f"overloaded: real-time factor {d['real_time_factor']:.2f} over the last second "
                         f"({self.params['overload_policy']})")
         if d["stamp_lag_ms"] > 10.0:
