@@ -432,14 +432,8 @@ class Plant:
         self.command_timeout = require_positive("command_timeout [s]", command_timeout)
 
     # -- commands ----------------------------------------------------------------------------
-    def command(self, values):
-        """Accept a torque command (one value [N m] per input, in YAML order) at the current time.
-
-        Raises
-        ------
-        CommandRejected
-            With the reason; the previous command stays in force.
-        """
+    def check_command(self, values):
+        """The torques of a command (a list of float), or :class:`CommandRejected` with the reason."""
         try:
             vals = [float(v) for v in values]
         except (TypeError, ValueError):
@@ -450,7 +444,17 @@ class Plant:
                 f"({', '.join(self.mech.input_names)}), got {len(vals)}")
         if not all(math.isfinite(v) for v in vals):
             raise CommandRejected(f"command must be finite, got {vals}")
-        self.commanded = np.array(vals)
+        return vals
+
+    def command(self, values):
+        """Accept a torque command (one value [N m] per input, in YAML order) at the current time.
+
+        Raises
+        ------
+        CommandRejected
+            With the reason; the previous command stays in force.
+        """
+        self.commanded = np.array(self.check_command(values))
         self.last_command_t = self.t
         self.commands_accepted += 1
         if self.watchdog_active:

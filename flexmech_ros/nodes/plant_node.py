@@ -30,7 +30,8 @@ published. A run is then deterministic: the same stamps and payloads every time.
 the physics thread takes the commands itself (the executor never sees that subscription), and
 publishes ``joint_states`` and ``ground_truth/erls`` first, ``/clock`` last; a command that
 arrives before a publication answers nothing (``lockstep_extra_commands``, counted when the
-next publication is armed).
+next publication is armed, and checked: a malformed one is rejected and reported as any); a
+malformed command is no answer (the plant waits on for a valid one, up to the timeout).
 
 The device never falls silent: running, watchdog, paused or faulted, the physics thread
 keeps simulated time going and publishes at the configured rates; a fault holds the
@@ -227,14 +228,20 @@ class PlantNode(Node):
         self.plant.set_limits(torque_limit=new["torque_limit"], command_timeout=new["command_timeout"])
 
     # -- inputs ------------------------------------------------------------------------------
-    def _on_command(self, msg):
+    def _on_command(self, msg, apply=True):
+        """Take a command (``apply``: else only check it); returns whether it was valid."""
         try:
             with self._lock:
-                self.plant.command(msg.data)
+                if apply:
+                    self.plant.command(msg.data)
+                else:
+                    self.plant.check_command(msg.data)
+            return True
         except CommandRejected as exc:
             self.commands_rejected += 1
             self._last_rejection = str(exc)
             self.get_logger().warning(f"command rejected: {exc}", throttle_duration_sec=1.0)
+            return False
 
     def _request(self, action):
         """Have the physics thread do ``action`` between two steps; wait until it is done."""
@@ -358,8 +365,9 @@ class PlantNode(Node):
         topic while the others are still being published) the first command is the answer; the
         commands received before it answer nothing (one command per publication)."""
         if self.lockstep:
-            while self._take_command() is not None:
+            while (msg := self._take_command()) is not None:
                 self.lockstep_extra_commands += 1
+                self._on_command(msg, apply=False)            # a malformed one is reported too
 
     def _await_answer(self, stopping, pub_every):
         """Lockstep: wait for the controller's command answering the publication just made
@@ -369,9 +377,10 @@ class PlantNode(Node):
         handle, wait_set = self._command_handle, self._wait_set
         while True:
             msg = self._take_command()
+            if msg is not None and self._on_command(msg):
+                break                                          # a malformed one answers nothing
             if msg is not None:
-                self._on_command(msg)
-                break
+                continue
             if stopping.is_set():
                 return
             left = deadline - time.perf_counter()
