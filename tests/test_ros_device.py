@@ -250,3 +250,35 @@ def test_a_full_disk_ends_the_recorder_with_one_error_and_a_readable_bag(env, tm
             assert n > 100 and reader.message_count == n
     finally:
         subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def test_lockstep_takes_no_malformed_command_as_the_answer(env, probe, tmp_path):
+    """Lockstep: a controller answers every joint_states message with a one-value command too
+    long (rejected and reported) and then the valid one; every tenth message it sends only the
+    malformed one. The malformed commands answer nothing: the plant waits for a valid one, or for
+    the timeout (counted), and reports every rejection."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    seen = []
+    pub = probe.node.create_publisher(Float64MultiArray, "/effort_controller/commands",
+                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+
+    def answer(msg):
+        seen.append(stamp_s(msg))
+        pub.publish(Float64MultiArray(data=[0.0, 0.0]))            # two values: one input
+        if len(seen) % 10:
+            pub.publish(Float64MultiArray(data=[0.01]))
+
+    probe.node.create_subscription(JointState, "/joint_states", answer, 100)
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        group.start("plant_node", {"lockstep": True, "lockstep_timeout": 0.2, "diagnostics_rate": 5.0})
+        assert probe.wait_for(lambda: len(seen) >= 60, 90), "lockstep runs on"
+        assert probe.wait_for(lambda: int(_status(diag, "/plant_node: plant")[1].get("commands_rejected", 0)) >= 30, 20)
+        st, d = _status(diag, "/plant_node: plant")
+    assert int(d["lockstep_timeouts"]) >= 3                 # the messages answered by a malformed one only
+    assert "command must hold 1 value(s)" in st.message
+    assert np.all(np.diff(seen) > 0)
