@@ -400,8 +400,8 @@ class PlantNode(Node):
         return to_stamp(self.epoch + (self.plant.t if t is None else t))
 
     def _publish_setpoint(self, t):
-        if self.pub_setpoint is None:
-            return
+        if self.pub_setpoint is None or t > self.player.scenario.duration + 1e-9:
+            return                               # none, or the scenario is over (it stops there)
         value = self.player.setpoint(t)
         if self._last_setpoint is not None and np.array_equal(value, self._last_setpoint) \
                 and t - self._setpoint_sent < SETPOINT_REFRESH - 1e-9:
