@@ -208,9 +208,8 @@ class JointReadout:
 #: Steps between two checks of the energy balance (see :meth:`Plant._balance`).
 ENERGY_CHECK_STEPS = 10
 #: Energy a check lets the mechanism gain beyond its inputs' work, relative to its kinetic and
-#: elastic energy (the fixed step's truncation error: a crank-rocker turning at 10-12 rad/s
-#: drifts by 3 % per turn, 0.05 % per check; a toggle passed beyond the model's range gains
-#: 10 % within 4 ms).
+#: elastic energy (the fixed step's energy swings by 3 % within a crank-rocker's turn at
+#: 10-12 rad/s; a toggle passed beyond the model's range gains 10 % within 4 ms).
 ENERGY_TOLERANCE = 0.03
 #: Fraction of the recent peak of the kinetic and elastic energy a check lets pass too (a PID
 #: holding the four-bar near rest: the model's energy error is 5 % of 1e-5 J, after a step of
@@ -715,16 +714,11 @@ class Plant:
         scaled). Kinetic and elastic energy go with ``s^2``, the gravitational energy of the
         deflection with ``s``: ``s`` is the root in [0, 1] of that quadratic."""
         m = self._chart_model()
-        x = self.sim.x.copy()
-        u = slice(m.n, m.n + m.n_u)
-        if rigid:
-            x[:m.n_u] = 0.0
-            x[u] = 0.0
-            self.sim.set_state(x, chart=self.sim.chart)
+        x = self._rigid_state(self.sim.x) if rigid else self.sim.x.copy()
+        self.sim.set_state(x, chart=self.sim.chart)
         kinetic, elastic, potential = self._energy()
-        rest = x.copy()
-        rest[:m.n] = 0.0
-        rest[u] = 0.0
+        rest = self._rigid_state(x)
+        rest[m.n_u:m.n] = 0.0
         self.sim.set_state(rest, chart=self.sim.chart)
         base = sum(self._energy())                       # the rigid configuration at rest
         moving, linear = kinetic + elastic, potential - base   # linear: gravity on the deflection
@@ -732,7 +726,7 @@ class Plant:
         scale = 0.0 if moving <= 0.0 or disc < 0.0 else \
             min(1.0, max(0.0, (-linear + math.sqrt(disc)) / (2.0 * moving)))
         x[:m.n] *= scale
-        x[u] *= scale
+        x[m.n:m.n + m.n_u] *= scale
         self.sim.set_state(x, chart=self.sim.chart)
         self._read()
         self.model_limit_events += 1

@@ -377,10 +377,10 @@ class PlantNode(Node):
         handle, wait_set = self._command_handle, self._wait_set
         while True:
             msg = self._take_command()
-            if msg is not None and self._on_command(msg):
-                break                                          # a malformed one answers nothing
             if msg is not None:
-                continue
+                if self._on_command(msg):
+                    break
+                continue                                       # a malformed one answers nothing
             if stopping.is_set():
                 return
             left = deadline - time.perf_counter()
