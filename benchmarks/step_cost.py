@@ -4,9 +4,11 @@
 Prints the cost of ``Plant.step`` plain, with the rig's sensors (config/rig.yaml), with the
 rig's sensors and drive, and of the stages those add, alone (``Plant.kinematics`` with
 accelerations, ``SensorSuite.update`` on those kinematics, ``SensorSuite.sense`` from the
-plant's state as ``Plant.step`` calls it, ``Drives.step``). Every figure is the minimum over ``--repeats`` runs
-of ``--steps`` steps under a torque that flips sign every 0.25 s (the three plants' runs
-interleaved). Usage:
+plant's state as ``Plant.step`` calls it, ``Drives.step``); then of ``Plant.step`` on the two
+mechanisms with two free coordinates: the two-link arm (the chain's tabulated step) and the
+five-bar (the table-free exact step), each with a tenth of the steps. Every figure is the
+minimum over ``--repeats`` runs of ``--steps`` steps under a torque that flips sign every
+0.25 s (the three four-bar plants' runs interleaved). Usage:
 
     python benchmarks/step_cost.py [--steps 2000] [--repeats 3]
 """
@@ -39,10 +41,10 @@ def _per_call(fn, steps, repeats, before=None):
     return 1e6 * best
 
 
-def _stepping(plant):
+def _stepping(plant, n_in=1):
     def step(k):
         if k % FLIP == 0:
-            plant.command([TORQUE if (k // FLIP) % 2 == 0 else -TORQUE])
+            plant.command([TORQUE if (k // FLIP) % 2 == 0 else -TORQUE] * n_in)
         plant.step()
         plant.take_readings()                 # as the plant node does every step
     return step
@@ -79,10 +81,18 @@ def main(argv=None):
     drives = plants["rig sensors + drive"].drives
     torque, rate, inertia = np.array([TORQUE]), np.array([1.0]), np.array([1e-3])
     figures["Drives.step (rig)"] = _per_call(lambda k: drives.step(torque, rate, inertia), n, r)
+    for name in ("two_link_arm", "five_bar"):
+        plant = Plant(config=os.path.join(config_dir(), f"{name}.yaml"), command_timeout=1e3)
+        figures[f"Plant.step, {name} ({type(plant.sim.integrator).__name__})"] = _per_call(
+            _stepping(plant, plant.mech.n_in), max(100, n // 10), r, plant.reset)
     plain = figures["Plant.step, plain"]
     for label, us in figures.items():
-        extra = "" if not label.startswith("Plant.step") or us == plain \
-            else f"  (+{100 * (us - plain) / plain:.0f} % of plain)"
+        if label.startswith("Plant.step, rig"):
+            extra = f"  (+{100 * (us - plain) / plain:.0f} % of plain)"
+        elif label.startswith("Plant.step, ") and us != plain:
+            extra = f"  ({1e6 * plant.dt / us:.2f}x real time)"
+        else:
+            extra = ""
         print(f"{label:32s} {us:8.1f} us{extra}")
     return 0
 

@@ -1,6 +1,7 @@
 """Mechanisms with two free coordinates (config/two_link_arm.yaml, config/five_bar.yaml): the
 model in the rigid-link limit against independent rigid models written here (Lagrange), with
-the table-free exact step; the plant steps them with it."""
+the table-free exact step; the plant steps the five-bar with it and the arm with the chain's step
+(test_chain.py)."""
 
 import json
 import os
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from flexmech_ros.core.chain import ChainIntegrator, ChainSystem
 from flexmech_ros.core.dynamics import FlexibleModel
 from flexmech_ros.core.errors import ConfigurationError
 from flexmech_ros.core.integration import ExponentialIntegrator
@@ -103,17 +105,23 @@ def five_bar():
                           [(2, 0.05)], [4e-4, 4e-4], np.eye(2))
 
 
-@pytest.mark.parametrize("config, rigid, tau", [
-    (ARM, arm, [0.02, -0.01]),
-    (FIVE_BAR, five_bar, [0.01, 0.005]),
-], ids=["two-link-arm", "five-bar"])
-def test_rigid_link_limit_matches_an_independent_rigid_model(config, rigid, tau):
+@pytest.mark.parametrize("config, rigid, tau, chain", [
+    (ARM, arm, [0.02, -0.01], False),
+    (ARM, arm, [0.02, -0.01], True),
+    (FIVE_BAR, five_bar, [0.01, 0.005], False),
+], ids=["two-link-arm", "two-link-arm-chain", "five-bar"])
+def test_rigid_link_limit_matches_an_independent_rigid_model(config, rigid, tau, chain):
     """EJ, EA x 1e4 (the deflection under these torques ~1e-8 rad): the free coordinates of the
-    model, stepped exactly (table-free ETD2RK at 0.25 ms), equal the rigid mechanism's angles
-    to 1e-5 rad over 0.3 s of a motion of ~0.1 rad."""
+    model, stepped exactly (table-free ETD2RK at 0.25 ms; for the arm also the plant's step, the
+    chain's with its tables), equal the rigid mechanism's angles to 1e-5 rad over 0.3 s of a
+    motion of ~0.1 rad."""
     mech = load_mechanism(config, stiffness_scale=1e4)
     model = FlexibleModel(mech)
-    integ = ExponentialIntegrator(NonlinearSystem(model), DT)
+    if chain:
+        integ = ChainIntegrator(ChainSystem(model), DT)
+        integ.prefill(-0.5, 0.5)
+    else:
+        integ = ExponentialIntegrator(NonlinearSystem(model), DT)
     x = model.rest_state(mech.reference_q)
     n = int(round(T_END / DT))
     every = int(round(0.01 / DT))

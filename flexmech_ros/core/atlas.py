@@ -587,8 +587,7 @@ class Atlas:
     def nodal_state(self, chart, x):
         """Deformed nodal positions ``b``, velocities ``b_dot`` and ERLS positions ``r`` (shape
         (n_full,) each), from :meth:`TermTable.nodal`."""
-        kin = self.systems[chart].table.nodal(x)
-        return kin[3], kin[4], kin[0]
+        return self.systems[chart].nodal_state(x)
 
     def convert(self, x, src, dst):
         """The state of chart ``src`` expressed in chart ``dst``, or None when it is not there.

@@ -15,7 +15,7 @@ import numpy as np
 
 #: Modules whose source decides the tabulated values.
 _SOURCES = ("beam", "mechanism", "kinematics", "dynamics", "linearization", "tables", "systems",
-            "atlas")
+            "atlas", "chain")
 
 
 def cache_dir():

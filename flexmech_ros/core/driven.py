@@ -11,12 +11,12 @@ import math
 import numpy as np
 
 from .atlas import Atlas
+from .chain import two_coordinate_stepper
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError
 from .plant import JointReadout
 from .simulator import Simulator
 from .stops import EndStops
-from .systems import NonlinearSystem
 
 
 class InputTable:
@@ -94,7 +94,7 @@ def simulate_inputs(mech, inputs, *, t_end, dt=1e-3, out_dt=1e-3, energy=False, 
     rows = []
     every = max(1, int(round(out_dt / dt)))
     if mech.n_q != 1:
-        return columns, _simulate_exact(mech, inputs, readout, rows, every, t_end=t_end, dt=dt,
+        return columns, _simulate_several(mech, inputs, readout, rows, every, t_end=t_end, dt=dt,
                                         energy=energy, progress=progress)
     atlas = Atlas.of(mech, dt)
     model0 = atlas.charts[0].model
@@ -121,31 +121,29 @@ def simulate_inputs(mech, inputs, *, t_end, dt=1e-3, out_dt=1e-3, energy=False, 
     return columns, np.array(rows)
 
 
-def _simulate_exact(mech, inputs, readout, rows, every, *, t_end, dt, energy, progress):
-    """:func:`simulate_inputs` for several free coordinates: the table-free exact step
-    (:meth:`ExponentialIntegrator._exact_step`, milliseconds per step: an offline run)."""
+def _simulate_several(mech, inputs, readout, rows, every, *, t_end, dt, energy, progress):
+    """:func:`simulate_inputs` for several free coordinates, with the plant's step of them
+    (:func:`~flexmech_ros.core.chain.two_coordinate_stepper`)."""
     if mech.n_stops:
         raise ConfigurationError("end stops act on mechanisms with one free coordinate; "
                                  f"{mech.name} has {mech.n_q}")
     model = FlexibleModel(mech)
     n, nu, P = model.n, model.n_u, model.P
+    system, integrator, _ = two_coordinate_stepper(model, dt)
 
     def sample(sim, v):
         x = sim.x
-        q = x[model.q_slice]
-        st = model.kin.solve(q)
-        b = st.r + P @ x[n:n + nu]
-        rate = st.S @ x[nu:n] + P @ x[:nu]
+        b, rate, _ = system.nodal_state(x)
         pos, vel = readout.read(b, rate)
         if sim.steps % every:
             return
-        row = [sim.t] + [w for pv in zip(pos, vel) for w in pv] + list(v) + list(q)
+        row = [sim.t] + [w for pv in zip(pos, vel) for w in pv] + list(v) + list(x[model.q_slice])
         row += (P @ x[n:n + nu]).tolist()
         if energy:
-            e = model.energy(model.terms(q), x)
+            e = system.energy(x)
             row += list(e) + [sum(e)]
         rows.append(row)
 
-    sim = Simulator(NonlinearSystem(model), model.rest_state(mech.reference_q), dt)
+    sim = Simulator(system, model.rest_state(mech.reference_q), dt, integrator=integrator)
     sim.advance_to(t_end, inputs.schedule, on_sample=sample, progress=progress)
     return np.array(rows)

@@ -41,7 +41,6 @@ The systems are in :mod:`flexmech_ros.core.systems`.
 """
 
 import numpy as np
-import scipy.linalg
 
 from . import kernels
 from .errors import IntegrationError, require_finite

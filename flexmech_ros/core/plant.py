@@ -43,10 +43,11 @@ from . import kernels
 from .drive import Drives
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, IntegrationError, require_positive
-from .systems import LinearSystem, NonlinearSystem
+from .systems import LinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import Mechanism, load_mechanism, read_yaml, with_overrides
 from .atlas import Atlas
+from .chain import two_coordinate_stepper
 from .modal import rayleigh_for_damping
 from .simulator import Simulator
 from .stops import EndStops
@@ -318,7 +319,8 @@ class Plant:
         desc = with_overrides(desc, payload=payload,
                               stiffness_scale=None if stiffness_scale == 1.0 else stiffness_scale)
         mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity))
-        #: Several free coordinates: the table-free exact step (module notes), no chart atlas.
+        #: Several free coordinates: no chart atlas; a two-link chain steps on one
+        #: table over its elbow angle, any other mechanism on the table-free exact step.
         self.exact = mech.n_q != 1
         if self.exact:
             _several_coordinates(mech, model_kind, initial_q, sensors, drive)
@@ -333,8 +335,11 @@ class Plant:
         u_e, _ = static_equilibrium(self.model, q0)
         self.x0 = self.model.rest_state(q0, u_e if gravity else None)
         self.atlas = None
+        integrator = self.tables = None
         if self.exact:
-            system = NonlinearSystem(self.model)
+            # a two-link chain about one ground pin: one table over its elbow angle (the chain's
+            # rotation symmetry, flexmech_ros.core.chain); any other: the table-free exact step
+            system, integrator, self.tables = two_coordinate_stepper(self.model, self.dt, prebuild, progress)
             self.table = None
         elif model_kind == "linear":
             system = LinearSystem(linearize(self.model, q0))
@@ -351,8 +356,7 @@ class Plant:
             self.model = self.atlas.charts[0].model
             system = self.atlas
             self.table = self.atlas.systems[0].table
-        self.sim = Simulator(system, self.x0, self.dt)
-        self.tables = None
+        self.sim = Simulator(system, self.x0, self.dt, integrator=integrator)
         if self.atlas is not None and prebuild:
             self.tables = self.atlas.build(progress)
         elif not self.exact:
@@ -641,11 +645,7 @@ class Plant:
     # -- the model's range -------------------------------------------------------------------
     def _energy(self):
         """Kinetic, elastic and gravitational energy of the present state [J]."""
-        m = self._chart_model()
-        x = self.sim.x
-        if self.exact:
-            return m.energy(m.terms(x[m.q_slice]), x)
-        return m.energy(self.atlas.systems[self.sim.chart].table.at(x[m.n + m.n_u]), x)
+        return self.sim.system.energy(self.sim.x)
 
     def _watch_restart(self, keep_peak=False):
         """Start the energy balance from the present state (None: not watched)."""
@@ -851,9 +851,7 @@ class Plant:
         if self.atlas is not None:
             return self.atlas.nodal_state(chart, x)
         if self.exact:
-            m = self.model
-            st = m.kin.solve(x[m.q_slice])
-            return st.r + m.P @ x[m.n:m.n + m.n_u], st.S @ x[m.n_u:m.n] + m.P @ x[:m.n_u], st.r
+            return self.sim.system.nodal_state(x)
         kin = self.table.nodal(x)
         return kin[3], kin[4], kin[0]
 

@@ -48,11 +48,7 @@ A contact step costs two to three steps. Defaults: ``stiffness`` 1e4 N m/rad, ``
 10 N m s/rad.
 """
 
-import math
-
 import numpy as np
-
-from .errors import ConfigurationError
 
 #: Default contact law [N m/rad], [N m s/rad].
 DEFAULT_STIFFNESS, DEFAULT_DAMPING = 1.0e4, 10.0

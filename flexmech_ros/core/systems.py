@@ -92,6 +92,20 @@ class NonlinearSystem:
         out[n:] = x[:n]
         return out
 
+    def nodal_state(self, x):
+        """``(b, b_dot, r)``: deformed nodal positions and velocities, ERLS positions (shape
+        (n_full,) each)."""
+        if not self.exact:
+            kin = self.table.nodal(x)
+            return kin[3], kin[4], kin[0]
+        m = self.model
+        st = m.kin.solve(x[m.q_slice])
+        return st.r + m.P @ x[m.n:m.n + m.n_u], st.S @ x[m.n_u:m.n] + m.P @ x[:m.n_u], st.r
+
+    def energy(self, x):
+        """``(T, U_e, U_g)`` [J] of the state ``x`` (:meth:`FlexibleModel.energy`)."""
+        return self.model.energy(self.terms(x[self.model.q_slice] if self.exact else x[self.q_index]), x)
+
     def jacobian(self, q):
         """The Jacobian at a rest state at ``q`` (from the term table's nodes when tabulated)."""
         if self.table is not None:

@@ -575,13 +575,16 @@ class CoRotation:
 
         ``angles, d1, d2`` are the pair angles and their first two ``q``-derivatives.
         """
-        e = np.exp(-1j * angles)
         qd, qdd = x[self.qd_index], f[self.qd_index]
+        return self.to_frame_rates(x, f, angles, qd * d1, qdd * d1 + qd * qd * d2)
+
+    def to_frame_rates(self, x, f, angles, w, wdot):
+        """:meth:`to_frame` given each pair's angle, angular rate ``w`` and acceleration ``wdot``."""
+        e = np.exp(-1j * angles)
         ut = e * self._get(x, self.pos)
         wt = e * self._get(x, self.vel)
-        w = qd * d1
         vt = wt - 1j * w * ut
-        at = e * self._get(f, self.vel) - 1j * (2 * w * wt + (qdd * d1 + qd * qd * d2) * ut) - w * w * ut
+        at = e * self._get(f, self.vel) - 1j * (2 * w * wt + wdot * ut) - w * w * ut
         xt, ft = x.copy(), f.copy()
         self._put(xt, self.pos, ut)
         self._put(xt, self.vel, vt)
@@ -591,8 +594,11 @@ class CoRotation:
 
     def from_frame(self, xt, angles, d1):
         """World-frame state from the co-rotated one (angles and ``d1`` at its own ``q``)."""
+        return self.from_frame_rates(xt, angles, xt[self.qd_index] * d1)
+
+    def from_frame_rates(self, xt, angles, w):
+        """:meth:`from_frame` given each pair's angle and angular rate ``w``."""
         e = np.exp(1j * angles)
-        w = xt[self.qd_index] * d1
         ut = self._get(xt, self.pos)
         x = xt.copy()
         self._put(x, self.pos, e * ut)
