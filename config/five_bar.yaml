@@ -9,8 +9,8 @@ mechanism:
   material: {EJ: 20.142, EA: 6.714e+6, mu: 0.272}
   joints:
     A: {ground: [0.0, 0.0], state: left_joint}
-    B: {guess: [0.0, 0.2]}
-    C: {guess: [0.1, 0.4]}
+    B: {guess: [0.0, 0.2], state: left_elbow_joint}      # left arm relative to the left crank
+    C: {guess: [0.1, 0.4], state: effector_joint}        # right arm relative to the left arm
     D: {guess: [0.2, 0.2]}
     E: {ground: [0.2, 0.0], state: right_joint}
   links:

@@ -1,6 +1,7 @@
 """The plant as a ROS 2 device, tried from outside with plain rclpy (one domain per test)."""
 
 import io
+import json
 import math
 import os
 import signal
@@ -76,6 +77,10 @@ def test_ros_time_stamps_any_qos_and_a_wrong_type_publisher_named(env, probe, do
         finally:
             other.close()
     assert "ignored publishers of another type" in plant.output()
+    # the exit summary is strict JSON: what was not measured (no lockstep here) is null, not NaN
+    line = next(x for x in plant.output().splitlines() if x.startswith("plant_node summary: "))
+    summary = json.loads(line.split(": ", 1)[1], parse_constant=lambda c: pytest.fail(f"{c} in {line}"))
+    assert summary["lockstep_answer_us_p50"] is None and summary["sim_time_s"] > 1.0, summary
     assert math.isfinite(float(d["real_time_factor"]))
     if float(d["stretched_s"]) > 0:
         pytest.skip(f"the machine is overloaded (the plant stretched time by {d['stretched_s']} s): "

@@ -24,6 +24,13 @@ SHIPPED = {
     "fourbar.yaml": (FOURBAR_TREE, [-1.5, -0.6, 0.0, 0.9, 2.2]),
     "crank_rocker.yaml": (FOURBAR_TREE, [0.0, 1.6, 3.1, 4.7, 6.0, 8.0]),
     "single_link.yaml": ({"link": ("world", "hub_joint", "A")}, [-2.0, 0.0, 1.0, 3.0]),
+    "two_link_arm.yaml": ({"upper_arm": ("world", "shoulder_joint", "A"),
+                           "forearm": ("upper_arm", "elbow_joint", "B")},
+                          [(0.0, 0.0), (0.7, -1.2), (-2.5, 2.0)]),
+    # D, the pin without a state, closes the loop
+    "five_bar.yaml": ({"left_crank": ("world", "left_joint", "A"), "left_arm": ("left_crank", "left_elbow_joint", "B"),
+                       "right_arm": ("left_arm", "effector_joint", "C"), "right_crank": ("world", "right_joint", "E")},
+                      [(1.5707963, -1.5707963), (1.9, -1.3), (1.3, -1.9)]),
 }
 #: The four-bar with the coupler listed from C to B and the rocker hung from the coupler at C:
 #: a child pin at the child's end and a parent frame at its link's end (both frame offsets pi).
@@ -86,7 +93,7 @@ def test_urdf_fk_is_the_erls_at_any_configuration(config, tmp_path):
         link: (parent, joint) for link, (parent, joint, _) in tree.items()}
     kin = FlexibleModel(mech).kin
     for q in qs:
-        r = kin.solve([q]).r
+        r = kin.solve(np.atleast_1d(q)).r
         robot.update_cfg(dict(zip(names, _readings(mech, r))))
         for link in mech.links:
             pin = tree[link.name][2]
@@ -122,9 +129,9 @@ def test_node_frames_give_back_the_deformed_nodes(config, tmp_path):
     robot = _load(mechanism_urdf(mech, frame_prefix="p/"))
     rng = np.random.default_rng(0)
     for q in CASES[config][1][:3]:
-        u_e, _ = static_equilibrium(model, np.array([q]))
+        u_e, _ = static_equilibrium(model, np.atleast_1d(q))
         u = u_e + 1e-3 * rng.standard_normal(mech.n_u)      # gravity sag plus any small field
-        r = model.kin.solve([q]).r
+        r = model.kin.solve(np.atleast_1d(q)).r
         b = r + mech.P @ u
         assert np.max(np.abs(b - r)) > 1e-4
         _check_node_frames(mech, robot, b, _readings(mech, b), prefix="p/")

@@ -587,7 +587,8 @@ class Atlas:
     def nodal_state(self, chart, x):
         """Deformed nodal positions ``b``, velocities ``b_dot`` and ERLS positions ``r`` (shape
         (n_full,) each), from :meth:`TermTable.nodal`."""
-        return self.systems[chart].nodal_state(x)
+        kin = self.systems[chart].table.nodal(x)        # any chart's system: a closed loop's too
+        return kin[3], kin[4], kin[0]
 
     def convert(self, x, src, dst):
         """The state of chart ``src`` expressed in chart ``dst``, or None when it is not there.

@@ -673,7 +673,9 @@ class PlantNode(Node):
             self._command_handle.destroy_when_not_in_use()
         d = self.diagnostics()
         # the counters at exit, one line (the last /diagnostics may be up to a period old)
-        print("plant_node summary: " + json.dumps({k: d[k] for k in SUMMARY_KEYS}), file=sys.stderr, flush=True)
+        # strict JSON: a figure not measured (no lockstep answer, no timed step) is null, not NaN
+        summary = {k: None if isinstance(d[k], float) and not math.isfinite(d[k]) else d[k] for k in SUMMARY_KEYS}
+        print("plant_node summary: " + json.dumps(summary, allow_nan=False), file=sys.stderr, flush=True)
         return super().destroy_node()
 
 
