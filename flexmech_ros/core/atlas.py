@@ -364,12 +364,7 @@ def _build_chart_into_cache(description, dt, dq, index):
     from . import cache as disk
 
     atlas = Atlas.of(Mechanism(description), dt, dq)
-    system, integ = atlas.systems[index], atlas.integrators[index]
-    tables = (system.table, integ.propagators)
-    for table in tables:
-        table.build()
-    disk.save(atlas._key(index), {f"t{j}_{k}": v for j, table in enumerate(tables)
-                                  for k, v in table.arrays().items()})
+    disk.build_tables(atlas._key(index), (atlas.systems[index].table, atlas.integrators[index].propagators))
     return index
 
 
@@ -563,21 +558,8 @@ class Atlas:
             self._prebuild(missing, workers)
         else:
             workers = 0
-        for i, (c, system, integ) in enumerate(zip(self.charts, self.systems, self.integrators)):
-            tables = (system.table, integ.propagators)
-            key = keys[i]
-            stored = disk.load(key) if cache else None
-            if stored is not None:
-                for j, table in enumerate(tables):
-                    table.restore({k[len(f"t{j}_"):]: v for k, v in stored.items()
-                                   if k.startswith(f"t{j}_")})
-                cached += 1
-            else:
-                for table in tables:
-                    table.build()
-                if cache:
-                    disk.save(key, {f"t{j}_{k}": v for j, table in enumerate(tables)
-                                    for k, v in table.arrays().items()})
+        for i, (system, integ) in enumerate(zip(self.systems, self.integrators)):
+            cached += disk.build_tables(keys[i], (system.table, integ.propagators))
             nodes += len(system.table)
             if progress is not None:
                 progress(i + 1, len(self.charts))

@@ -73,3 +73,19 @@ def save(key, arrays):
         os.replace(tmp, os.path.join(folder, f"{key}.npz"))
     except OSError:
         pass                                   # a cache that cannot be written only costs time
+
+
+def build_tables(key, tables):
+    """Read ``tables`` (objects with ``restore``, ``build`` and ``arrays``, as
+    :class:`~flexmech_ros.core.tables.TermTable`) from the entry under ``key``, or build them and
+    store them there (``key`` None: build only, no cache). Returns whether they came from disk."""
+    stored = load(key) if key is not None else None
+    if stored is not None:
+        for j, table in enumerate(tables):
+            table.restore({k[len(f"t{j}_"):]: v for k, v in stored.items() if k.startswith(f"t{j}_")})
+        return True
+    for table in tables:
+        table.build()
+    if key is not None:
+        save(key, {f"t{j}_{k}": v for j, table in enumerate(tables) for k, v in table.arrays().items()})
+    return False

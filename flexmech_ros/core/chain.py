@@ -292,23 +292,13 @@ class ChainIntegrator:
         from . import cache as disk
 
         t0 = time.perf_counter()
-        tables = (self.system.table, self.propagators)
         key = disk.cache_key("chain", self.system.model.mech.description, self.dt,
                              self.system.table.grid.key()) if cache else None
-        stored = disk.load(key) if cache else None
-        if stored is not None:
-            for j, table in enumerate(tables):
-                table.restore({k[len(f"t{j}_"):]: v for k, v in stored.items() if k.startswith(f"t{j}_")})
-        else:
-            for table in tables:
-                table.build()
-            if cache:
-                disk.save(key, {f"t{j}_{k}": v for j, table in enumerate(tables)
-                                for k, v in table.arrays().items()})
+        cached = disk.build_tables(key, (self.system.table, self.propagators))
         if progress is not None:
             progress(1, 1)
         return {"seconds": time.perf_counter() - t0, "nodes": len(self.system.table),
-                "cached": int(stored is not None), "workers": 0}
+                "cached": int(cached), "workers": 0}
 
     def _frame(self, x, f=None):
         """Angle and rate of each co-rotation pair (its link's coordinate), and with ``f`` the
