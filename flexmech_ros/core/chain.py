@@ -60,7 +60,7 @@ def chain_reason(mech):
         return "gravity is on (it breaks the symmetry under turning the chain about its ground pin)"
     if any(d % 3 != 2 for d in mech.erls_zero_dofs):
         return "its ERLS zeroes a translation (only rotations turn with the chain)"
-    if getattr(mech, "geometric_stiffening", False):
+    if mech.geometric_stiffening:
         return "geometric stiffening is on (not in the two-coordinate step yet)"
     ground_links = {mech.node_link[n] for n in mech.joint_nodes[grounds[0]]}
     if len(ground_links) != 1:

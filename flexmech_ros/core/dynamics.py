@@ -121,7 +121,7 @@ class FlexibleModel:
         nf = mech.n_full
         self._flat = (self.edofs[:, :, None] * nf + self.edofs[:, None, :]).ravel()
         self.P = mech.P
-        self.geometric = bool(getattr(mech, "geometric_stiffening", False))
+        self.geometric = bool(mech.geometric_stiffening)
         if self.geometric:
             self._ea_l = np.array([e.EA / e.length for e in els])
             self._Gg = np.array([e.geometric_matrix() for e in els])        # (n_el, 4, 4)
