@@ -1,5 +1,7 @@
 """The core plant as a device: faults latch and hold, time goes on, pause, damping as a ratio."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -133,3 +135,17 @@ def test_pacer_refuses_a_max_lag_below_the_burst():
 
     with pytest.raises(ConfigurationError, match="max_lag"):
         Pacer(1e-3, "stretch", max_burst=3, max_lag=0.002)
+
+
+@pytest.mark.parametrize("torque, words", [([1.0, 2.0], "must hold 1 value(s)"), ([float("nan")], "must be finite"),
+                                           (["a"], "a sequence of numbers")])
+def test_a_bad_torque_override_is_rejected_before_anything_changes(plant, torque, words):
+    """``step(torque=...)`` is checked as a command: a wrong count, a NaN or a non-number raises
+    with the reason, and the plant neither steps nor faults."""
+    from flexmech_ros.core.plant import CommandRejected
+
+    plant.reset()
+    t, x = plant.t, plant.x.copy()
+    with pytest.raises(CommandRejected, match=re.escape(words)):
+        plant.step(torque=torque)
+    assert plant.t == t and plant.error is None and np.array_equal(plant.x, x)

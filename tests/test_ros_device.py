@@ -159,6 +159,36 @@ def test_start_paused_robot_description_and_urdf_joints(env, probe):
     assert movable == list(js[0].name) == JOINTS
 
 
+def test_the_two_link_arm_as_a_device(env, probe, tmp_path):
+    """The arm's plant node (two inputs, the chain's tabulated step): its joints and ERLS
+    coordinates by the YAML's names, a command of two torques moves it, its URDF."""
+    import yourdfpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, String
+
+    from flexmech_ros.core.mechanism import config_dir
+
+    js = probe.subscribe(JointState, "/joint_states")
+    erls = probe.subscribe(JointState, "/ground_truth/erls")
+    pub = probe.publisher(Float64MultiArray, "/effort_controller/commands")
+    desc = []
+    probe.node.create_subscription(String, "/robot_description", desc.append,
+                                   QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        plant = group.start("plant_node", {"mechanism_config": os.path.join(config_dir(), "two_link_arm.yaml"),
+                                           "command_timeout": 5.0})
+        assert probe.wait_for(lambda: len(js) > 50 and pub.get_subscription_count() > 0, 60), plant.output()
+        pub.publish(Float64MultiArray(data=[0.05, 0.0]))
+        assert probe.wait_for(lambda: erls[-1].position[0] > 0.005, 10), "the shoulder torque turns the arm"
+        assert probe.wait_for(lambda: desc, 10), "robot_description received"
+    assert list(js[-1].name) == ["shoulder_joint", "elbow_joint"]
+    assert list(erls[-1].name) == ["upper_arm_erls", "forearm_erls"]
+    assert "nodes over 1 chart(s)" in plant.output()
+    urdf = yourdfpy.URDF.load(io.StringIO(desc[0].data), build_scene_graph=True, load_meshes=False)
+    assert [j.name for j in urdf.robot.joints if j.type != "fixed"] == ["shoulder_joint", "elbow_joint"]
+
+
 def test_two_namespaced_plants_and_one_recorder(env, probe, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import DurabilityPolicy, QoSProfile

@@ -538,8 +538,8 @@ class Atlas:
         Returns
         -------
         dict
-            ``{"seconds": wall time, "nodes": tabulated nodes, "cached": charts read from disk,
-            "workers": processes that built charts}``.
+            ``{"seconds": wall time, "charts": charts, "nodes": tabulated nodes, "cached": charts
+            read from disk, "workers": processes that built charts}``.
         """
         import os
         import time
@@ -563,7 +563,8 @@ class Atlas:
             nodes += len(system.table)
             if progress is not None:
                 progress(i + 1, len(self.charts))
-        return {"seconds": time.perf_counter() - t0, "nodes": nodes, "cached": cached, "workers": workers}
+        return {"seconds": time.perf_counter() - t0, "charts": len(self.charts), "nodes": nodes, "cached": cached,
+                "workers": workers}
 
     # -- physical state ---------------------------------------------------------------------
     def nodal_state(self, chart, x):

@@ -297,7 +297,7 @@ class ChainIntegrator:
         cached = disk.build_tables(key, (self.system.table, self.propagators))
         if progress is not None:
             progress(1, 1)
-        return {"seconds": time.perf_counter() - t0, "nodes": len(self.system.table),
+        return {"seconds": time.perf_counter() - t0, "charts": 1, "nodes": len(self.system.table),
                 "cached": int(cached), "workers": 0}
 
     def _frame(self, x, f=None):

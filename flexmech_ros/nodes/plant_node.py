@@ -190,7 +190,7 @@ class PlantNode(Node):
         tables = self.plant.tables
         if tables:
             self.get_logger().info(
-                f"tables: {tables['nodes']} nodes over {len(self.plant.atlas)} charts in "
+                f"tables: {tables['nodes']} nodes over {tables['charts']} chart(s) in "
                 f"{tables['seconds']:.1f} s ({tables['cached']} charts from the cache"
                 + (f", built there by {tables['workers']} processes" if tables.get("workers") else "") + ")")
         self.get_logger().info(
