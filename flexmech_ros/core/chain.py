@@ -20,18 +20,21 @@ the integrator (node translations along their link) is invariant under ``g_alpha
 propagators depend on ``s`` only too (:class:`~flexmech_ros.core.tables.PropagatorTable`,
 from the exact rest Jacobian at ``(0, s)``).
 
-The step is ETD2RK (:class:`~flexmech_ros.core.integration.ExponentialIntegrator`) with the
-pairs turned by their links' angles at the start of the step, held over it: in that fixed
-frame ``e^{hJ}``, ``h phi_1``, ``h phi_2`` at ``(0, s)`` are those of the exact rest Jacobian
-at the arm's own configuration, so the step is the table-free exact step of the five-bar and
-of :func:`~flexmech_ros.core.driven.simulate_inputs` with interpolated propagators (angles to
-2e-7 rad, elastic states to 7e-5 of their peak over 0.5 s of large swings: tested), at a
-seventh of its cost. Frames that turn with the links during the step (as the one-coordinate
-step's do) were measured worse here: under torque pulses through 0.45 rad their angles were
-6e-2 rad off the 0.25 ms solution against 2.4e-3 for the held frame, and a free swing's energy
-drifted 4.3 % in 4.7 s against 2.0 %. They are steadier in fast free spin (15 rad/s: the held
-frame diverges after 0.6 s undamped, where the plant's energy check takes the step again
-without the elastic state; the turning frames' energy wanders within 7 %).
+The step is ETD2RK (:class:`~flexmech_ros.core.integration.ExponentialIntegrator`) in a frame
+held over the step: each pair turned by its link's angle at mid-step (the start's angle plus
+half a step at the start's rate). With the frame held at the start's angles instead, the
+table's propagators at ``(0, s)`` are exactly those of the rest Jacobian at the arm's own
+configuration and the step is the table-free exact step with interpolated propagators (angles
+to 1.7e-7 rad, measured); at mid-step the stiff axial directions, which turn with their links
+during the step, are met half-way. Against the exact step at 0.25 ms, under torque pulses
+through 0.45 rad (0.5 s), the angles are 9.7e-4 rad off (2.4e-3 held at the start, and the exact
+1 ms step), the elastic states 5.4 % of their peak (10 %), a free swing's energy drifts 1.2 % in
+4.7 s (2.0 %): tested. Frames that turn with the links *during* the step, as the
+one-coordinate step's do, were measured worse here: 6e-2 rad, 35 %, 4.3 %. They are steadier in
+fast free spin: at 15 rad/s undamped the held frames diverge after 0.55-0.62 s, where the
+plant's energy check takes the step again without the elastic state, while the turning frames'
+energy wanders within 7 %. On the crank-rocker at 12 rad/s, held frames made the energy grow
+6-fold in 4 s: the one-coordinate step keeps its turning frames.
 
 What has the symmetry: two links, both angles free coordinates, exactly one ground pin,
 gravity off, the ERLS fixed by rotations only (a zeroed translation component is not turned
@@ -39,6 +42,7 @@ with the chain). Anything else takes the table-free exact step (:func:`two_coord
 the five-bar (a closed chain with two ground pins) has no such symmetry.
 """
 
+import cmath
 import math
 import time
 
@@ -163,6 +167,7 @@ class ChainSystem:
         mech = model.mech
         ground = next(j for j, spec in mech.joints.items() if "ground" in spec)
         self.pivot = mech.joints[ground]["ground"]
+        self._pivot = complex(*self.pivot)
         k0 = mech.q_links.index(mech.node_link[mech.joint_nodes[ground][0]])
         self.k0, self.k1 = k0, 1 - k0
         self.line = LineModel(model, self.k0, self.k1)
@@ -188,8 +193,8 @@ class ChainSystem:
     # -- the symmetry ------------------------------------------------------------------------
     def _turn(self, v, angle):
         """Turn the pairs of an elastic vector (length n_u) by ``angle`` [rad], in place."""
-        z = v[self._pairs].view(np.complex128)[:, 0] * np.exp(1j * angle)
-        v[self._pairs] = z.view(np.float64).reshape(-1, 2)
+        v[self._pairs] = (v[self._pairs].view(np.complex128)[:, 0] * cmath.exp(1j * angle)).view(
+            np.float64).reshape(-1, 2)
         return v
 
     def coordinate(self, x):
@@ -210,9 +215,9 @@ class ChainSystem:
         z = self._z
         cB, cc, cK, cG, cD = self._cols
         z[cB] = v
-        z[cc] = -np.outer(qd, qd).ravel()
+        z[cc] = -(qd[:, None] * qd).ravel()
         z[cK] = -u
-        z[cG] = -2.0 * np.outer(qd, ud).ravel()
+        z[cG] = (-2.0 * qd[:, None] * ud).ravel()
         z[cD] = -ud
         out = np.empty(2 * n)
         out[:n] = Minv @ (F @ z)
@@ -244,17 +249,18 @@ class ChainSystem:
         n, nu = model.n, model.n_u
         alpha, s = x[self.q_index], self.coordinate(x)
         qd = x[nu:n]
-        r_line, dr_line = self.table.field(s, "r"), self.table.slope(s, "r")
-        c, sn = math.cos(alpha), math.sin(alpha)
+        r_line, dr_line = self.table.jet(s, "r")[:2]
+        turn = complex(math.cos(alpha), math.sin(alpha))
+        pivot = self._pivot
         r = r_line.copy()
-        dx, dy = r_line[0::3] - self.pivot[0], r_line[1::3] - self.pivot[1]
-        r[0::3], r[1::3] = self.pivot[0] + c * dx - sn * dy, self.pivot[1] + sn * dx + c * dy
+        p = (r_line[0::3] + 1j * r_line[1::3] - pivot) * turn        # from the pivot, turned
+        r[0::3], r[1::3] = p.real + pivot.real, p.imag + pivot.imag
         r[2::3] += alpha
-        s_other = dr_line.copy()                                  # d r / d q_other, turned
-        s_other[0::3], s_other[1::3] = c * dr_line[0::3] - sn * dr_line[1::3], sn * dr_line[0::3] + c * dr_line[1::3]
-        spin = np.zeros_like(r)                                   # turning the whole chain
-        spin[0::3], spin[1::3], spin[2::3] = -(r[1::3] - self.pivot[1]), r[0::3] - self.pivot[0], 1.0
-        rate = (spin - s_other) * qd[self.k0] + s_other * qd[self.k1]
+        d = (dr_line[0::3] + 1j * dr_line[1::3]) * turn               # d r / d q_other, turned
+        rate = np.empty_like(r)                    # turning the whole chain, and the elbow
+        v = 1j * p * qd[self.k0] + d * (qd[self.k1] - qd[self.k0])
+        rate[0::3], rate[1::3] = v.real, v.imag
+        rate[2::3] = qd[self.k0] + dr_line[2::3] * (qd[self.k1] - qd[self.k0])
         return r + model.P @ x[n:n + nu], rate + model.P @ x[:nu], r
 
 
@@ -300,20 +306,17 @@ class ChainIntegrator:
         return {"seconds": time.perf_counter() - t0, "charts": 1, "nodes": len(self.system.table),
                 "cached": int(cached), "workers": 0}
 
-    def _frame(self, x, f=None):
-        """Angle and rate of each co-rotation pair (its link's coordinate), and with ``f`` the
-        pair's angular acceleration."""
-        m, k = self.system.model, self.system.pair_q
-        angles, w = x[m.n + m.n_u:][k], x[m.n_u:m.n][k]
-        return (angles, w) if f is None else (angles, w, f[m.n_u:m.n][k])
-
     def step(self, x, v, h=None):
         system, rot, props = self.system, self.system.rotation, self.propagators
         s = system.coordinate(x)
-        angles = x[system.model.n + system.model.n_u:][system.pair_q]   # held over the step
-        still = np.zeros_like(angles)
+        n, nu, k = system.model.n, system.model.n_u, system.pair_q
+        # the frame of the step: each pair turned by its link's angle at mid-step (the start's
+        # angle plus half a step at the start's rate), held over the step (module notes)
+        mid = x[n + nu:][k] + (0.5 * (self.dt if h is None else h)) * x[nu:n][k]
+        back = np.exp(-1j * mid)
+        ahead = back.conj()
         f = system.rhs(x, v)
-        xt, ft = rot.to_frame_rates(x, f, angles, still, still)
+        xt, ft = rot.turned(x, back), rot.turned(f, back)
         if h is None or h == self.dt:
             pf, ef = props.predict(s, ft)
             correct = lambda d: props.correct(s, d)       # noqa: E731
@@ -323,10 +326,9 @@ class ChainIntegrator:
             pf, ef = P @ ft, E @ ft
             correct = Q.__matmul__
         at = self._checked(xt + pf, x)
-        a = rot.from_frame_rates(at, angles, still)
-        _, fta = rot.to_frame_rates(a, system.rhs(a, v), angles, still, still)
+        fta = rot.turned(system.rhs(rot.turned(at, ahead), v), back)
         xt_new = self._checked(at + correct(fta - ef), x)
-        return self._checked(rot.from_frame_rates(xt_new, angles, still), x)
+        return self._checked(rot.turned(xt_new, ahead), x)
 
     def _checked(self, x_new, x):
         if not x_new @ x_new <= self._max2:

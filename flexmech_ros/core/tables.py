@@ -570,21 +570,26 @@ class CoRotation:
             R[ix, ix], R[ix, iy], R[iy, ix], R[iy, iy] = c, s, -s, c
         return R @ P @ R.T
 
+    def turned(self, x, e):
+        """``x`` with every pair's translations and their rates multiplied by the unit complex
+        ``e`` (a frame turned by ``-angle(e)``, held: no rate terms), a copy."""
+        out = x.copy()
+        self._put(out, self.pos, e * self._get(x, self.pos))
+        self._put(out, self.vel, e * self._get(x, self.vel))
+        return out
+
     def to_frame(self, x, f, angles, d1, d2):
         """Co-rotated state and its rate: ``(x_tilde, f_tilde)`` from the world-frame ``x``, ``f``.
 
         ``angles, d1, d2`` are the pair angles and their first two ``q``-derivatives.
         """
-        qd, qdd = x[self.qd_index], f[self.qd_index]
-        return self.to_frame_rates(x, f, angles, qd * d1, qdd * d1 + qd * qd * d2)
-
-    def to_frame_rates(self, x, f, angles, w, wdot):
-        """:meth:`to_frame` given each pair's angle, angular rate ``w`` and acceleration ``wdot``."""
         e = np.exp(-1j * angles)
+        qd, qdd = x[self.qd_index], f[self.qd_index]
         ut = e * self._get(x, self.pos)
         wt = e * self._get(x, self.vel)
+        w = qd * d1
         vt = wt - 1j * w * ut
-        at = e * self._get(f, self.vel) - 1j * (2 * w * wt + wdot * ut) - w * w * ut
+        at = e * self._get(f, self.vel) - 1j * (2 * w * wt + (qdd * d1 + qd * qd * d2) * ut) - w * w * ut
         xt, ft = x.copy(), f.copy()
         self._put(xt, self.pos, ut)
         self._put(xt, self.vel, vt)
@@ -594,11 +599,8 @@ class CoRotation:
 
     def from_frame(self, xt, angles, d1):
         """World-frame state from the co-rotated one (angles and ``d1`` at its own ``q``)."""
-        return self.from_frame_rates(xt, angles, xt[self.qd_index] * d1)
-
-    def from_frame_rates(self, xt, angles, w):
-        """:meth:`from_frame` given each pair's angle and angular rate ``w``."""
         e = np.exp(1j * angles)
+        w = xt[self.qd_index] * d1
         ut = self._get(xt, self.pos)
         x = xt.copy()
         self._put(x, self.pos, e * ut)
