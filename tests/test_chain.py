@@ -70,34 +70,24 @@ def test_undamped_arm_conserves_energy(arm):
     assert (energy.max() - energy.min()) / energy.mean() < 0.005
 
 
-def test_chain_step_is_more_accurate_than_the_exact_step(arm):
-    """Torque pulses on both motors through large angles (0.45 rad), 0.5 s, against the table-free
-    exact step at 0.25 ms (second order: its own error is a sixteenth of the 1 ms step's): the
-    chain's 1 ms step (one table over the elbow angle, frames held at mid-step) is within
-    1.2e-3 rad, under half the exact 1 ms step's error, and its elastic state within 7 % of
-    its peak."""
+def test_chain_step_is_the_exact_step_with_tabulated_propagators(arm):
+    """Torque pulses on both motors through large angles (0.45 rad): the chain's step (one table
+    over the elbow angle, the step's frame held over it) gives the angles of the table-free exact
+    ETD2RK step at the arm's own configuration to 1e-6 rad, its elastic state to 5e-4 of its
+    peak (the propagators' interpolation)."""
     model, _, integ = arm
     n, nu = model.n, model.n_u
-    fine, coarse = (ExponentialIntegrator(NonlinearSystem(model), dt) for dt in (2.5e-4, 1e-3))
-    x = model.rest_state(model.mech.reference_q)
-    ref = []
-    for k in range(2000):
-        x = fine.step(x, schedule(k * 2.5e-4 + 1e-9))
-        if k % 4 == 3:
-            ref.append(x)
-    ref = np.array(ref)
-    runs = {}
-    for name, step in (("chain", integ), ("exact", coarse)):
-        x, out = model.rest_state(model.mech.reference_q), []
-        for k in range(500):
-            x = step.step(x, schedule(k * 1e-3 + 1e-9))
-            out.append(x)
-        runs[name] = np.abs(np.array(out) - ref)
-    q, u = np.s_[:, n + nu:], np.s_[:, n:n + nu]
-    assert np.abs(ref[q]).max() > 0.4
-    assert runs["chain"][q].max() < min(1.2e-3, 0.5 * runs["exact"][q].max()), \
-        (runs["chain"][q].max(), runs["exact"][q].max())
-    assert runs["chain"][u].max() < 0.07 * np.abs(ref[u]).max()
+    exact = ExponentialIntegrator(NonlinearSystem(model), 1e-3)
+    xc = xe = model.rest_state(model.mech.reference_q)
+    diff, peak = np.zeros(model.n_state), np.zeros(model.n_state)
+    for k in range(500):
+        v = schedule(k * 1e-3 + 1e-9)
+        xc, xe = integ.step(xc, v), exact.step(xe, v)
+        diff, peak = np.maximum(diff, np.abs(xc - xe)), np.maximum(peak, np.abs(xe))
+    assert peak[n + nu:].max() > 0.4
+    assert diff[n + nu:].max() < 1e-6
+    for part in (np.s_[:nu], np.s_[n:n + nu]):
+        assert diff[part].max() < 5e-4 * peak[part].max()
 
 
 def test_the_plant_steps_the_arm_by_its_symmetry_and_names_why_not_otherwise():
@@ -112,3 +102,27 @@ def test_the_plant_steps_the_arm_by_its_symmetry_and_names_why_not_otherwise():
     desc["gravity"]["enabled"] = True
     assert "gravity" in chain_reason(Mechanism(desc))
     assert isinstance(Plant(config=ARM, gravity=True, prebuild=False).sim.integrator, ExponentialIntegrator)
+
+
+def test_the_arm_under_a_delayed_pd_settles_as_the_exact_step_does():
+    """A PD on both joints, sampled every 2 ms from measurements 3 ms old, steps the shoulder to
+    0.5 rad at 5 s: a loop near its margin, which the table-free exact step settles (peak joint
+    rate 9.3 rad/s over 12 s, no model-limit event). The plant's chain step does the same over
+    7 s (a frame held at mid-step, 2.5x closer to the exact solution in open loop, blew up to
+    65 rad/s by 6 s here)."""
+    import collections
+
+    plant = Plant(config=ARM, damping_ratio=0.01, command_timeout=10.0)
+    measured = collections.deque(maxlen=4)
+    torque, peak = [0.0, 0.0], 0.0
+    for k in range(7000):
+        m = plant.measurements()
+        measured.append((m["joint_position"].copy(), m["joint_velocity"].copy()))
+        if k % 2 == 0:
+            (pos, vel), shoulder = measured[0], 0.5 if k >= 5000 else 0.0
+            torque = [2.0 * (shoulder - pos[0]) - 0.15 * vel[0], -0.5 * pos[1] - 0.02 * vel[1]]
+        plant.command(torque)
+        plant.step()
+        peak = max(peak, np.abs(m["joint_velocity"]).max())
+    assert plant.model_limit_events == 0 and peak < 15.0, (plant.model_limit_events, peak)
+    assert abs(plant.measurements()["joint_position"][0] - 0.5) < 0.3, "it rises toward the set-point"

@@ -20,21 +20,24 @@ the integrator (node translations along their link) is invariant under ``g_alpha
 propagators depend on ``s`` only too (:class:`~flexmech_ros.core.tables.PropagatorTable`,
 from the exact rest Jacobian at ``(0, s)``).
 
-The step is ETD2RK (:class:`~flexmech_ros.core.integration.ExponentialIntegrator`) in a frame
-held over the step: each pair turned by its link's angle at mid-step (the start's angle plus
-half a step at the start's rate). With the frame held at the start's angles instead, the
-table's propagators at ``(0, s)`` are exactly those of the rest Jacobian at the arm's own
-configuration and the step is the table-free exact step with interpolated propagators (angles
-to 1.7e-7 rad, measured); at mid-step the stiff axial directions, which turn with their links
-during the step, are met half-way. Against the exact step at 0.25 ms, under torque pulses
-through 0.45 rad (0.5 s), the angles are 9.7e-4 rad off (2.4e-3 held at the start, and the exact
-1 ms step), the elastic states 5.4 % of their peak (10 %), a free swing's energy drifts 1.2 % in
-4.7 s (2.0 %): tested. Frames that turn with the links *during* the step, as the
-one-coordinate step's do, were measured worse here: 6e-2 rad, 35 %, 4.3 %. They are steadier in
-fast free spin: at 15 rad/s undamped the held frames diverge after 0.55-0.62 s, where the
-plant's energy check takes the step again without the elastic state, while the turning frames'
-energy wanders within 7 %. On the crank-rocker at 12 rad/s, held frames made the energy grow
-6-fold in 4 s: the one-coordinate step keeps its turning frames.
+The step is ETD2RK (:class:`~flexmech_ros.core.integration.ExponentialIntegrator`) with the
+pairs turned by their links' angles at the start of the step, held over it: in that fixed
+frame ``e^{hJ}``, ``h phi_1``, ``h phi_2`` at ``(0, s)`` are those of the exact rest Jacobian
+at the arm's own configuration, so the step is the table-free exact step of the five-bar and
+of :func:`~flexmech_ros.core.driven.simulate_inputs` with interpolated propagators (angles to
+1.7e-7 rad, elastic states to 7e-5 of their peak over 0.5 s of swings through 0.45 rad:
+tested), at a ninth of its cost. Measured and dropped:
+
+- frames that turn with the links *during* the step (as the one-coordinate step's do): under
+  torque pulses through 0.45 rad their angles were 6e-2 rad off the 0.25 ms solution against
+  2.4e-3 for the held frame, and a free swing's energy drifted 4.3 % in 4.7 s against 2.0 %.
+  They are steadier in fast free spin (at 15 rad/s undamped the held frame diverges after
+  0.6 s, where the plant's energy check takes the step again without the elastic state; the
+  turning frames' energy wanders within 7 %), and on the crank-rocker at 12 rad/s held frames
+  made the energy grow 6-fold in 4 s: the one-coordinate step keeps its turning frames;
+- the frame held at each link's mid-step angle: 2.5 times closer to the 0.25 ms solution in
+  open loop (9.7e-4 rad), but under a PD with a 3 ms delay (2 ms sampling) it blew up to
+  112 rad/s within 12 s where the exact step and this one settle (peak 9.3 rad/s).
 
 What has the symmetry: two links, both angles free coordinates, exactly one ground pin,
 gravity off, the ERLS fixed by rotations only (a zeroed translation component is not turned
@@ -309,11 +312,9 @@ class ChainIntegrator:
     def step(self, x, v, h=None):
         system, rot, props = self.system, self.system.rotation, self.propagators
         s = system.coordinate(x)
-        n, nu, k = system.model.n, system.model.n_u, system.pair_q
-        # the frame of the step: each pair turned by its link's angle at mid-step (the start's
-        # angle plus half a step at the start's rate), held over the step (module notes)
-        mid = x[n + nu:][k] + (0.5 * (self.dt if h is None else h)) * x[nu:n][k]
-        back = np.exp(-1j * mid)
+        # the frame of the step: each pair turned by its link's angle at the start, held over
+        # the step (module notes)
+        back = np.exp(-1j * x[system.model.n + system.model.n_u:][system.pair_q])
         ahead = back.conj()
         f = system.rhs(x, v)
         xt, ft = rot.turned(x, back), rot.turned(f, back)
