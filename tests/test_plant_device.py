@@ -138,7 +138,8 @@ def test_pacer_refuses_a_max_lag_below_the_burst():
 
 
 @pytest.mark.parametrize("torque, words", [([1.0, 2.0], "must hold 1 value(s)"), ([float("nan")], "must be finite"),
-                                           (["a"], "a sequence of numbers")])
+                                           (float("nan"), "must be finite"), (["a"], "a sequence of numbers"),
+                                           ("a", "a sequence of numbers")])
 def test_a_bad_torque_override_is_rejected_before_anything_changes(plant, torque, words):
     """``step(torque=...)`` is checked as a command: a wrong count, a NaN or a non-number raises
     with the reason, and the plant neither steps nor faults."""

@@ -169,8 +169,7 @@ class ChainSystem:
             raise ConfigurationError(f"{model.mech.name} is not a two-link chain for the fast path: {reason}")
         mech = model.mech
         ground = next(j for j, spec in mech.joints.items() if "ground" in spec)
-        self.pivot = mech.joints[ground]["ground"]
-        self._pivot = complex(*self.pivot)
+        self._pivot = complex(*mech.joints[ground]["ground"])
         k0 = mech.q_links.index(mech.node_link[mech.joint_nodes[ground][0]])
         self.k0, self.k1 = k0, 1 - k0
         self.line = LineModel(model, self.k0, self.k1)
@@ -204,9 +203,6 @@ class ChainSystem:
         """``s``: the relative angle ``q_other - q_ground`` of the state."""
         q = x[self.model.n + self.model.n_u:]
         return float(q[self.k1] - q[self.k0])
-
-    def terms(self, q):
-        return self.model.terms(np.atleast_1d(q))
 
     def rhs(self, x, v):
         n, nu = self.model.n, self._nu

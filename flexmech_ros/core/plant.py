@@ -559,12 +559,14 @@ class Plant:
         on a drive with a fixed current-loop period: the step over
         ``[t, t + dt]`` applies the torque latched at ``t`` (the previous call),
         and latches the command known now for the next step. ``torque`` [N m]
-        overrides that for this step (to replay a recorded run): one value per input, checked
-        as a command (:class:`CommandRejected` before anything changes), not saturated.
+        overrides that for this step (to replay a recorded run): one value per input (a number
+        for a single input), checked as a command (:class:`CommandRejected` before anything
+        changes), not saturated.
         Faulted or paused, time advances with the state held at rest and zero torque
         (returns False); a fault (:attr:`error`) stays latched until :meth:`reset`.
         """
-        override = None if torque is None else np.array(self.check_command(torque))
+        override = None if torque is None else np.array(self.check_command(
+            torque if np.ndim(torque) else [torque]))         # a number: the one input's
         held = self.error is not None or self.paused
         if not held:
             if override is not None:
