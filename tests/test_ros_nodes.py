@@ -383,3 +383,25 @@ def test_pid_timer_trigger_publishes_at_its_rate(env, probe):
         rate = (len(cmds) - n0) / (time.monotonic() - t0)
     assert 150 < rate < 230, f"{rate:.0f} commands/s at rate 200 Hz (measurements at 100 Hz: held and repeated)"
     assert any(m.data[0] != 0.0 for m in cmds), "the step drives the crank"
+
+
+def test_a_second_interrupt_does_not_cut_a_workers_shutdown_short():
+    """A Ctrl-C that lands in the join of Worker.stop (the process was already shutting down)
+    is absorbed: the thread is still asked to end and waited for."""
+    import types
+
+    from flexmech_ros.nodes.common import Worker
+
+    node = types.SimpleNamespace(context=types.SimpleNamespace(ok=lambda: True, try_shutdown=lambda: None))
+    worker = Worker(node, lambda stopping: stopping.wait(), "test_worker")
+    join, calls = worker.thread.join, []
+
+    def interrupted_join(timeout=None):
+        calls.append(timeout)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return join(timeout)
+
+    worker.thread = types.SimpleNamespace(is_alive=worker.thread.is_alive, join=interrupted_join)
+    worker.stop(timeout=5.0)
+    assert len(calls) == 2 and not worker.thread.is_alive() and not worker.failed

@@ -170,9 +170,16 @@ class Worker:
         self.thread.start()
 
     def stop(self, timeout=2.0):
+        """Ask the thread to end and wait for it up to ``timeout`` [s]. A second Ctrl-C while
+        waiting (a KeyboardInterrupt in the join) does not cut the shutdown short: the node
+        still ends its thread and prints its exit summary."""
         self.stopping.set()
-        if self.thread.is_alive():
-            self.thread.join(timeout=timeout)
+        end = time.monotonic() + timeout
+        while self.thread.is_alive() and time.monotonic() < end:
+            try:
+                self.thread.join(timeout=max(0.0, end - time.monotonic()))
+            except KeyboardInterrupt:
+                continue
 
 
 class DirectSubscriptions:
