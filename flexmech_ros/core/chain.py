@@ -92,7 +92,7 @@ def two_coordinate_stepper(model, dt, prebuild=True, progress=None):
     integrator = ChainIntegrator(system, dt)
     if prebuild:
         return system, integrator, integrator.build(progress)
-    s0 = system.coordinate(model.rest_state(model.mech.reference_q))
+    s0 = float(system.line.mech.reference_q[0])
     integrator.prefill(s0 - 0.05, s0 + 0.05)
     return system, integrator, None
 
@@ -197,7 +197,6 @@ class ChainSystem:
         """Turn the pairs of an elastic vector (length n_u) by ``angle`` [rad], in place."""
         v[self._pairs] = (v[self._pairs].view(np.complex128)[:, 0] * cmath.exp(1j * angle)).view(
             np.float64).reshape(-1, 2)
-        return v
 
     def coordinate(self, x):
         """``s``: the relative angle ``q_other - q_ground`` of the state."""
@@ -207,8 +206,8 @@ class ChainSystem:
     def rhs(self, x, v):
         n, nu = self.model.n, self._nu
         alpha = x[self.q_index]
-        ud = self._turn(x[:nu].copy(), -alpha)
-        u = self._turn(x[n:n + nu].copy(), -alpha)
+        back = self.rotation.turned(x, cmath.exp(-1j * alpha))    # turned back to q_1 = 0
+        ud, u = back[:nu], back[n:n + nu]
         qd = x[nu:n]
         Minv, F = self.table.split(self.table.flat(self.coordinate(x)))
         z = self._z
@@ -234,12 +233,8 @@ class ChainSystem:
     def energy(self, x):
         """``(T, U_e, U_g)`` [J] of ``x``: the model's energy at the state turned back to
         ``q_1 = 0`` (invariant under the turn), with the tabulated terms at its ``s``."""
-        n, nu = self.model.n, self._nu
-        alpha = x[self.q_index]
-        xt = x.copy()
-        self._turn(xt[:nu], -alpha)
-        self._turn(xt[n:n + nu], -alpha)
-        return self.model.energy(self.table.at(self.coordinate(x)), xt)
+        back = self.rotation.turned(x, cmath.exp(-1j * x[self.q_index]))
+        return self.model.energy(self.table.at(self.coordinate(x)), back)
 
     # -- nodal state -------------------------------------------------------------------------
     def nodal_state(self, x):
@@ -264,10 +259,9 @@ class ChainSystem:
 
 
 class ChainIntegrator:
-    """The ETD2RK step of :class:`ExponentialIntegrator` for a :class:`ChainSystem`.
-
-    The co-rotation angle of each pair is its link's free coordinate (rate and acceleration
-    likewise); the propagators are read at the step's ``s``.
+    """The ETD2RK step of :class:`ExponentialIntegrator` for a :class:`ChainSystem`: each pair
+    turned by its link's angle at the start of the step, held over it (module notes); the
+    propagators read at the step's ``s``.
     """
 
     def __init__(self, system, dt, max_state=1e3):

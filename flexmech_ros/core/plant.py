@@ -321,12 +321,12 @@ class Plant:
         mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity))
         #: Several free coordinates: no chart atlas; a two-link chain steps on one
         #: table over its elbow angle, any other mechanism on the table-free exact step.
-        self.exact = mech.n_q != 1
-        if self.exact:
+        self._several = mech.n_q != 1
+        if self._several:
             _several_coordinates(mech, model_kind, initial_q, sensors, drive)
-        q0 = mech.reference_q.copy() if self.exact else np.array([float(initial_q)])
+        q0 = mech.reference_q.copy() if self._several else np.array([float(initial_q)])
         if zeta > 0:
-            alpha, beta = rayleigh_for_damping(mech, q0 if self.exact else float(initial_q), zeta)
+            alpha, beta = rayleigh_for_damping(mech, q0, zeta)
         mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity, alpha=alpha, beta=beta))
         self.model = FlexibleModel(mech)
         self.mech = mech
@@ -336,7 +336,7 @@ class Plant:
         self.x0 = self.model.rest_state(q0, u_e if gravity else None)
         self.atlas = None
         integrator = self.tables = None
-        if self.exact:
+        if self._several:
             # a two-link chain about one ground pin: one table over its elbow angle (the chain's
             # rotation symmetry, flexmech_ros.core.chain); any other: the table-free exact step
             system, integrator, self.tables = two_coordinate_stepper(self.model, self.dt, prebuild, progress)
@@ -359,7 +359,7 @@ class Plant:
         self.sim = Simulator(system, self.x0, self.dt, integrator=integrator)
         if self.atlas is not None and prebuild:
             self.tables = self.atlas.build(progress)
-        elif not self.exact:
+        elif not self._several:
             self.sim.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
         if mech.n_stops:
             if self.atlas is None:
@@ -632,9 +632,8 @@ class Plant:
         rigid = self._rigid_state(x_before)          # in the chart of x_before: it is current
         self.model_limit_events += 1
         self.model_limit = f"t = {self.t:.4f} s: the step diverged ({reason}): stepped again with the elastic state zeroed"
-        self._redone = True                      # the balance checks and restarts after it,
-        if self._energy_ref is not None:          # with the step's work from the rigid state
-            self._input_angles = self._angles(self._nodal(rigid, chart_before)[0])
+        self._redone = True        # the balance checks and restarts after it, with the step's
+        self._input_angles = self._angles(self._nodal(rigid, chart_before)[0])   # work from it
         for parts in (1, RIGID_SPLIT):     # in parts, the chart may change between them
             self.sim.set_state(rigid, chart=chart_before)
             try:
@@ -654,7 +653,7 @@ class Plant:
     def _watch_restart(self, keep_peak=False):
         """Start the energy balance from the present state (None: not watched)."""
         self._energy_ref = None
-        if self.atlas is None and not self.exact:              # the linear model: no need
+        if self.atlas is None and not self._several:              # the linear model: no need
             return
         kinetic, elastic, potential = self._energy()
         self._energy_ref = kinetic + elastic + potential
@@ -842,7 +841,7 @@ class Plant:
     @property
     def erls(self):
         """The ERLS coordinates [rad] and their rates [rad/s] (:attr:`erls_names`), shape (n_q,) each."""
-        if self.exact:
+        if self._several:
             n, nu = self._n, self._nu
             return self.x[n + nu:].copy(), self.x[nu:n].copy()
         return np.array([self.q]), np.array([self.qd])
@@ -854,7 +853,7 @@ class Plant:
         chart = self.sim.chart if chart is None else chart
         if self.atlas is not None:
             return self.atlas.nodal_state(chart, x)
-        if self.exact:
+        if self._several:
             return self.sim.system.nodal_state(x)
         kin = self.table.nodal(x)
         return kin[3], kin[4], kin[0]
@@ -904,8 +903,9 @@ class Plant:
         model = self._chart_model()
         n, nu = model.n, model.n_u
         U, Ud = model.P @ self.x[n:n + nu], model.P @ self.x[:nu]
+        erls, erls_rate = self.erls
         return {"joint_position": self._pos.copy(), "joint_velocity": self._vel.copy(),
-                "erls_position": self.erls[0], "erls_velocity": self.erls[1],
+                "erls_position": erls, "erls_velocity": erls_rate,
                 "u": U, "ud": Ud, "r": r, "b": b}
 
 
