@@ -5,8 +5,8 @@ Prints the cost of ``Plant.step`` plain, with the rig's sensors (config/rig.yaml
 rig's sensors and drive, and of the stages those add, alone (``Plant.kinematics`` with
 accelerations, ``SensorSuite.update`` on those kinematics, ``SensorSuite.sense`` from the
 plant's state as ``Plant.step`` calls it, ``Drives.step``); then of ``Plant.step`` on the two
-mechanisms with two free coordinates: the two-link arm (the chain's tabulated step) and the
-five-bar (the table-free exact step), each with a tenth of the steps. Every figure is the
+mechanisms with two free coordinates, the two-link arm and the five-bar (the exact step: terms
+and modes at every step), each with a tenth of the steps. Every figure is the
 minimum over ``--repeats`` runs of ``--steps`` steps under a torque that flips sign every
 0.25 s (the three four-bar plants' runs interleaved). Usage:
 

@@ -4,8 +4,8 @@
 # Gasparetto (2001) (steel, 6 mm x 6 mm). Units: SI.
 # ERLS: each link's rotation at its motor is zeroed, so q1 and q2 are the absolute angles of
 # the two motor shafts' links. Two free coordinates: `flexmech modes`, `linearize` and
-# `simulate --inputs` take it; the plant steps it on one table over the elbow angle (the
-# chain's rotation symmetry, gravity off: 0.28 ms per 1 ms step, 3.5x real time).
+# `simulate --inputs` take it; the plant steps it with the exact step (0.22 ms per 1 ms step,
+# 4.6x real time).
 mechanism:
   name: two_link_flexible_arm
   material: {EJ: 20.142, EA: 6.714e+6, mu: 0.272}

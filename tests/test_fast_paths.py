@@ -334,3 +334,41 @@ def test_a_sensor_that_does_not_sample_makes_no_call_and_needs_no_accelerations(
     assert suite.sense(2 * plant.dt, *state) is None and suite._step == 1, "nothing changed"
     assert [r.kind for r in suite.update(2 * plant.dt, plant.kinematics(True))] == ["accel"]
     assert suite.sense(3 * plant.dt, *state) == []
+
+
+@pytest.mark.parametrize("config, overrides", [
+    ("fourbar.yaml", {"gravity": True, "alpha": 1.0, "beta": 1e-5}),
+    ("fourbar.yaml", {"elements": [4, 4, 4]}),
+    ("crank_rocker.yaml", {}),
+    ("single_link.yaml", {}),
+    ("two_link_arm.yaml", {"gravity": True}),
+    ("five_bar.yaml", {"beta": 1e-5}),
+], ids=["fourbar-gravity-damped", "fourbar-4,4,4", "crank-rocker", "single-link", "arm-gravity", "five-bar"])
+def test_compiled_terms_and_kinematics_equal_numpy(config, overrides):
+    """:meth:`FlexibleModel.terms` and the ERLS analysis in the compiled kernels equal the numpy
+    path to 1e-12 of each field's largest entry, along a walk through the configurations (the
+    branch followed by both), and the compiled right-hand side equals numpy's."""
+    from flexmech_ros.core.dynamics import TERM_FIELDS, FlexibleModel
+
+    mech = load_mechanism(os.path.join(config_dir(), config), **overrides)
+    numpy_model, compiled_model = FlexibleModel(mech), FlexibleModel(mech)
+    numpy_model.compiled = False
+    assert compiled_model.compile()
+    rng = np.random.default_rng(1)
+    n, nu = mech.n, mech.n_u
+    for step in range(12):
+        q = mech.reference_q + 0.06 * step * np.cos(np.arange(mech.n_q) + 1)
+        a, b = numpy_model.terms(q), compiled_model.terms(q)
+        for field in TERM_FIELDS + ("S", "Mr"):
+            want, got = np.asarray(getattr(a, field)), np.asarray(getattr(b, field))
+            assert got.shape == want.shape
+            assert np.abs(got - want).max() <= 1e-12 * max(np.abs(want).max(), 1e-300), field
+        sa, sb = numpy_model.kin.solve(q), compiled_model.kin.solve(q)
+        for field in ("z", "dz", "ddz", "r", "S", "dS", "phi", "dphi"):
+            want, got = getattr(sa, field), getattr(sb, field)
+            assert np.abs(got - want).max() <= 1e-12 * max(np.abs(want).max(), 1.0), field
+        x = numpy_model.rest_state(q, rng.normal(size=nu) * 1e-5)
+        x[:n] = rng.normal(size=n) * 1e-2
+        v = rng.normal(size=mech.n_in + mech.n_stops)
+        want = numpy_model.rhs(x, v)
+        assert np.abs(compiled_model.rhs(x, v) - want).max() <= 1e-11 * np.abs(want).max()

@@ -1,9 +1,11 @@
-"""ERLS kinematics: position, sensitivity S (eq. 11), dS/dq (eq. 13), errors."""
+"""ERLS kinematics: position, sensitivity S (eq. 11), dS/dq (eq. 13), errors; each in numpy and
+in the compiled kernels (the same results, the same errors)."""
 
 import numpy as np
 import pytest
 import scipy.optimize
 
+from flexmech_ros.core import kernels
 from flexmech_ros.core.errors import AssemblyError, SingularERLSError
 from flexmech_ros.core.kinematics import ErlsKinematics
 from flexmech_ros.core.mechanism import load_mechanism
@@ -11,9 +13,20 @@ from flexmech_ros.core.mechanism import load_mechanism
 import rigid_fourbar
 
 
-@pytest.fixture(scope="module")
-def kin():
-    return ErlsKinematics(load_mechanism())
+PATHS = pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled"])
+
+
+def make_kin(compiled):
+    kin = ErlsKinematics(load_mechanism())
+    if compiled and not kernels.available("terms"):
+        pytest.skip("numba is not installed")
+    kin.compiled = compiled
+    return kin
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["numpy", "compiled"])
+def kin(request):
+    return make_kin(request.param)
 
 
 def node_xy(st, node):
@@ -52,12 +65,13 @@ def test_cannot_assemble_beyond_the_limit(kin):
     assert np.isfinite(kin.solve([2.8]).r).all(), "still assembles just inside |q| < 2.838"
 
 
+@PATHS
 @pytest.mark.parametrize("bracket", [(-1.9, -1.6), (2.4, 2.7)], ids=["q=-1.78", "q=2.55"])
-def test_singular_erls_is_reported(bracket):
+def test_singular_erls_is_reported(bracket, compiled):
     # S0 = dC_x/dq vanishes there: find the root with the closed-form four-bar.
     cx = lambda q: (rigid_fourbar.positions(q + 1e-7)[1][0] - rigid_fourbar.positions(q - 1e-7)[1][0]) / 2e-7
     q_star = scipy.optimize.brentq(cx, *bracket)
-    kin = ErlsKinematics(load_mechanism())
+    kin = make_kin(compiled)
     with pytest.raises(SingularERLSError, match=r"s_x\(5\) = 0\) is singular"):
         kin.solve([q_star])
 

@@ -1,7 +1,7 @@
 """Mechanisms with two free coordinates (config/two_link_arm.yaml, config/five_bar.yaml): the
 model in the rigid-link limit against independent rigid models written here (Lagrange), with
-the table-free exact step; the plant steps the five-bar with it and the arm with the chain's step
-(test_chain.py)."""
+the table-free exact step the plant steps them with; the step's modes against the rest
+Jacobian's phi functions; energy and a delayed closed loop."""
 
 import json
 import os
@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from flexmech_ros.core.chain import ChainIntegrator, ChainSystem
 from flexmech_ros.core.dynamics import FlexibleModel
 from flexmech_ros.core.errors import ConfigurationError
-from flexmech_ros.core.integration import ExponentialIntegrator
+from flexmech_ros.core.integration import ExponentialIntegrator, Modes
+from flexmech_ros.core.linearization import exponential_phis
 from flexmech_ros.core.mechanism import config_dir, load_mechanism
 from flexmech_ros.core.plant import Plant
 from flexmech_ros.core.systems import NonlinearSystem
@@ -105,23 +105,18 @@ def five_bar():
                           [(2, 0.05)], [4e-4, 4e-4], np.eye(2))
 
 
-@pytest.mark.parametrize("config, rigid, tau, chain", [
-    (ARM, arm, [0.02, -0.01], False),
-    (ARM, arm, [0.02, -0.01], True),
-    (FIVE_BAR, five_bar, [0.01, 0.005], False),
-], ids=["two-link-arm", "two-link-arm-chain", "five-bar"])
-def test_rigid_link_limit_matches_an_independent_rigid_model(config, rigid, tau, chain):
+@pytest.mark.parametrize("config, rigid, tau", [
+    (ARM, arm, [0.02, -0.01]),
+    (FIVE_BAR, five_bar, [0.01, 0.005]),
+], ids=["two-link-arm", "five-bar"])
+def test_rigid_link_limit_matches_an_independent_rigid_model(config, rigid, tau):
     """EJ, EA x 1e4 (the deflection under these torques ~1e-8 rad): the free coordinates of the
-    model, stepped exactly (table-free ETD2RK at 0.25 ms; for the arm also the plant's step, the
-    chain's with its tables), equal the rigid mechanism's angles to 1e-5 rad over 0.3 s of a
-    motion of ~0.1 rad."""
+    model, stepped exactly (ETD2RK at 0.25 ms through the modes at each step, as the plant
+    steps them), equal the rigid mechanism's angles to 1e-5 rad over 0.3 s of a motion of
+    ~0.1 rad."""
     mech = load_mechanism(config, stiffness_scale=1e4)
     model = FlexibleModel(mech)
-    if chain:
-        integ = ChainIntegrator(ChainSystem(model), DT)
-        integ.prefill(-0.5, 0.5)
-    else:
-        integ = ExponentialIntegrator(NonlinearSystem(model), DT)
+    integ = ExponentialIntegrator(NonlinearSystem(model), DT)
     x = model.rest_state(mech.reference_q)
     n = int(round(T_END / DT))
     every = int(round(0.01 / DT))
@@ -220,3 +215,105 @@ def test_modes_linearize_and_damping_take_two_coordinates(tmp_path, capsys):
     assert main(["linearize", "--config", FIVE_BAR, "--out", str(tmp_path / "lin.npz")]) == 0
     plant = Plant(config=FIVE_BAR, damping_ratio=0.01)
     assert plant.mech.alpha > 0 and plant.mech.beta > 0
+
+
+def schedule(t):
+    """Torques on both motors [N m]: two pulses, then free."""
+    if t < 0.15:
+        return np.array([0.2, -0.05])
+    if t < 0.3:
+        return np.array([-0.05, 0.08])
+    return np.zeros(2)
+
+
+@pytest.mark.parametrize("config, damping", [(FIVE_BAR, {}), (FIVE_BAR, {"beta": 2e-5}), (ARM, {})],
+                         ids=["five-bar", "five-bar-beta", "two-link-arm"])
+def test_the_modes_give_the_phi_functions_of_the_rest_jacobian(config, damping):
+    """Undamped, or with stiffness-proportional damping, and without gravity, ``e^{hJ}``,
+    ``h phi_1(hJ)``, ``h phi_2(hJ)`` through the modes (:class:`Modes`) are those of the rest
+    Jacobian of size 2 n (:func:`exponential_phis`) to 1e-10 of their largest entry, at
+    configurations away from the reference."""
+    mech = load_mechanism(config, **damping)
+    model = FlexibleModel(mech)
+    for dq in ([0.0, 0.0], [0.4, -0.3], [-0.7, 0.2]):
+        q = mech.reference_q + np.array(dq)
+        J, _ = model.jacobian_at_rest(q)
+        modes = Modes(model.terms(q), model.n_u, 1e-3)
+        for want, got in zip(exponential_phis(J, 1e-3), modes.matrices()):
+            assert np.abs(got - want).max() < 1e-10 * np.abs(want).max()
+
+
+def test_the_step_with_mass_proportional_damping_and_gravity_is_as_accurate_as_the_jacobians():
+    """Rayleigh damping with a mass-proportional part (its off-diagonal modal coupling left to
+    the second stage) and gravity on (its configuration stiffness too), 0.5 s of torque pulses
+    on the arm: at 1 ms the step through the modes is as close to the 0.1 ms solution as the
+    ETD2RK step with the phi functions of the whole rest Jacobian (angles 5e-3 rad off, both),
+    and the two steps differ by less than a tenth of that."""
+    mech = load_mechanism(ARM, alpha=5.0, beta=2e-5, gravity=True)
+    model = FlexibleModel(mech)
+    n, nu = model.n, model.n_u
+
+    def run(h, whole_jacobian=False):
+        integ = ExponentialIntegrator(NonlinearSystem(model), h)
+        y, out, every = model.rest_state(mech.reference_q), [], int(round(1e-3 / h))
+        for k in range(int(round(0.5 / h))):
+            v = schedule(k * h + 1e-9)
+            if whole_jacobian:
+                E, P, Q = exponential_phis(model.jacobian_at_rest(y[model.q_slice])[0], h)
+                f = model.rhs(y, v)
+                a = y + P @ f
+                y = a + Q @ (model.rhs(a, v) - E @ f)
+            else:
+                y = integ.step(y, v)
+            if (k + 1) % every == 0:
+                out.append(y.copy())
+        return np.array(out)
+
+    ref, modal, whole = run(1e-4), run(1e-3), run(1e-3, whole_jacobian=True)
+    assert np.abs(ref[:, n + nu:] - ref[0, n + nu:]).max() > 0.3
+    for part in (np.s_[:, n + nu:], np.s_[:, n:n + nu]):
+        err_modal, err_whole = np.abs(modal - ref)[part].max(), np.abs(whole - ref)[part].max()
+        assert err_modal < 1.05 * err_whole, (err_modal, err_whole)
+        assert np.abs(modal - whole)[part].max() < 0.1 * err_whole
+
+
+@pytest.mark.parametrize("config", [ARM, FIVE_BAR], ids=["two-link-arm", "five-bar"])
+def test_undamped_two_coordinates_conserve_energy(config):
+    """After torque pulses on both motors (a tenth of :func:`schedule`'s, t < 0.3 s), undamped:
+    the energy constant to 0.5 % over 5 s of the plant's step."""
+    model = FlexibleModel(load_mechanism(config))
+    system = NonlinearSystem(model)
+    integ = ExponentialIntegrator(system, 1e-3)
+    x = model.rest_state(model.mech.reference_q)
+    energy = []
+    for k in range(5000):
+        x = integ.step(x, 0.1 * schedule(k * 1e-3 + 1e-9))
+        if k >= 300 and k % 100 == 0:
+            energy.append(sum(system.energy(x)))
+    energy = np.array(energy)
+    assert energy.min() > 1e-5
+    assert (energy.max() - energy.min()) / energy.mean() < 0.005
+
+
+def test_the_arm_under_a_delayed_pd_settles():
+    """A PD on both joints, sampled every 2 ms from measurements 3 ms old, steps the shoulder to
+    0.5 rad at 5 s: a loop near its margin, which the plant's step settles (peak joint rate
+    9.3 rad/s, no model-limit event). A step whose frame was held at mid-step, 2.5x closer to
+    the exact solution in open loop, blew up to 65 rad/s by 6 s here."""
+    import collections
+
+    plant = Plant(config=ARM, damping_ratio=0.01, command_timeout=10.0)
+    assert isinstance(plant.sim.integrator, ExponentialIntegrator) and plant.model.compiled
+    measured = collections.deque(maxlen=4)
+    torque, peak = [0.0, 0.0], 0.0
+    for k in range(7000):
+        m = plant.measurements()
+        measured.append((m["joint_position"].copy(), m["joint_velocity"].copy()))
+        if k % 2 == 0:
+            (pos, vel), shoulder = measured[0], 0.5 if k >= 5000 else 0.0
+            torque = [2.0 * (shoulder - pos[0]) - 0.15 * vel[0], -0.5 * pos[1] - 0.02 * vel[1]]
+        plant.command(torque)
+        plant.step()
+        peak = max(peak, np.abs(m["joint_velocity"]).max())
+    assert plant.model_limit_events == 0 and peak < 15.0, (plant.model_limit_events, peak)
+    assert abs(plant.measurements()["joint_position"][0] - 0.5) < 0.3, "it rises toward the set-point"

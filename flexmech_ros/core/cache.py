@@ -14,8 +14,8 @@ import os
 import numpy as np
 
 #: Modules whose source decides the tabulated values.
-_SOURCES = ("beam", "mechanism", "kinematics", "dynamics", "linearization", "tables", "systems",
-            "atlas", "chain")
+_SOURCES = ("beam", "mechanism", "kinematics", "dynamics", "kernels", "linearization", "tables",
+            "systems", "atlas")
 
 
 def cache_dir():

@@ -11,12 +11,13 @@ import math
 import numpy as np
 
 from .atlas import Atlas
-from .chain import two_coordinate_stepper
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError
+from .integration import ExponentialIntegrator
 from .plant import JointReadout
 from .simulator import Simulator
 from .stops import EndStops
+from .systems import NonlinearSystem
 
 
 class InputTable:
@@ -123,13 +124,14 @@ def simulate_inputs(mech, inputs, *, t_end, dt=1e-3, out_dt=1e-3, energy=False, 
 
 def _simulate_several(mech, inputs, readout, rows, every, *, t_end, dt, energy, progress):
     """:func:`simulate_inputs` for several free coordinates, with the plant's step of them
-    (:func:`~flexmech_ros.core.chain.two_coordinate_stepper`)."""
+    (the exact step of :class:`~flexmech_ros.core.integration.ExponentialIntegrator`)."""
     if mech.n_stops:
         raise ConfigurationError("end stops act on mechanisms with one free coordinate; "
                                  f"{mech.name} has {mech.n_q}")
     model = FlexibleModel(mech)
     n, nu, P = model.n, model.n_u, model.P
-    system, integrator, _ = two_coordinate_stepper(model, dt)
+    system = NonlinearSystem(model)
+    integrator = ExponentialIntegrator(system, dt)
 
     def sample(sim, v):
         x = sim.x

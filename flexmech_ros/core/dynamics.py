@@ -60,6 +60,7 @@ interpolates them from a table instead (:mod:`flexmech_ros.core.tables`).
 
 import numpy as np
 
+from . import kernels
 from .beam import J_HAT, BeamElement
 from .errors import ConfigurationError, require_finite
 from .kinematics import ErlsKinematics
@@ -68,6 +69,8 @@ TERM_FIELDS = ("Minv", "g", "B", "c", "K", "Gy", "D", "r", "Mg")
 #: The fields whose columns form the force matrix ``F`` of the tabulated step, in order:
 #: the generalized force is ``F @ [1, v, -qd^2, -u, -2 qd ud, -ud]`` (one free coordinate).
 FORCE_FIELDS = ("g", "B", "c", "K", "Gy", "D")
+#: Exact term evaluations of a model before it compiles itself (:meth:`FlexibleModel.compile`).
+COMPILE_AFTER = 16
 
 
 class ConfigTerms:
@@ -84,9 +87,11 @@ class ConfigTerms:
     K : (n, n_u)    ``W^T K P``, elastic force.
     r : (n_full,)   ERLS nodal positions.
     Mg : (n_full,)  ``M g``, the nodal gravity load (its work gives the potential energy).
+    S : (n_full, n_q)  ERLS sensitivities (exact terms only).
+    Mr : (n, n)     ``W^T M W`` (exact terms only).
     """
 
-    __slots__ = TERM_FIELDS + ("S",)
+    __slots__ = TERM_FIELDS + ("S", "Mr")
 
 
 class FlexibleModel:
@@ -128,6 +133,30 @@ class FlexibleModel:
             self._angle_dofs = 3 * nodes[:, 0] + 2          # ERLS angle of each element's link
         self.state_names = ([f"d/dt {s}" for s in mech.u_names] + [f"d/dt {s}" for s in mech.q_names]
                             + list(mech.u_names) + list(mech.q_names))
+        #: :meth:`terms` (without derivatives) and the ERLS analysis in compiled kernels: see
+        #: :meth:`compile`. None until decided: the first :data:`COMPILE_AFTER` evaluations run
+        #: in numpy, so that a command evaluating a few configurations does not load kernels.
+        self.compiled = None
+        self._calls = 0
+        self._kernel_args = (np.ascontiguousarray(self.Ml), np.ascontiguousarray(self.Kl),
+                             np.ascontiguousarray(self.Gl), np.ascontiguousarray(self.edofs, dtype=np.int64),
+                             np.ascontiguousarray(mech.lumped_mass, dtype=float),
+                             np.ascontiguousarray(mech.dofmap, dtype=np.int64),
+                             np.ascontiguousarray(mech.load_matrix, dtype=float),
+                             np.ascontiguousarray(mech.gravity, dtype=float),
+                             float(mech.alpha), float(mech.beta))
+
+    def compile(self):
+        """Evaluate the exact terms and the ERLS analysis with the compiled kernels of
+        :mod:`~flexmech_ros.core.kernels` from now on (loaded, or compiled once per
+        installation, here); the same arithmetic as the numpy path to rounding (``1e-12``
+        relative: tested), about ten times faster. Returns False (and keeps numpy) when numba is
+        not installed. A model compiles itself after :data:`COMPILE_AFTER` evaluations; a
+        real-time user calls this before its first step."""
+        if self.compiled is None or not self.compiled:
+            self.compiled = kernels.available("terms")
+            self.kin.compiled = self.compiled
+        return self.compiled
 
     # -- indices into the state --------------------------------------------------------------
     @property
@@ -191,16 +220,19 @@ class FlexibleModel:
         ``W^T M W``, ``g``, ``B`` and of ``W^T K P`` that the rest-state
         Jacobian needs, as a dict of arrays with a trailing axis of length n_q.
         """
+        if not derivatives:
+            if self.compiled is None:
+                self._calls += 1
+                if self._calls > COMPILE_AFTER:
+                    self.compile()
+            if self.compiled:
+                return self._compiled_terms(q)
         mech = self.mech
         st, T, M, K, MG = self.full_matrices(q)
         W = np.hstack([self.P, st.S])
         Mr = W.T @ M @ W
-        try:
-            Minv = np.linalg.inv(Mr)
-        except np.linalg.LinAlgError:
-            raise ConfigurationError(f"reduced mass matrix is singular at q={np.ravel(q).tolist()}") from None
         t = ConfigTerms()
-        t.Minv = Minv
+        t.Minv = self._inverse(Mr, q)
         t.Mg = M @ mech.gravity
         t.g = W.T @ t.Mg
         t.B = W.T @ mech.load_matrix
@@ -210,6 +242,7 @@ class FlexibleModel:
         t.K = W.T @ (K @ self.P)
         t.r = st.r
         t.S = st.S
+        t.Mr = Mr
         if not derivatives:
             return t
         d = {"Mr": [], "g": [], "B": [], "KP": [], "Mr_value": Mr, "K_full": K, "M_full": M,
@@ -226,6 +259,26 @@ class FlexibleModel:
         for key in ("Mr", "g", "B", "KP"):
             d[key] = np.stack(d[key], axis=-1)
         return t, d
+
+    def _compiled_terms(self, q):
+        st = self.kin.solve(q)
+        n, nu, n_q, n_full = self.n, self.n_u, self.n_q, self.mech.n_full
+        t = ConfigTerms()
+        t.Mr, t.Minv, t.g, t.B = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((n, self.n_in))
+        t.c, t.Gy = np.empty((n, n_q * n_q)), np.empty((n, n_q * nu))
+        t.D, t.K, t.Mg = np.empty((n, nu)), np.empty((n, nu)), np.empty(n_full)
+        if not kernels.config_terms(st.phi, st.dphi, st.S, st.dS.reshape(n_full, -1), *self._kernel_args,
+                                    t.Mr, t.Minv, t.g, t.B, t.c, t.Gy, t.D, t.K, t.Mg):
+            t.Minv = self._inverse(t.Mr, q)
+        t.r, t.S = st.r, st.S
+        return t
+
+    @staticmethod
+    def _inverse(Mr, q):
+        try:
+            return np.linalg.inv(Mr)
+        except np.linalg.LinAlgError:
+            raise ConfigurationError(f"reduced mass matrix is singular at q={np.ravel(q).tolist()}") from None
 
     # -- geometric stiffening ---------------------------------------------------------------
     def _geometric(self, r, u):
@@ -325,6 +378,10 @@ class FlexibleModel:
 
     def rhs_from_terms(self, t, x, v):
         """``x_dot`` of eq. (36), ``A(x) x_dot = B(x) x + C(x) v``, given the terms at q."""
+        if self.compiled and not self.geometric:
+            out = np.empty(2 * self.n)
+            kernels.exact_rhs(t.Minv, t.g, t.B, t.c, t.K, t.Gy, t.D, x, v, out)
+            return out
         acc = t.Minv @ self.generalized_force(t, x, v)
         return np.concatenate([acc, x[:self.n]])
 

@@ -44,7 +44,7 @@ import numpy as np
 
 from . import kernels
 from .errors import IntegrationError, require_finite
-from .linearization import exponential_phis, phi1_step
+from .linearization import PHI_DEGREE, PHI_THETA, phi1_step
 from .systems import NonlinearSystem
 from .tables import PropagatorTable
 
@@ -79,6 +79,8 @@ class ExponentialIntegrator:
         #: A system whose terms are exact at every call (several free coordinates): the
         #: propagators come from its exact rest Jacobian at every step (see :meth:`_exact_step`).
         self._exact = bool(getattr(system, "exact", False))
+        if self._exact and compiled:
+            system.model.compile()
         if system.table is None:
             self.propagators = None
         else:
@@ -153,16 +155,20 @@ class ExponentialIntegrator:
         return self._checked(rot.from_frame(xt_new, angles, d1), x)
 
     def _exact_step(self, x, v, h):
-        """ETD2RK with ``e^{hJ}``, ``h phi_1``, ``h phi_2`` of the exact rest Jacobian at this
-        step's configuration, in world coordinates: no table, any number of free coordinates,
-        a few milliseconds per step (an offline step: the real-time path is tabulated)."""
+        """ETD2RK with ``e^{hJ}``, ``h phi_1``, ``h phi_2`` of the rest Jacobian at this step's
+        configuration through its modes (:class:`Modes`), in world coordinates: no table, any
+        number of free coordinates."""
         system = self.system
         model = system.model
-        J, _ = model.jacobian_at_rest(x[model.q_slice])
-        E, P, Q = exponential_phis(J, h)
-        f = system.rhs(x, v)
-        a = self._checked(x + P @ f, x)
-        return self._checked(a + Q @ (system.rhs(a, v) - E @ f), x)
+        t = system.terms(x[model.q_slice])
+        f = model.rhs_from_terms(t, x, v)
+        modes = Modes(t, model.n_u, h)
+        a, ef = np.empty_like(x), np.empty_like(x)
+        kernels.modal_predict(modes.Phi, modes.G, modes.blocks, x, f, a, ef)
+        fa = system.rhs(self._checked(a, x), v)
+        out = np.empty_like(x)
+        kernels.modal_correct(modes.Phi, modes.G, modes.blocks, a, fa, ef, out)
+        return self._checked(out, x)
 
     def _discrete(self, h):
         """Exact ZOH matrices of an affine system: ``x+ = Ad x + Bd v + cd``."""
@@ -182,6 +188,50 @@ class ExponentialIntegrator:
                 f"integration diverged: the state left the finite range |x| <= {self.max_state:g} "
                 f"(q = {x[self.system.q_index]:.6g} rad before the step)")
         return x_new
+
+
+class Modes:
+    r"""``e^{hJ}``, ``h phi_1(hJ)``, ``h phi_2(hJ)`` of the rest Jacobian at one configuration,
+    applied through its modes.
+
+    At rest (``ud = qd = 0``, ``u = 0``, no input) the Jacobian of :meth:`FlexibleModel.rhs` is
+    that of ``M_r xi'' + C xi' + K xi = 0`` on ``xi = (u, q)``, with ``K = diag(P^T K P, 0)``
+    (an ERLS motion strains nothing) and ``C = [D, 0]``; gravity adds a configuration
+    stiffness on ``q`` (:meth:`FlexibleModel.jacobian_at_rest`), of pendulum frequencies, left
+    to the second stage with the rest of the remainder. The modes ``K phi = omega^2 M_r phi``,
+    ``Phi^T M_r Phi = I`` (Cholesky of ``M_r`` and a symmetric eigenproblem), turn it into
+    independent 2 x 2 blocks ``[[-c_i, -omega_i^2], [1, 0]]`` on ``(eta_dot_i, eta_i)``, ``c_i``
+    the diagonal of ``Phi^T C Phi`` (its off-diagonal part, a mass-proportional coupling
+    ``alpha``, also goes to the second stage; stiffness-proportional damping is diagonal), whose
+    phi functions are those of :func:`~flexmech_ros.core.linearization.exponential_phis` on
+    each block (:func:`~flexmech_ros.core.kernels.modal_phis`). Without damping, or with
+    stiffness-proportional damping only, and without gravity, the three matrices are those of
+    the Jacobian to rounding (tested), at a tenth of the cost: a symmetric eigenproblem of size
+    ``n`` instead of products of size ``2 n``.
+    """
+
+    def __init__(self, t, n_u, h):
+        n = t.Mr.shape[0]
+        self.n = n
+        self.Phi, self.G, self.blocks = np.empty((n, n)), np.empty((n, n)), np.empty((n, 3, 2, 2))
+        if not kernels.modal_basis(t.Mr, np.ascontiguousarray(t.K[:n_u]), t.D, float(h), PHI_DEGREE,
+                                   PHI_THETA, self.Phi, self.G, self.blocks):
+            raise IntegrationError("the reduced mass matrix is not positive definite "
+                                   f"(q = {np.round(t.r[2::3][:1], 6).tolist()} rad)")
+
+    def matrices(self):
+        """``(E, P, Q)`` as matrices of the state's size (for checks: the step applies them
+        through the modes)."""
+        n2 = 2 * self.n
+        out = np.zeros((3, n2, n2))
+        for k in range(3):
+            for i in range(n2):
+                e = np.zeros(n2)
+                e[i] = 1.0
+                col = np.zeros(n2)
+                kernels._modal_apply(self.Phi, self.G, self.blocks, k, e, col)
+                out[k, :, i] = col
+        return tuple(out)
 
 
 def reference_solution(system, x0, schedule, t_end, *, rtol=1e-7, atol_velocity=1e-7,

@@ -720,6 +720,464 @@ def sense_state(k, r, b, bd, pos, vel, x, tau, disturbance, values, slopes, fill
                        misc)
 
 
+# -- the exact configuration terms: ERLS kinematics and the reduced matrices --------------------
+@_jit_exact
+def _lu_factor(A, piv):
+    """LU with partial pivoting of ``A`` in place (``piv`` the row swaps); False when a pivot
+    is exactly zero (numpy's ``solve`` raises there)."""
+    n = A.shape[0]
+    for k in range(n):
+        p = k
+        big = abs(A[k, k])
+        for i in range(k + 1, n):
+            if abs(A[i, k]) > big:
+                big = abs(A[i, k])
+                p = i
+        piv[k] = p
+        if big == 0.0:
+            return False
+        if p != k:
+            for j in range(n):
+                A[k, j], A[p, j] = A[p, j], A[k, j]
+        for i in range(k + 1, n):
+            f = A[i, k] / A[k, k]
+            A[i, k] = f
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    A[i, j] -= f * A[k, j]
+    return True
+
+
+@_jit_exact
+def _lu_solve(A, piv, B):
+    """Overwrite ``B`` (n, m) with ``A^-1 B`` from :func:`_lu_factor`'s factors."""
+    n, m = B.shape
+    for k in range(n):
+        p = piv[k]
+        if p != k:
+            for j in range(m):
+                B[k, j], B[p, j] = B[p, j], B[k, j]
+    for i in range(n):
+        for k in range(i):
+            f = A[i, k]
+            if f != 0.0:
+                for j in range(m):
+                    B[i, j] -= f * B[k, j]
+    for i in range(n - 1, -1, -1):
+        for k in range(i + 1, n):
+            f = A[i, k]
+            if f != 0.0:
+                for j in range(m):
+                    B[i, j] -= f * B[k, j]
+        for j in range(m):
+            B[i, j] /= A[i, i]
+
+
+@_jit_exact
+def _loop_jacobian(z, J0, ccos, csin, J):
+    J[:, :] = J0
+    for l in range(ccos.shape[1]):
+        c, s = math.cos(z[3 * l + 2]), math.sin(z[3 * l + 2])
+        for i in range(ccos.shape[0]):
+            J[i, 3 * l + 2] = csin[i, l] * c - ccos[i, l] * s
+
+
+@_jit_exact
+def erls_newton(z0, q, J0, ccos, csin, offset, q_dofs, tol, max_iter, z):
+    """Newton on the loop equations from ``z0`` at ``q`` (``ErlsKinematics._newton``); the
+    solution goes to ``z``. False when it does not converge within ``max_iter`` or meets an
+    exactly singular loop Jacobian (the numpy path then raises the error)."""
+    n_z, n_rows, n_links = z0.shape[0], ccos.shape[0], ccos.shape[1]
+    z[:] = z0
+    res = np.empty((n_z, 1))
+    J = np.empty((n_z, n_z))
+    piv = np.empty(n_z, np.int64)
+    cs = np.empty(n_links)
+    sn = np.empty(n_links)
+    for _ in range(max_iter):
+        for l in range(n_links):
+            cs[l], sn[l] = math.cos(z[3 * l + 2]), math.sin(z[3 * l + 2])
+        worst = 0.0
+        for i in range(n_rows):
+            acc = -offset[i]
+            for j in range(n_z):
+                acc += J0[i, j] * z[j]
+            for l in range(n_links):
+                acc += ccos[i, l] * cs[l] + csin[i, l] * sn[l]
+            res[i, 0] = acc
+            worst = max(worst, abs(acc))
+        for k in range(q_dofs.shape[0]):
+            d = z[q_dofs[k]] - q[k]
+            res[n_rows + k, 0] = d
+            worst = max(worst, abs(d))
+        if worst < tol:
+            return True
+        _loop_jacobian(z, J0, ccos, csin, J)
+        if not _lu_factor(J, piv):
+            return False
+        _lu_solve(J, piv, res)
+        for j in range(n_z):
+            z[j] -= res[j, 0]
+            if not math.isfinite(z[j]):
+                return False
+    return False
+
+
+@_jit_exact
+def erls_state(z, J0, ccos, csin, n_q, ends, arms, node_l, node_s, el_link, zero_dofs, dz, ddz, r, S,
+               dS, phi, dphi, check):
+    """Velocity and acceleration analysis at the assembled ``z`` (``ErlsKinematics._state``):
+    ``dz``, ``ddz`` (n_z, n_q[, n_q]) and the nodal ``r``, ``S``, ``dS``, the element angles
+    ``phi`` and ``dphi``, into the arrays given; ``check = (smallest singular value of S0,
+    max|S|)``, ``S0`` the rows of ``S`` at ``zero_dofs``. ``ends[e] = (row, link)`` of each
+    loop end, ``arms[e] = (sign, arm length)``. False when the loop Jacobian is exactly
+    singular."""
+    n_z, n_rows = z.shape[0], ccos.shape[0]
+    J = np.empty((n_z, n_z))
+    piv = np.empty(n_z, np.int64)
+    _loop_jacobian(z, J0, ccos, csin, J)
+    if not _lu_factor(J, piv):
+        return False
+    dz[:, :] = 0.0
+    for k in range(n_q):
+        dz[n_rows + k, k] = 1.0
+    _lu_solve(J, piv, dz)
+    g = np.zeros((n_z, n_q * n_q))
+    for e in range(ends.shape[0]):
+        row, l = ends[e, 0], ends[e, 1]
+        p = z[3 * l + 2]
+        cx, cy = arms[e, 0] * arms[e, 1] * math.cos(p), arms[e, 0] * arms[e, 1] * math.sin(p)
+        for j in range(n_q):
+            for k in range(n_q):
+                o = dz[3 * l + 2, j] * dz[3 * l + 2, k]
+                g[row, j * n_q + k] += cx * o          # -(-gamma): the right-hand side
+                g[row + 1, j * n_q + k] += cy * o
+    _lu_solve(J, piv, g)
+    for i in range(n_z):
+        for jk in range(n_q * n_q):
+            ddz[i, jk // n_q, jk % n_q] = g[i, jk]
+    for nd in range(node_l.shape[0]):
+        l, s = node_l[nd], node_s[nd]
+        p = z[3 * l + 2]
+        c, sn = math.cos(p), math.sin(p)
+        r[3 * nd], r[3 * nd + 1], r[3 * nd + 2] = z[3 * l] + s * c, z[3 * l + 1] + s * sn, p
+        for j in range(n_q):
+            dp = dz[3 * l + 2, j]
+            S[3 * nd, j] = dz[3 * l, j] - s * sn * dp
+            S[3 * nd + 1, j] = dz[3 * l + 1, j] + s * c * dp
+            S[3 * nd + 2, j] = dp
+            for k in range(n_q):
+                ddp = ddz[3 * l + 2, j, k]
+                o = dp * dz[3 * l + 2, k]
+                dS[3 * nd, j, k] = ddz[3 * l, j, k] - s * sn * ddp - s * c * o
+                dS[3 * nd + 1, j, k] = ddz[3 * l + 1, j, k] + s * c * ddp - s * sn * o
+                dS[3 * nd + 2, j, k] = ddp
+    for e in range(el_link.shape[0]):
+        phi[e] = z[3 * el_link[e] + 2]
+        for j in range(n_q):
+            dphi[e, j] = dz[3 * el_link[e] + 2, j]
+    gram = np.zeros((n_q, n_q))
+    for d in zero_dofs:
+        for j in range(n_q):
+            for k in range(n_q):
+                gram[j, k] += S[d, j] * S[d, k]
+    check[0] = math.sqrt(max(np.linalg.eigvalsh(gram)[0], 0.0))
+    check[1] = np.abs(S).max() if S.shape[0] else 0.0
+    return True
+
+
+@_jit
+def _rotate_add(A, scale, c, s, dofs, out, B):
+    """``out[dofs, dofs] += scale T^T A T`` with ``T`` the element rotation by (c, s) (its two
+    2 x 2 blocks ``[[c, s], [-s, c]]`` on the nodes' translations); ``B`` (6, 6) scratch."""
+    for i in range(6):                                  # B = A T
+        for a in (0, 3):
+            x, y = A[i, a], A[i, a + 1]
+            B[i, a], B[i, a + 1], B[i, a + 2] = c * x - s * y, s * x + c * y, A[i, a + 2]
+    for a in (0, 3):                                    # T^T B, added
+        for j in range(6):
+            x, y = B[a, j], B[a + 1, j]
+            out[dofs[a], dofs[j]] += scale * (c * x - s * y)
+            out[dofs[a + 1], dofs[j]] += scale * (s * x + c * y)
+            out[dofs[a + 2], dofs[j]] += scale * B[a + 2, j]
+
+
+@_jit
+def _project(X, S, dofmap, nu, out):
+    """``out = W^T X``, ``W = [P, S]``: the P rows gather by ``dofmap``."""
+    out[:, :] = 0.0
+    nf, m = X.shape
+    for i in range(nf):
+        d = dofmap[i]
+        if d >= 0:
+            for j in range(m):
+                out[d, j] += X[i, j]
+    for k in range(S.shape[1]):
+        for i in range(nf):
+            sk = S[i, k]
+            if sk != 0.0:
+                for j in range(m):
+                    out[nu + k, j] += sk * X[i, j]
+
+
+@_jit
+def _times_p(X, dofmap, nu, out):
+    """``out = X P``."""
+    out[:, :] = 0.0
+    for j in range(X.shape[1]):
+        d = dofmap[j]
+        if d >= 0:
+            for i in range(X.shape[0]):
+                out[i, d] += X[i, j]
+
+
+@_jit
+def config_terms(phi, dphi, S, dS, Ml, Kl, Gl, edofs, lumped, dofmap, load, gravity, alpha, beta,
+                 Mr, Minv, g, B, c, Gy, D, K, Mg):
+    """The reduced matrices of ``FlexibleModel.terms`` at one ERLS state, into the arrays given;
+    ``dS`` of shape (n_full, n_q^2). False when ``Mr = W^T M W`` is not positive definite
+    (``Minv`` is then not computed: numpy's inverse takes over)."""
+    nf, n_q = S.shape
+    n = Mr.shape[0]
+    nu = n - n_q
+    Mf = np.zeros((nf, nf))
+    Kf = np.zeros((nf, nf))
+    Gf = np.zeros((n_q, nf, nf))
+    scratch = np.empty((6, 6))
+    for e in range(phi.shape[0]):
+        ce, se = math.cos(phi[e]), math.sin(phi[e])
+        dofs = edofs[e]
+        _rotate_add(Ml[e], 1.0, ce, se, dofs, Mf, scratch)
+        _rotate_add(Kl[e], 1.0, ce, se, dofs, Kf, scratch)
+        for k in range(n_q):
+            _rotate_add(Gl[e], dphi[e, k], ce, se, dofs, Gf[k], scratch)
+    for i in range(nf):
+        Mf[i, i] += lumped[i]
+    MW = np.empty((nf, n))                              # M W
+    _times_p(Mf, dofmap, nu, MW[:, :nu])
+    X = np.zeros((nf, n_q * n_q + 1 + n_q))             # M S, M dS, M g
+    for i in range(nf):
+        for j in range(nf):
+            m = Mf[i, j]
+            if m != 0.0:
+                for k in range(n_q):
+                    X[i, k] += m * S[j, k]
+                for k in range(n_q * n_q):
+                    X[i, n_q + k] += m * dS[j, k]
+                X[i, n_q + n_q * n_q] += m * gravity[j]
+    for i in range(nf):
+        for k in range(n_q):
+            MW[i, nu + k] = X[i, k]
+        Mg[i] = X[i, n_q + n_q * n_q]
+    _project(MW, S, dofmap, nu, Mr)
+    out = np.empty((n, X.shape[1]))
+    _project(X, S, dofmap, nu, out)
+    for i in range(n):
+        g[i] = out[i, n_q + n_q * n_q]
+        for k in range(n_q * n_q):
+            c[i, k] = out[i, n_q + k]
+    _project(load, S, dofmap, nu, B)
+    KP = np.empty((nf, nu))
+    _times_p(Kf, dofmap, nu, KP)
+    _project(KP, S, dofmap, nu, K)
+    for i in range(nf):                                 # (alpha M + beta K) P
+        for j in range(nu):
+            KP[i, j] = alpha * MW[i, j] + beta * KP[i, j]
+    _project(KP, S, dofmap, nu, D)
+    part = np.empty((n, nu))
+    for k in range(n_q):
+        _times_p(Gf[k], dofmap, nu, KP)
+        _project(KP, S, dofmap, nu, part)
+        Gy[:, k * nu:(k + 1) * nu] = part
+    return _spd_inverse(Mr, Minv)
+
+
+@_jit
+def _cholesky(A, L):
+    """Lower Cholesky factor of ``A`` into ``L``; False when ``A`` is not positive definite."""
+    n = A.shape[0]
+    L[:, :] = 0.0
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return False
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / L[j, j]
+    return True
+
+
+@_jit
+def _lower_inverse(L, Li):
+    n = L.shape[0]
+    Li[:, :] = 0.0
+    for j in range(n):
+        Li[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            acc = 0.0
+            for k in range(j, i):
+                acc -= L[i, k] * Li[k, j]
+            Li[i, j] = acc / L[i, i]
+
+
+@_jit
+def _spd_inverse(A, out):
+    """``out = A^-1`` of a symmetric positive definite ``A``; False when it is not one."""
+    n = A.shape[0]
+    L, Li = np.empty((n, n)), np.empty((n, n))
+    if not _cholesky(A, L):
+        return False
+    _lower_inverse(L, Li)
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(i, n):
+                acc += Li[k, i] * Li[k, j]
+            out[i, j] = acc
+            out[j, i] = acc
+    return True
+
+
+@_jit
+def modal_basis(Mr, Kuu, D, h, degree, theta, Phi, G, blocks):
+    """The modes of :class:`~flexmech_ros.core.integration.Modes`: ``Phi`` (``M_r``-orthonormal,
+    ``K phi = omega^2 M_r phi``), ``G = Phi^-1`` and each mode's phi functions (:func:`modal_phis`,
+    damping the diagonal of ``Phi^T [D, 0] Phi``). False when ``Mr`` is not positive definite."""
+    n, nu = Mr.shape[0], Kuu.shape[0]
+    L, Li = np.empty((n, n)), np.empty((n, n))
+    if not _cholesky(Mr, L):
+        return False
+    _lower_inverse(L, Li)
+    Lu = np.ascontiguousarray(Li[:, :nu])
+    Ks = 0.5 * (Kuu + Kuu.T)
+    A = Lu @ Ks @ Lu.T
+    w2, Y = np.linalg.eigh(A)
+    Phi[:, :] = Li.T @ Y
+    G[:, :] = Y.T @ L.T
+    DPhi = D @ np.ascontiguousarray(Phi[:nu])
+    c = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += Phi[j, i] * DPhi[j, i]
+        c[i] = acc
+        w2[i] = max(w2[i], 0.0)
+    modal_phis(w2, c, h, degree, theta, blocks)
+    return True
+
+
+@_jit
+def _mul2(a, b, out):
+    a00, a01, a10, a11 = a[0, 0], a[0, 1], a[1, 0], a[1, 1]
+    b00, b01, b10, b11 = b[0, 0], b[0, 1], b[1, 0], b[1, 1]
+    out[0, 0], out[0, 1] = a00 * b00 + a01 * b10, a00 * b01 + a01 * b11
+    out[1, 0], out[1, 1] = a10 * b00 + a11 * b10, a10 * b01 + a11 * b11
+
+
+@_jit
+def modal_phis(w2, c, h, degree, theta, out):
+    """``e^{hA}``, ``h phi_1(hA)``, ``h phi_2(hA)`` of each mode's ``A = [[-c, -w2], [1, 0]]``
+    (on ``(eta_dot, eta)``) into ``out[i, 0..2]``: :func:`~flexmech_ros.core.linearization.
+    exponential_phis` on the 2 x 2 blocks (the same balancing, Taylor degree and doublings)."""
+    t2, e, p1, p2 = np.empty((2, 2)), np.empty((2, 2)), np.empty((2, 2)), np.empty((2, 2))
+    z = np.empty((2, 2))
+    for i in range(w2.shape[0]):
+        sig = math.sqrt(w2[i]) if w2[i] > 1.0 else 1.0
+        z[0, 0], z[0, 1], z[1, 0], z[1, 1] = -h * c[i], -h * w2[i] / sig, h * sig, 0.0
+        norm = max(abs(z[0, 0]) + abs(z[1, 0]), abs(z[0, 1]))
+        s = int(math.ceil(math.log2(norm / theta))) if norm > theta else 0
+        scale = 0.5 ** s
+        for a in range(2):
+            for b in range(2):
+                z[a, b] *= scale
+        f = 1.0
+        for k in range(2, degree + 3):
+            f *= k
+        p2[0, 0], p2[0, 1], p2[1, 0], p2[1, 1] = 1.0 / f, 0.0, 0.0, 1.0 / f
+        for k in range(degree - 1, -1, -1):
+            f /= k + 3
+            _mul2(z, p2, t2)
+            p2[0, 0], p2[0, 1], p2[1, 0], p2[1, 1] = t2[0, 0] + 1.0 / f, t2[0, 1], t2[1, 0], t2[1, 1] + 1.0 / f
+        _mul2(z, p2, p1)
+        p1[0, 0] += 1.0
+        p1[1, 1] += 1.0
+        _mul2(z, p1, e)
+        e[0, 0] += 1.0
+        e[1, 1] += 1.0
+        for _ in range(s):
+            _mul2(e, p2, t2)
+            for a in range(2):
+                for b in range(2):
+                    p2[a, b] = (t2[a, b] + p1[a, b] + p2[a, b]) * 0.25
+            _mul2(e, p1, t2)
+            for a in range(2):
+                for b in range(2):
+                    p1[a, b] = (t2[a, b] + p1[a, b]) * 0.5
+            _mul2(e, e, t2)
+            e[:, :] = t2
+        for m, mat, w in ((0, e, 1.0), (1, p1, h), (2, p2, h)):
+            out[i, m, 0, 0], out[i, m, 1, 1] = w * mat[0, 0], w * mat[1, 1]
+            out[i, m, 0, 1], out[i, m, 1, 0] = w * mat[0, 1] * sig, w * mat[1, 0] / sig
+
+
+@_jit
+def _modal_apply(Phi, G, blocks, k, y, out):
+    """``out += Phi_2 B_k Phi_2^-1 y`` (``Phi_2 = diag(Phi, Phi)``, ``B_k`` the modes' k-th phi
+    function): one of ``e^{hJ}``, ``h phi_1``, ``h phi_2`` on a state-shaped vector."""
+    n = Phi.shape[0]
+    m1, m0 = G @ y[:n], G @ y[n:]
+    d1, d0 = np.empty(n), np.empty(n)
+    for i in range(n):
+        b = blocks[i, k]
+        d1[i] = b[0, 0] * m1[i] + b[0, 1] * m0[i]
+        d0[i] = b[1, 0] * m1[i] + b[1, 1] * m0[i]
+    out[:n] += Phi @ d1
+    out[n:] += Phi @ d0
+
+
+@_jit
+def modal_predict(Phi, G, blocks, x, f, a, ef):
+    """Stage 1 of the modal ETD2RK step: ``a = x + h phi_1 f``, ``ef = e^{hJ} f``."""
+    a[:] = x
+    _modal_apply(Phi, G, blocks, 1, f, a)
+    ef[:] = 0.0
+    _modal_apply(Phi, G, blocks, 0, f, ef)
+
+
+@_jit
+def modal_correct(Phi, G, blocks, a, fa, ef, out):
+    """Stage 2: ``out = a + h phi_2 (f(a) - e^{hJ} f)``."""
+    out[:] = a
+    _modal_apply(Phi, G, blocks, 2, fa - ef, out)
+
+
+@_jit
+def exact_rhs(Minv, g, B, c, K, Gy, D, x, v, out):
+    """``x_dot`` of eq. (31) from exact terms (``FlexibleModel.rhs_from_terms``, without
+    geometric stiffening): any number of free coordinates."""
+    n, nu = Minv.shape[0], K.shape[1]
+    n_q = n - nu
+    force = g + B @ v
+    for i in range(n):
+        acc = 0.0
+        for j in range(nu):
+            acc += K[i, j] * x[n + j] + D[i, j] * x[j]
+        for j in range(n_q):
+            qj = x[nu + j]
+            for k in range(n_q):
+                acc += c[i, j * n_q + k] * qj * x[nu + k]
+            for k in range(nu):
+                acc += 2.0 * qj * Gy[i, j * nu + k] * x[k]
+        force[i] -= acc
+    out[:n] = Minv @ force
+    out[n:] = x[:n]
+
+
 # -- the motor drives' step ------------------------------------------------------------------
 #: Columns of the drives' parameters (n_in, 8): torque constant, current limit, mean and end
 #: factors of the current's decay over a step, viscous and Coulomb friction, command delay
@@ -808,10 +1266,32 @@ def _warm_drive():
                np.zeros((3, 1)))
 
 
+def _warm_terms():
+    f8, i8 = np.float64, np.int64
+    one, none2 = np.ones((1, 1)), np.zeros((0, 0))
+    erls_newton(np.zeros(1), np.zeros(1), one, none2, none2, np.zeros(1), np.zeros(1, i8), 1e-14, 1,
+                np.zeros(1))
+    ends, no_el = np.zeros((0, 2), i8), np.zeros(0, i8)
+    erls_state(np.zeros(1), one, none2, none2, 1, ends, np.zeros((0, 2)), no_el, np.zeros(0), no_el,
+               no_el, np.zeros((1, 1)), np.zeros((1, 1, 1)), np.zeros(0), np.zeros((0, 1)),
+               np.zeros((0, 1, 1)), np.zeros(0), np.zeros((0, 1)), np.zeros(2))
+    el = np.zeros((0, 6, 6))
+    config_terms(np.zeros(0), np.zeros((0, 1)), np.zeros((0, 1)), np.zeros((0, 1)), el, el, el,
+                 np.zeros((0, 6), i8), np.zeros(0), no_el, np.zeros((0, 1)), np.zeros(0), 0.0, 0.0,
+                 one.copy(), np.zeros((1, 1)), np.zeros(1), np.zeros((1, 1)), np.zeros((1, 1)),
+                 np.zeros((1, 0)), np.zeros((1, 0)), np.zeros((1, 0)), np.zeros(0, f8))
+    blocks, vec2 = np.zeros((1, 3, 2, 2)), np.zeros(2)
+    modal_basis(one.copy(), one.copy(), one.copy(), 1e-3, 12, 0.5, one.copy(), one.copy(), blocks)
+    modal_predict(one, one, blocks, vec2, vec2, np.zeros(2), np.zeros(2))
+    modal_correct(one, one, blocks, vec2, vec2, vec2, np.zeros(2))
+    exact_rhs(one, np.zeros(1), one, one, np.zeros((1, 0)), np.zeros((1, 0)), np.zeros((1, 0)), vec2,
+              np.zeros(1), np.zeros(2))
+
+
 #: Compile (or load) each group's kernels for the argument types of the tables, sensors and
 #: drives, on dummies: a plant's first step must not wait for the compiler.
 _WARM_UP = {"step": _warm_step, "zoh": _warm_zoh, "nodal": _warm_nodal, "sensors": _warm_sensors,
-            "drive": _warm_drive}
+            "drive": _warm_drive, "terms": _warm_terms}
 
 
 class CompiledStep:

@@ -9,8 +9,11 @@ derivatives give the sensitivity matrix ``S`` of eq. (11) and ``dS/dq`` of
 eq. (13).
 """
 
+import math
+
 import numpy as np
 
+from . import kernels
 from .errors import AssemblyError, SingularERLSError
 
 
@@ -81,7 +84,11 @@ class ErlsKinematics:
         self.el_link = mech.element_link
         self.erls_zero = np.array(mech.erls_zero_dofs)
         self._prepare()
-        self._last = None
+        #: Newton and the velocity analysis in :func:`~flexmech_ros.core.kernels.erls_newton` and
+        #: :func:`~flexmech_ros.core.kernels.erls_state` (set by :meth:`FlexibleModel.compile`);
+        #: a failure there reruns the numpy path, which raises the error.
+        self.compiled = False
+        self._last = self._memo = None
         self._reference = self._initial_guess()
 
     # -- loop equations ----------------------------------------------------------------------
@@ -111,6 +118,15 @@ class ErlsKinematics:
         g = self._ground_rows
         self._offset[2 * g], self._offset[2 * g + 1] = self.ground[g, 0], self.ground[g, 1]
         self._J0xy = self._J0[:n_rows]
+        self._q_dofs = 3 * self.q_links + 2
+        self._k_ends = np.array([(row, l) for r, ls, _, _ in self._ends_ab for row, l in zip(r, ls)],
+                                dtype=np.int64).reshape(-1, 2)
+        self._k_arms = np.array([(sign, arm) for _, _, arms, sign in self._ends_ab for arm in arms],
+                                dtype=float).reshape(-1, 2)
+        self._k_nodes = (np.ascontiguousarray(self.node_l, dtype=np.int64),
+                         np.ascontiguousarray(self.node_s, dtype=float),
+                         np.ascontiguousarray(self.el_link, dtype=np.int64),
+                         np.ascontiguousarray(self.erls_zero, dtype=np.int64))
 
     def residual(self, z, q):
         """Loop residual ``Phi(z, q)``, shape (3 n_links,)."""
@@ -154,6 +170,11 @@ class ErlsKinematics:
         return q0.copy(), self._newton(z, q0)
 
     def _newton(self, z, q, max_iter=30):
+        if self.compiled:
+            out = np.empty(self.n_z)
+            if kernels.erls_newton(z, q, self._J0, self._ccos, self._csin, self._offset, self._q_dofs,
+                                   self.tol, max_iter, out):
+                return out
         for _ in range(max_iter):
             res = self.residual(z, q)
             if np.max(np.abs(res)) < self.tol:
@@ -187,11 +208,15 @@ class ErlsKinematics:
         ErlsState
         """
         q = np.atleast_1d(np.asarray(q, dtype=float))
-        if q.shape != (self.n_q,) or not np.all(np.isfinite(q)):
+        if q.shape != (self.n_q,) or not np.isfinite(q).all():
             raise AssemblyError(f"q must hold {self.n_q} finite angle(s) [rad], got {q.tolist()}")
+        key = q.tobytes()
+        memo = self._memo
+        if memo is not None and memo[0] == key and (memo[2] or not check):
+            return memo[1]                 # the same q again (a step's state, then its readout)
         q_prev, z_prev, dz_prev = self._last if self._last is not None else (*self._reference, None)
         dq = q - q_prev
-        n_sub = max(1, int(np.ceil(np.max(np.abs(dq)) / 0.05)))
+        n_sub = max(1, math.ceil(float(np.abs(dq).max()) / 0.05))
         z = z_prev
         if n_sub == 1 and dz_prev is not None:
             z = z_prev + dz_prev @ dq                        # first-order predictor
@@ -199,9 +224,15 @@ class ErlsKinematics:
         else:
             for k in range(1, n_sub + 1):
                 z = self._newton(z, q_prev + dq * k / n_sub)
-        return self._state(z, q, check)
+        st = self._state(z, q, check)
+        self._memo = (key, st, check)
+        return st
 
     def _state(self, z, q, check=True):
+        if self.compiled:
+            st = self._compiled_state(z, q, check)
+            if st is not None:
+                return st
         J = self.jacobian(z)
         rhs = np.zeros((self.n_z, self.n_q))
         rhs[2 * self.n_pairs + np.arange(self.n_q), np.arange(self.n_q)] = 1.0
@@ -240,6 +271,24 @@ class ErlsKinematics:
             self._check_erls(S, q)
         return st
 
+    def _compiled_state(self, z, q, check):
+        n_z, n_q = self.n_z, self.n_q
+        n_full, n_el = 3 * len(self.node_l), len(self.el_link)
+        st = ErlsState()
+        st.dz, st.ddz = np.empty((n_z, n_q)), np.empty((n_z, n_q, n_q))
+        st.r, st.S, st.dS = np.empty(n_full), np.empty((n_full, n_q)), np.empty((n_full, n_q, n_q))
+        st.phi, st.dphi = np.empty(n_el), np.empty((n_el, n_q))
+        smin = np.empty(2)
+        if not kernels.erls_state(z, self._J0, self._ccos, self._csin, n_q, self._k_ends, self._k_arms,
+                                  *self._k_nodes, st.dz, st.ddz, st.r, st.S, st.dS, st.phi, st.dphi,
+                                  smin):
+            return None
+        st.q, st.z = q.copy(), z
+        self._last = (st.q.copy(), z, st.dz)
+        if check and smin[0] < self.singular_tol * smin[1]:
+            self._check_erls(st.S, q)                          # raises, with the numbers
+        return st
+
     def _check_erls(self, S, q):
         S0 = S[self.erls_zero]
         smin = abs(S0[0, 0]) if self.n_q == 1 else np.linalg.svd(S0, compute_uv=False).min()
@@ -254,4 +303,4 @@ class ErlsKinematics:
 
     def reset(self):
         """Forget the last solution; the next solve starts from the reference branch."""
-        self._last = None
+        self._last = self._memo = None

@@ -43,11 +43,11 @@ from . import kernels
 from .drive import Drives
 from .dynamics import FlexibleModel
 from .errors import ConfigurationError, FlexmechError, IntegrationError, require_positive
-from .systems import LinearSystem
+from .integration import ExponentialIntegrator
+from .systems import LinearSystem, NonlinearSystem
 from .linearization import linearize, static_equilibrium
 from .mechanism import Mechanism, load_mechanism, read_yaml, with_overrides
 from .atlas import Atlas
-from .chain import two_coordinate_stepper
 from .modal import rayleigh_for_damping
 from .simulator import Simulator
 from .stops import EndStops
@@ -319,8 +319,8 @@ class Plant:
         desc = with_overrides(desc, payload=payload,
                               stiffness_scale=None if stiffness_scale == 1.0 else stiffness_scale)
         mech = Mechanism(with_overrides(desc, elements=elements, gravity=gravity))
-        #: Several free coordinates: no chart atlas; a two-link chain steps on one
-        #: table over its elbow angle, any other mechanism on the table-free exact step.
+        #: Several free coordinates: no chart atlas, no table: the exact step (its terms and
+        #: modes at every step, compiled).
         self._several = mech.n_q != 1
         if self._several:
             _several_coordinates(mech, model_kind, initial_q, sensors, drive)
@@ -337,9 +337,8 @@ class Plant:
         self.atlas = None
         integrator = self.tables = None
         if self._several:
-            # a two-link chain about one ground pin: one table over its elbow angle (the chain's
-            # rotation symmetry, flexmech_ros.core.chain); any other: the table-free exact step
-            system, integrator, self.tables = two_coordinate_stepper(self.model, self.dt, prebuild, progress)
+            system = NonlinearSystem(self.model)
+            integrator = ExponentialIntegrator(system, self.dt)
             self.table = None
         elif model_kind == "linear":
             system = LinearSystem(linearize(self.model, q0))
