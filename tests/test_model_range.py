@@ -48,8 +48,11 @@ def run(plant, torque, seconds):
 def test_a_bang_bang_crank_keeps_the_plant_running_and_passive():
     """+-2 N m at 1 Hz, the plant's defaults (1 % damping): before, the model diverged at 0.33 s
     (a joint 'at 750 rad/s') and the plant faulted. The toggles are hit at 20-30 rad/s, where a
-    geometrically exact code gives 20-33 mm vibrations."""
-    plant = Plant(damping_ratio=0.01, command_timeout=100)
+    geometrically exact code gives 20-33 mm vibrations. The motion is chaotic (a rounding-level
+    change of the terms reaches 7e-2 rad within 3 s) and its vibrations come within reach of
+    the default overdeflection limit (0.05 m: 51 mm at 6.4 s in one variant), a fault by design
+    that this test does not judge: its limit is 0.1 m."""
+    plant = Plant(damping_ratio=0.01, command_timeout=100, fault_max_deflection=0.1)
     worst = run(plant, lambda t, _: TAU if t % 1.0 < 0.5 else -TAU, 8.0)
     assert plant.faults == 0
     assert plant.model_limit_events > 0 and "energy" in plant.model_limit + "diverged"

@@ -121,13 +121,13 @@ def test_rigid_link_limit_matches_an_independent_rigid_model(config, rigid, tau)
     n = int(round(T_END / DT))
     every = int(round(0.01 / DT))
     got = [x[model.q_slice].copy()]
-    v = np.array(tau)
+    v = np.pad(tau, (0, model.n_in - len(tau)))          # the five-bar's end stops: not in contact
     for k in range(1, n + 1):
         x = integ.step(x, v)
         if k % every == 0:
             got.append(x[model.q_slice].copy())
     t = np.arange(len(got)) * 0.01
-    want = rigid().simulate(np.array(mech.reference_q, dtype=float), v, t)
+    want = rigid().simulate(np.array(mech.reference_q, dtype=float), np.array(tau), t)
     got = np.array(got)
     assert np.abs(got[-1] - got[0]).max() > 0.05, "a real motion"
     err = np.abs(got - want).max()
@@ -264,7 +264,7 @@ def test_the_step_with_mass_proportional_damping_and_gravity_is_as_accurate_as_t
                 a = y + P @ f
                 y = a + Q @ (model.rhs(a, v) - E @ f)
             else:
-                y = integ.step(y, v)
+                y = integ._exact_part(y, v, h)        # one part: the modes against the Jacobian
             if (k + 1) % every == 0:
                 out.append(y.copy())
         return np.array(out)
@@ -287,7 +287,7 @@ def test_undamped_two_coordinates_conserve_energy(config):
     x = model.rest_state(model.mech.reference_q)
     energy = []
     for k in range(5000):
-        x = integ.step(x, 0.1 * schedule(k * 1e-3 + 1e-9))
+        x = integ.step(x, np.pad(0.1 * schedule(k * 1e-3 + 1e-9), (0, model.n_in - 2)))
         if k >= 300 and k % 100 == 0:
             energy.append(sum(system.energy(x)))
     energy = np.array(energy)
@@ -317,3 +317,64 @@ def test_the_arm_under_a_delayed_pd_settles():
         peak = max(peak, np.abs(m["joint_velocity"]).max())
     assert plant.model_limit_events == 0 and peak < 15.0, (plant.model_limit_events, peak)
     assert abs(plant.measurements()["joint_position"][0] - 0.5) < 0.3, "it rises toward the set-point"
+
+
+def test_fast_turns_are_split_into_parts_and_stay_stable():
+    """The undamped arm spinning freely at 45 rad/s: in whole 1 ms steps the world-frame step
+    diverged within 0.02 s (its stiff axial directions turn 0.045 rad in a step, left to the
+    explicit second stage); split so that no link turns by more than 0.01 rad in a part, its
+    energy holds to 1e-3 over 1 s."""
+    mech = load_mechanism(ARM)
+    model = FlexibleModel(mech)
+    system = NonlinearSystem(model)
+    integ = ExponentialIntegrator(system, 1e-3)
+    x = model.rest_state(mech.reference_q)
+    x[model.n_u:model.n] = 45.0
+    e0 = sum(system.energy(x))
+    for _ in range(1000):
+        x = integ.step(x, np.zeros(2))
+    assert abs(sum(system.energy(x)) / e0 - 1) < 1e-3
+    assert integ.sub_steps >= 4 * 1000
+
+
+def bang_bang(plant, amplitude, steps, on_fault=None):
+    """Random bang-bang torques on both motors, switching every 50-300 steps (seeded)."""
+    rng = np.random.default_rng(0)
+    tau, switch = np.zeros(2), 0
+    for k in range(steps):
+        if k >= switch:
+            tau, switch = rng.choice([-amplitude, amplitude], 2), k + rng.integers(50, 300)
+        plant.command(tau)
+        plant.step()
+        if plant.status != "running":
+            on_fault(plant)
+
+
+def test_the_five_bar_keeps_off_its_singular_configurations():
+    """0.05 N m bang-bang on both motors for 3 s (1 % damping): the stops at the effector joint
+    (0.2 rad from the arms' collinear configurations) are hit and the plant runs without a
+    fault (without the stops it faulted 6 times in 10 s)."""
+    plant = Plant(config=FIVE_BAR, damping_ratio=0.01, command_timeout=100)
+
+    def fail(p):
+        raise AssertionError(p.error)
+
+    bang_bang(plant, 0.05, 3000, fail)
+    assert plant.sim.stops.contact_steps > 0
+
+
+def test_the_five_bar_resets_from_wherever_a_fault_left_it():
+    """0.3 N m bang-bang drives the light five-bar through its workspace's limit (faults, latched
+    and reported); ``reset`` after each brings it back to its reference configuration (the
+    kinematics start again from the reference branch: before, walking back from q = (-8.0,
+    -7.7) left the workspace and ``reset`` raised)."""
+    plant = Plant(config=FIVE_BAR, damping_ratio=0.01, command_timeout=100, torque_limit=0.3)
+    resets = []
+
+    def reset(p):
+        p.reset()
+        resets.append(p.erls[0])
+
+    bang_bang(plant, 0.3, 3000, reset)
+    assert len(resets) >= 2
+    np.testing.assert_allclose(resets, [plant.mech.reference_q] * len(resets), atol=1e-12)

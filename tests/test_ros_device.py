@@ -160,8 +160,8 @@ def test_start_paused_robot_description_and_urdf_joints(env, probe):
 
 
 def test_the_two_link_arm_as_a_device(env, probe, tmp_path):
-    """The arm's plant node (two inputs, the chain's tabulated step): its joints and ERLS
-    coordinates by the YAML's names, a command of two torques moves it, its URDF."""
+    """The arm's plant node (two inputs, the exact step): its joints and ERLS coordinates by the
+    YAML's names, a command of two torques moves it, its URDF."""
     import yourdfpy
     from rclpy.qos import DurabilityPolicy, QoSProfile
     from sensor_msgs.msg import JointState
@@ -184,7 +184,6 @@ def test_the_two_link_arm_as_a_device(env, probe, tmp_path):
         assert probe.wait_for(lambda: desc, 10), "robot_description received"
     assert list(js[-1].name) == ["shoulder_joint", "elbow_joint"]
     assert list(erls[-1].name) == ["upper_arm_erls", "forearm_erls"]
-    assert "nodes over 1 chart(s)" in plant.output()
     urdf = yourdfpy.URDF.load(io.StringIO(desc[0].data), build_scene_graph=True, load_meshes=False)
     assert [j.name for j in urdf.robot.joints if j.type != "fixed"] == ["shoulder_joint", "elbow_joint"]
 

@@ -125,9 +125,6 @@ def simulate_inputs(mech, inputs, *, t_end, dt=1e-3, out_dt=1e-3, energy=False, 
 def _simulate_several(mech, inputs, readout, rows, every, *, t_end, dt, energy, progress):
     """:func:`simulate_inputs` for several free coordinates, with the plant's step of them
     (the exact step of :class:`~flexmech_ros.core.integration.ExponentialIntegrator`)."""
-    if mech.n_stops:
-        raise ConfigurationError("end stops act on mechanisms with one free coordinate; "
-                                 f"{mech.name} has {mech.n_q}")
     model = FlexibleModel(mech)
     n, nu, P = model.n, model.n_u, model.P
     system = NonlinearSystem(model)
@@ -146,6 +143,7 @@ def _simulate_several(mech, inputs, readout, rows, every, *, t_end, dt, energy, 
             row += list(e) + [sum(e)]
         rows.append(row)
 
-    sim = Simulator(system, model.rest_state(mech.reference_q), dt, integrator=integrator)
+    sim = Simulator(system, model.rest_state(mech.reference_q), dt, integrator=integrator,
+                    stops=EndStops.of(mech))
     sim.advance_to(t_end, inputs.schedule, on_sample=sample, progress=progress)
     return np.array(rows)

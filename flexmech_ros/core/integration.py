@@ -37,8 +37,24 @@ which keeps the undamped step stable at any mesh. Inputs are held over a step; t
 runner splits steps at input breakpoints (with the exact matrices at ``q`` for the
 short step) so that a switching torque switches at its exact time.
 
+Several free coordinates: the exact step
+----------------------------------------
+A mechanism of several free coordinates has no table: each step takes ``e^{hJ}``,
+``h phi_1``, ``h phi_2`` of the rest Jacobian at its own configuration, through the modes
+(:class:`Modes`), with the terms from compiled kernels, in world coordinates. There the stiff
+axial directions turn with the links during the step, and the change of their stiffness goes
+to the explicit second stage: undamped, the two-link arm spinning freely diverged beyond
+15-20 rad/s at 1 ms (a turn of 0.015-0.02 rad per step) and beyond 80-100 rad/s at 0.5 ms;
+with 4 elements per link beyond 20-30 rad/s and 30-45 rad/s. So a step is split into parts in
+which no link turns by more than :data:`EXACT_TURN` (0.01 rad): 45 rad/s then holds its energy
+to 1e-3 over 1 s (tested). Frames turning with the links during the step, as the tabulated
+step's, were measured too: second order as well, but 15 times further from a 0.05 ms
+solution on the arm under torque pulses (2.96e-2 rad at 1 ms against 2.0e-3).
+
 The systems are in :mod:`flexmech_ros.core.systems`.
 """
+
+import math
 
 import numpy as np
 
@@ -47,6 +63,11 @@ from .errors import IntegrationError, require_finite
 from .linearization import PHI_DEGREE, PHI_THETA, phi1_step
 from .systems import NonlinearSystem
 from .tables import PropagatorTable
+
+
+#: The exact step (several free coordinates) splits a step so that no link turns by more than
+#: this [rad] in one part, in at most :data:`EXACT_MAX_PARTS` parts (module notes).
+EXACT_TURN, EXACT_MAX_PARTS = 0.01, 32
 
 
 class ExponentialIntegrator:
@@ -79,6 +100,8 @@ class ExponentialIntegrator:
         #: A system whose terms are exact at every call (several free coordinates): the
         #: propagators come from its exact rest Jacobian at every step (see :meth:`_exact_step`).
         self._exact = bool(getattr(system, "exact", False))
+        #: Sub-steps the exact step added for fast rigid turns (:data:`EXACT_TURN`).
+        self.sub_steps = 0
         if self._exact and compiled:
             system.model.compile()
         if system.table is None:
@@ -157,16 +180,26 @@ class ExponentialIntegrator:
     def _exact_step(self, x, v, h):
         """ETD2RK with ``e^{hJ}``, ``h phi_1``, ``h phi_2`` of the rest Jacobian at this step's
         configuration through its modes (:class:`Modes`), in world coordinates: no table, any
-        number of free coordinates."""
+        number of free coordinates. In sub-steps of at most :data:`EXACT_TURN` [rad] of the
+        fastest link's rigid turn (see the module notes)."""
+        model = self.system.model
+        st = model.kin.solve(x[model.q_slice])
+        turn = float(np.abs(st.dphi @ x[model.n_u:model.n]).max()) * h
+        parts = min(EXACT_MAX_PARTS, max(1, math.ceil(turn / EXACT_TURN)))
+        self.sub_steps += parts - 1
+        for _ in range(parts):
+            x = self._exact_part(x, v, h / parts)
+        return x
+
+    def _exact_part(self, x, v, h):
         system = self.system
         model = system.model
         t = system.terms(x[model.q_slice])
         f = model.rhs_from_terms(t, x, v)
         modes = Modes(t, model.n_u, h)
-        a, ef = np.empty_like(x), np.empty_like(x)
+        a, ef, out = np.empty_like(x), np.empty_like(x), np.empty_like(x)
         kernels.modal_predict(modes.Phi, modes.G, modes.blocks, x, f, a, ef)
         fa = system.rhs(self._checked(a, x), v)
-        out = np.empty_like(x)
         kernels.modal_correct(modes.Phi, modes.G, modes.blocks, a, fa, ef, out)
         return self._checked(out, x)
 

@@ -361,7 +361,7 @@ class Plant:
         elif not self._several:
             self.sim.integrator.prefill(self.initial_q - 0.05, self.initial_q + 0.05)
         if mech.n_stops:
-            if self.atlas is None:
+            if model_kind == "linear":
                 raise ConfigurationError("end stops need the non-linear model")
             self.sim.stops = EndStops.of(mech)
         kernels.available("nodal")                 # read every step: loaded before the first
@@ -489,6 +489,8 @@ class Plant:
     def reset(self):
         """Back to rest at ``initial_q`` with zero torque; clears a latched fault. Time goes on."""
         self.sim.set_state(self.x0, chart=0)
+        if self._several:                # the kinematics start again from the reference branch
+            self.model.kin.reset()
         n_in = self.mech.n_in
         self.commanded = np.zeros(n_in)
         self.last_command_t = self.t
@@ -918,8 +920,6 @@ def _several_coordinates(mech, model_kind, initial_q, sensors, drive):
                 f"{mech.reference_q.tolist()})")
     elif sensors or drive:
         what = "a rig's sensors and drives"
-    elif mech.n_stops:
-        what = "end stops"
     if what is not None:
         raise ConfigurationError(f"{mech.name} has {mech.n_q} free coordinates: its plant does not "
                                  f"take {what}")

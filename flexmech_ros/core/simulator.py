@@ -61,7 +61,7 @@ class Simulator:
     def step(self, v, h=None):
         """One step of ``h`` (default ``dt``) with the input ``v`` held; may change chart after it."""
         if self.stops is not None:
-            self.x, _ = self.stops.step(self.integrator, self.system.table, self.x, v, h)
+            self.x, _ = self.stops.step(self.integrator, self.system, self.x, v, h)
         else:
             self.x = self.integrator.step(self.x, v, h)
         if self.atlas is not None:

@@ -87,12 +87,13 @@ class EndStops:
         """The stops of ``mech``, or None when it has none."""
         return cls(mech) if mech.n_stops else None
 
-    def angles(self, kin):
-        """Each stop's joint angle [rad] (near its range) and rate [rad/s] from the rows ``b``,
-        ``b_dot`` of :meth:`TermTable.nodal`."""
-        theta = self._C @ kin[3] + self._offset
+    def angles(self, system, x):
+        """Each stop's joint angle [rad] (near its range) and rate [rad/s] at the state ``x`` of
+        ``system`` (from its deformed nodal positions and velocities, ``nodal_state``)."""
+        b, b_dot, _ = system.nodal_state(x)
+        theta = self._C @ b + self._offset
         theta = self._mid + np.remainder(theta - self._mid + np.pi, 2 * np.pi) - np.pi
-        return theta, self._C @ kin[4]
+        return theta, self._C @ b_dot
 
     def law(self, theta, rate):
         """The law's torques [N m] at angles ``theta`` and rates ``rate`` (the module's ``lambda``
@@ -101,16 +102,16 @@ class EndStops:
         tau = np.where(up > 0, -np.maximum(0.0, self.stiffness * up + self.damping * rate), 0.0)
         return tau + np.where(lo > 0, np.maximum(0.0, self.stiffness * lo - self.damping * rate), 0.0)
 
-    def step(self, integrator, table, x, v, h=None):
+    def step(self, integrator, system, x, v, h=None):
         """One step of ``integrator`` from ``x`` with the motors' inputs ``v`` and the stops'
         torques solved implicitly (module notes); returns ``(x_new, v_full)``."""
         v = np.asarray(v, dtype=float)
         n_s = len(self.specs)
         v0 = np.concatenate([v, np.zeros(n_s)])
         x0 = integrator.step(x, v0, h)
-        theta0, rate0 = self.angles(table.nodal(x0))
+        theta0, rate0 = self.angles(system, x0)
         last, self._last = self._last, None
-        start = last[1] if last is not None and last[0] is x else self.angles(table.nodal(x))[0]
+        start = last[1] if last is not None and last[0] is x else self.angles(system, x)[0]
         inside = (theta0 > self.upper) | (theta0 < self.lower) | (start > self.upper) | (start < self.lower)
         if not inside.any():
             self.torque = np.zeros(n_s)
@@ -122,7 +123,7 @@ class EndStops:
         for j in active:                         # the end state's response to a unit torque
             vj = v0.copy()
             vj[self.n_in + j] = 1.0
-            th, ra = self.angles(table.nodal(integrator.step(x, vj, h)))
+            th, ra = self.angles(system, integrator.step(x, vj, h))
             sens_a[:, j], sens_b[:, j] = th - theta0, ra - rate0
         lam = np.zeros(n_s)
         sign = np.where(theta0 > self._mid, 1.0, -1.0)
