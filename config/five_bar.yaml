@@ -3,7 +3,7 @@
 # Table 1 of Gasparetto (2001). Units: SI.
 # ERLS: each crank's rotation at its motor is zeroed, so q1 and q2 are the shaft angles.
 # `flexmech modes`, `linearize` and `simulate --inputs` take it, and the plant steps it with
-# the exact step (0.33 ms per 1 ms step: 3.0x real time).
+# the exact step (0.38 ms per 1 ms step with the stops: 2.7x real time).
 mechanism:
   name: five_bar
   material: {EJ: 20.142, EA: 6.714e+6, mu: 0.272}

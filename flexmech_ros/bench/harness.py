@@ -153,6 +153,9 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     faults = [line.split("]: ", 1)[-1] for line in plant_log if "ERROR" in line and "fault at t" in line]
     summary = next((json.loads(line.split("summary: ", 1)[1]) for line in plant_log
                     if line.startswith("plant_node summary: ")), {})
+    # over what the harness saw of the run; when it first heard the plant near the end (a short
+    # lockstep run while discovery was slow), the plant's own figure over its life
+    rtf = sim_run / t_run if sim_run > 0.1 * scenario.duration else summary.get("real_time_factor_total")
     run = run_from_bag(bag, torque_limit=params["torque_limit"])
     run.faults = faults
     run = _trim(run, scenario.duration)
@@ -162,7 +165,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                     results=results, path=os.path.abspath(scenario_path),
                     info={"duration_s": scenario.duration, "wall_time_s": round(wall, 2),
                           "run_wall_time_s": round(t_run, 2), "overhead_s": round(wall - t_run, 2),
-                          "real_time_factor": round(sim_run / t_run, 3), "commands": commands,
+                          "real_time_factor": None if rtf is None else round(rtf, 3), "commands": commands,
                           "plant_exit_code": plant_code, "recorder_exit_code": rec_code,
                           **{f"plant_{k}" if not k.startswith("lockstep") else k: v for k, v in summary.items()},
                           "ros_domain_id": domain, "bag": os.path.abspath(bag)})

@@ -153,7 +153,7 @@ class FlexibleModel:
         relative: tested), about ten times faster. Returns False (and keeps numpy) when numba is
         not installed. A model compiles itself after :data:`COMPILE_AFTER` evaluations; a
         real-time user calls this before its first step."""
-        if self.compiled is None or not self.compiled:
+        if not self.compiled:
             self.compiled = kernels.available("terms")
             self.kin.compiled = self.compiled
         return self.compiled

@@ -249,8 +249,7 @@ class Modes:
         self.Phi, self.G, self.blocks = np.empty((n, n)), np.empty((n, n)), np.empty((n, 3, 2, 2))
         if not kernels.modal_basis(t.Mr, np.ascontiguousarray(t.K[:n_u]), t.D, float(h), PHI_DEGREE,
                                    PHI_THETA, self.Phi, self.G, self.blocks):
-            raise IntegrationError("the reduced mass matrix is not positive definite "
-                                   f"(q = {np.round(t.r[2::3][:1], 6).tolist()} rad)")
+            raise IntegrationError("the reduced mass matrix is not positive definite here")
 
     def matrices(self):
         """``(E, P, Q)`` as matrices of the state's size (for checks: the step applies them

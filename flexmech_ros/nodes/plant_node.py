@@ -258,7 +258,9 @@ class PlantNode(Node):
 
     def _on_reset(self, request, response):
         response.success = self._request(self.plant.reset)
-        response.message = (f"plant reset to rest at q = {self.plant.initial_q} rad, t = {self.plant.t:.3f} s"
+        q = self.plant.erls[0]
+        where = f"q = {q[0]:g} rad" if q.size == 1 else f"q = {np.round(q, 6).tolist()} rad"
+        response.message = (f"plant reset to rest at {where}, t = {self.plant.t:.3f} s"
                             if response.success else "reset not done within 5 s")
         if response.success:
             self.get_logger().info(response.message)
@@ -326,10 +328,11 @@ class PlantNode(Node):
                 done.set()
             if self.player is not None:
                 self.player.before_step()
-            plant.step()
+            integrated = plant.step()
             readings = plant.take_readings()
-        self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
-        self._n_timed += 1
+        if integrated:                       # a held step (faulted, paused) costs nothing to time
+            self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
+            self._n_timed += 1
         for r in readings:
             self._publish_reading(r)
         if plant.error != self._logged_error:
