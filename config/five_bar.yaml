@@ -12,8 +12,9 @@ mechanism:
     B: {guess: [0.0, 0.2], state: left_elbow_joint}      # left arm relative to the left crank
     # right arm relative to the left arm; its stops keep the arms 0.2 rad from collinear: the
     # boundary of the five-bar's workspace, where the motors' angles stop fixing the linkage
-    # (the direct-kinematics singularity: outside the model's ERLS, as it is the machine's)
-    C: {guess: [0.1, 0.4], state: effector_joint, stop: {lower: -2.94, upper: -0.2}}
+    # (the direct-kinematics singularity: outside the model's ERLS, as it is the machine's).
+    # A pure spring: a rate term reads the arm tips' vibration here, and fed energy in.
+    C: {guess: [0.1, 0.4], state: effector_joint, stop: {lower: -2.94, upper: -0.2, stiffness: 1.0e+3, damping: 0.0}}
     D: {guess: [0.2, 0.2]}
     E: {ground: [0.2, 0.0], state: right_joint}
   links:

@@ -351,30 +351,30 @@ def bang_bang(plant, amplitude, steps, on_fault=None):
 
 
 def test_the_five_bar_keeps_off_its_singular_configurations():
-    """0.05 N m bang-bang on both motors for 3 s (1 % damping): the stops at the effector joint
+    """0.1 N m bang-bang on both motors for 3 s (1 % damping): the stops at the effector joint
     (0.2 rad from the arms' collinear configurations) are hit and the plant runs without a
-    fault (without the stops it faulted 6 times in 10 s)."""
+    fault (without the stops it faulted 12 times in 10 s)."""
     plant = Plant(config=FIVE_BAR, damping_ratio=0.01, command_timeout=100)
 
     def fail(p):
         raise AssertionError(p.error)
 
-    bang_bang(plant, 0.05, 3000, fail)
+    bang_bang(plant, 0.1, 3000, fail)
     assert plant.sim.stops.contact_steps > 0
 
 
 def test_the_five_bar_resets_from_wherever_a_fault_left_it():
-    """0.3 N m bang-bang drives the light five-bar through its workspace's limit (faults, latched
+    """0.5 N m bang-bang drives the light five-bar through its workspace's limit (faults, latched
     and reported); ``reset`` after each brings it back to its reference configuration (the
     kinematics start again from the reference branch: before, walking back from q = (-8.0,
     -7.7) left the workspace and ``reset`` raised)."""
-    plant = Plant(config=FIVE_BAR, damping_ratio=0.01, command_timeout=100, torque_limit=0.3)
+    plant = Plant(config=FIVE_BAR, damping_ratio=0.01, command_timeout=100, torque_limit=0.5)
     resets = []
 
     def reset(p):
         p.reset()
         resets.append(p.erls[0])
 
-    bang_bang(plant, 0.3, 3000, reset)
+    bang_bang(plant, 0.5, 3000, reset)
     assert len(resets) >= 2
     np.testing.assert_allclose(resets, [plant.mech.reference_q] * len(resets), atol=1e-12)
