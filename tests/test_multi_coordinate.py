@@ -378,3 +378,17 @@ def test_the_five_bar_resets_from_wherever_a_fault_left_it():
     bang_bang(plant, 0.5, 3000, reset)
     assert len(resets) >= 2
     np.testing.assert_allclose(resets, [plant.mech.reference_q] * len(resets), atol=1e-12)
+
+
+def test_a_divergence_names_every_coordinate_and_the_time():
+    """The error of a diverged step names both free coordinates, and a run names its time."""
+    from flexmech_ros.core.errors import IntegrationError
+    from flexmech_ros.core.simulator import Simulator
+
+    model = FlexibleModel(load_mechanism(ARM))
+    system = NonlinearSystem(model)
+    x = model.rest_state(model.mech.reference_q)
+    x[:model.n_u] = 2e3                                   # the step leaves |x| <= 1000
+    sim = Simulator(system, x, 1e-3)
+    with pytest.raises(IntegrationError, match=r"at t = 0\.0000 s: integration diverged.*\(q = 0, 0 rad before"):
+        sim.advance_to(0.01, lambda t: (np.zeros(2), np.inf))

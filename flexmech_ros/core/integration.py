@@ -217,9 +217,10 @@ class ExponentialIntegrator:
     def _checked(self, x_new, x):
         # one dot product: NaN or infinity anywhere makes it NaN or infinite
         if not x_new @ x_new <= self._max2:
+            q = x[self.system.model.q_slice] if self._exact else [x[self.system.q_index]]
             raise IntegrationError(
                 f"integration diverged: the state left the finite range |x| <= {self.max_state:g} "
-                f"(q = {x[self.system.q_index]:.6g} rad before the step)")
+                f"(q = {', '.join(f'{a:.6g}' for a in q)} rad before the step)")
         return x_new
 
 

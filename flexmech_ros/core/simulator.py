@@ -10,7 +10,7 @@ the real-time plant all step through it.
 
 import numpy as np
 
-from .errors import ConfigurationError
+from .errors import ConfigurationError, IntegrationError
 from .integration import ExponentialIntegrator
 
 
@@ -97,7 +97,10 @@ class Simulator:
                 h = t1 - self.t
                 if nxt < t1 - eps:
                     h = nxt - self.t
-                self.step(v, None if abs(h - dt) <= eps else h)
+                try:
+                    self.step(v, None if abs(h - dt) <= eps else h)
+                except IntegrationError as exc:
+                    raise IntegrationError(f"at t = {self.t:.4f} s: {exc}") from None
             self.t = t1
             self.steps += 1
             if on_sample is not None and self.steps % every == 0:
