@@ -2,6 +2,7 @@
 from modal ratios (core/modal.py) and ``flexmech loop-analysis`` (cli/loop_commands.py)."""
 
 import json
+import os
 import math
 
 import numpy as np
@@ -335,3 +336,45 @@ def test_cli_loop_analysis_bad_input(argv, message):
     args = _parse(*argv)
     with pytest.raises(CliError, match=message):
         args.func(args)
+
+
+def test_joint_pd_radius_of_two_motors_predicts_the_non_linear_arm():
+    """The two-link arm (1 % damping) under a joint PD on both motors sampled at 500 Hz, gains
+    (1, 0.1) N m/rad and (0.3, 0.02) N m s/rad: the sampled loop's radius is below 1 with the
+    torque 1 ms after the sample and above 1 with 3 ms; the non-linear plant stepped with that
+    loop settles on a 0.3 rad step with the first and runs away with the second."""
+    import collections
+
+    from flexmech_ros.core.loop_analysis import joint_pd_radius
+    from flexmech_ros.core.mechanism import Mechanism, config_dir, with_overrides
+    from flexmech_ros.core.plant import Plant
+
+    arm = os.path.join(config_dir(), "two_link_arm.yaml")
+    mech = load_mechanism(arm)
+    alpha, beta = rayleigh_for_damping(mech, mech.reference_q, 0.01)
+    model = FlexibleModel(Mechanism(with_overrides(mech.description, alpha=alpha, beta=beta)))
+    kp, kd = np.array([1.0, 0.1]), np.array([0.3, 0.02])
+    assert joint_pd_radius(model, kp=kp, kd=kd, delay=1e-3) < 1.0
+    assert joint_pd_radius(model, kp=kp, kd=kd, delay=3e-3) > 1.0
+    with pytest.raises(Exception, match="one gain per motor"):
+        joint_pd_radius(model, kp=[1.0], kd=kd)
+
+    def run(age):
+        """Measurements ``age`` steps old; a command acts from the next step (+1 ms)."""
+        plant = Plant(config=arm, damping_ratio=0.01, command_timeout=10.0)
+        target = plant.measurements()["joint_position"] + 0.3
+        seen, tau = collections.deque(maxlen=age + 1), np.zeros(2)
+        for k in range(3000):
+            m = plant.measurements()
+            seen.append((m["joint_position"].copy(), m["joint_velocity"].copy()))
+            if k % 2 == 0:
+                pos, vel = seen[0]
+                tau = kp * (target - pos) - kd * vel
+            plant.command(tau)
+            plant.step()
+            if plant.status != "running":
+                return math.inf
+        return float(np.abs(target - plant.measurements()["joint_position"]).max())
+
+    assert run(0) < 0.02
+    assert run(2) > 0.2

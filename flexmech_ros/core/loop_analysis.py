@@ -710,3 +710,80 @@ def plot_stability_map(path, kp_values, kd_values, rho, *, mark=None, title=None
     finally:
         plt.close(fig)
     return path
+
+
+def joint_pd_radius(model, *, kp, kd, q=None, rate=500.0, delay=0.001, dt_physics=1e-3):
+    r"""Spectral radius of the sampled, delayed joint PD loop of a mechanism with any number of
+    motors, on its linear model at ``q``.
+
+    Each motor's torque is ``u_i = -kp_i (theta_i - theta_i^*) - kd_i theta_dot_i`` from its
+    joint's measured angle and rate (``joint_states``: the deformed nodal angles, elastic
+    rotations included), sampled at ``rate`` and taking effect ``delay`` after the sample
+    (rounded up to the physics step, :func:`effective_delay`), held until the next command:
+    the loop an outside controller over ROS closes. With ``x_{j+1} = Phi x_j + Gam0 u_{j-m} +
+    Gam1 u_{j-m-1}`` (module notes, one column per motor) the lifted state is
+    ``[x_j, u_{j-1} .. u_{j-L}]``; the loop is stable when the radius is below 1.
+
+    Parameters
+    ----------
+    model : FlexibleModel
+    kp, kd : sequence of float
+        One gain per motor, in the YAML's input order [N m/rad], [N m s/rad].
+    q : array_like, optional
+        Operating point (default: the YAML's ``reference_q``).
+
+    Returns
+    -------
+    float
+    """
+    from .plant import JointReadout
+
+    mech = model.mech
+    kp, kd = (np.asarray(k, dtype=float).reshape(-1) for k in (kp, kd))
+    if kp.shape != (mech.n_in,) or kd.shape != (mech.n_in,):
+        raise ConfigurationError(f"kp and kd take one gain per motor ({mech.n_in}), got {kp.size} and {kd.size}")
+    q = mech.reference_q if q is None else np.atleast_1d(np.asarray(q, dtype=float))
+    lin = linearize(model, q)
+    F, G = np.asarray(lin.F, dtype=float), np.asarray(lin.G[:, :mech.n_in], dtype=float)
+    n, nu = model.n, model.n_u
+    st = model.kin.solve(q)
+    readout = JointReadout(mech)
+    readout.read(st.r, np.zeros_like(st.r))                   # builds the joints' gather rows
+    joints = []
+    for k in range(mech.n_in):                                 # each motor's measured joint
+        rows = [j for j, (_, a, b, _) in enumerate(mech.joint_states) if mech.input_nodes[k] in (a, b)]
+        if not rows:
+            raise ConfigurationError(f"input {mech.input_names[k]!r} acts at no measured joint")
+        joints.append(rows[0])
+    W = np.hstack([model.P, st.S])
+    Jw = readout._gather[joints] @ W                           # joint angles per (u, q)
+    Hp, Hv = np.zeros((mech.n_in, 2 * n)), np.zeros((mech.n_in, 2 * n))
+    Hp[:, n:], Hv[:, :n] = Jw, Jw
+    K = kp[:, None] * Hp + kd[:, None] * Hv                    # u_j = -K x_j
+    T = 1.0 / _number("rate [Hz]", rate, positive=True)
+    tau = effective_delay(delay, dt_physics)
+    m = int(math.floor(tau / T + 1e-9))
+    frac = tau - m * T
+    frac = 0.0 if frac < 1e-9 * T else frac
+    d = _balance(F)
+    Phi = _zoh(F, G[:, 0], T, d)[0]
+    cols = [(_zoh(F, G[:, i], T - frac, d), _zoh(F, G[:, i], frac, d)[1] if frac else None)
+            for i in range(mech.n_in)]
+    Gam0 = np.stack([c[0][1] for c in cols], axis=1)
+    Gam1 = np.stack([c[0][0] @ c[1] for c in cols], axis=1) if frac else None
+    L, ni, nx = m + (1 if frac else 0), mech.n_in, 2 * n
+    A = np.zeros((nx + L * ni, nx + L * ni))
+    A[:nx, :nx] = Phi
+    def place(block, lag):                                     # the input u_{j-lag}
+        if lag == 0:
+            A[:nx, :nx] -= block @ K
+        else:
+            A[:nx, nx + (lag - 1) * ni:nx + lag * ni] += block
+    place(Gam0, m)
+    if Gam1 is not None:
+        place(Gam1, m + 1)
+    if L:
+        A[nx:nx + ni, :nx] = -K
+        for i in range(1, L):
+            A[nx + i * ni:nx + (i + 1) * ni, nx + (i - 1) * ni:nx + i * ni] = np.eye(ni)
+    return float(np.max(np.abs(np.linalg.eigvals(A))))
