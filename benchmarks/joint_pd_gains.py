@@ -16,8 +16,6 @@ import itertools
 import math
 import os
 
-import numpy as np
-
 from flexmech_ros.core.dynamics import FlexibleModel
 from flexmech_ros.core.loop_analysis import joint_pd_radius
 from flexmech_ros.core.mechanism import Mechanism, config_dir, load_mechanism, with_overrides

@@ -745,7 +745,7 @@ def joint_pd_radius(model, *, kp, kd, q=None, rate=500.0, delay=0.001, dt_physic
     q = mech.reference_q if q is None else np.atleast_1d(np.asarray(q, dtype=float))
     lin = linearize(model, q)
     F, G = np.asarray(lin.F, dtype=float), np.asarray(lin.G[:, :mech.n_in], dtype=float)
-    n, nu = model.n, model.n_u
+    n = model.n
     st = model.kin.solve(q)
     readout = JointReadout(mech)
     readout.read(st.r, np.zeros_like(st.r))                   # builds the joints' gather rows
