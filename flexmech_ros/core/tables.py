@@ -570,14 +570,6 @@ class CoRotation:
             R[ix, ix], R[ix, iy], R[iy, ix], R[iy, iy] = c, s, -s, c
         return R @ P @ R.T
 
-    def turned(self, x, e):
-        """``x`` with every pair's translations and their rates multiplied by the unit complex
-        ``e`` (a frame turned by ``-angle(e)``, held: no rate terms), a copy."""
-        out = x.copy()
-        self._put(out, self.pos, e * self._get(x, self.pos))
-        self._put(out, self.vel, e * self._get(x, self.vel))
-        return out
-
     def to_frame(self, x, f, angles, d1, d2):
         """Co-rotated state and its rate: ``(x_tilde, f_tilde)`` from the world-frame ``x``, ``f``.
 
