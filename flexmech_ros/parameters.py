@@ -7,6 +7,7 @@ they describe, so that offline runs (:mod:`flexmech_ros.bench.offline`) take exa
 ``plant_node`` parameters, with the same checks, without ROS.
 """
 
+import array
 import math
 
 from .core.errors import ConfigurationError
@@ -19,14 +20,15 @@ class Param:
     A float parameter takes floats and integers (converted: ``-p torque_limit:=2``), never
     booleans or strings; other types take exactly their own. ``lo``/``hi`` bound numbers
     (``open`` makes a bound exclusive), ``choices`` strings. The same :meth:`check` runs at
-    start-up and on every later set.
+    start-up and on every later set. ``per_motor`` (a number or a string parameter) also takes
+    a non-empty list of such values, each checked alike: one per motor of a controller.
     """
 
     def __init__(self, default, description, *, read_only=True, lo=None, hi=None, lo_open=False,
-                 hi_open=False, choices=None, allow_nan=False):
+                 hi_open=False, choices=None, allow_nan=False, per_motor=False):
         self.default, self.description, self.read_only = default, description, read_only
         self.lo, self.hi, self.lo_open, self.hi_open = lo, hi, lo_open, hi_open
-        self.choices, self.allow_nan = choices, allow_nan
+        self.choices, self.allow_nan, self.per_motor = choices, allow_nan, per_motor
 
     def rule(self):
         """The rule in words (for messages and the descriptor)."""
@@ -35,6 +37,8 @@ class Param:
             kind = "a list of " + ("integers" if d and isinstance(d[0], int) else "strings")
         else:
             kind = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}[type(d)]
+        if self.per_motor:
+            kind += " or a list of " + {float: "numbers", str: "strings"}[type(d)] + " (one per motor)"
         parts = [kind]
         if self.lo is not None:
             parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
@@ -49,7 +53,7 @@ class Param:
 
         d = ParameterDescriptor(name=name, description=self.description, read_only=self.read_only,
                                 additional_constraints=self.rule(),
-                                dynamic_typing=isinstance(self.default, float))
+                                dynamic_typing=isinstance(self.default, float) or self.per_motor)
         if self.lo is not None and self.hi is not None:
             if isinstance(self.default, float):
                 d.floating_point_range = [FloatingPointRange(from_value=float(self.lo), to_value=float(self.hi))]
@@ -58,7 +62,17 @@ class Param:
         return d
 
     def check(self, name, value):
-        """``value`` converted to the parameter's type; raises ConfigurationError naming name, value and rule."""
+        """``value`` converted to the parameter's type; raises ConfigurationError naming name, value and rule.
+        A ``per_motor`` parameter given a list gives a list of converted values."""
+        if self.per_motor and isinstance(value, (list, tuple, array.array)) and len(value):
+            try:
+                return [self._check_one(name, v) for v in value]
+            except ConfigurationError:
+                raise ConfigurationError(f"parameter {name} = {list(value)!r} rejected: it must be "
+                                         f"{self.rule()}") from None
+        return self._check_one(name, value)
+
+    def _check_one(self, name, value):
         def bad():
             return ConfigurationError(f"parameter {name} = {value!r} rejected: it must be {self.rule()}")
 

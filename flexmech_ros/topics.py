@@ -15,6 +15,12 @@ Not measurable on a rig (the simulator's exact state, for judging a controller):
 ``ground_truth/joint_states`` (every joint, exact; effort = the torque the joint receives),
 ``ground_truth/erls`` (the ERLS coordinates, ``<link>_erls``),
 ``ground_truth/elastic_displacements`` (``node<i>_s_x/_s_y/_theta`` and their rates).
+
+Set-points of a scenario (for the controller under test): ``crank_setpoint``
+(``std_msgs/Float64`` [rad]) on a mechanism with one motor; ``setpoints``
+(``std_msgs/Float64MultiArray``) with several: one per motor, in the command's order (the
+YAML's inputs), its layout's one dimension labelled with the motors' joint names joined by
+commas (:func:`setpoint_layout`).
 """
 
 COMMANDS = "effort_controller/commands"
@@ -49,3 +55,11 @@ TYPES = {
     CLOCK: "rosgraph_msgs/msg/Clock",
 }
 IMU_TYPE = "sensor_msgs/msg/Imu"
+
+
+def setpoint_layout(joints):
+    """The ``std_msgs/MultiArrayLayout`` of ``setpoints`` for the motor joints ``joints``."""
+    from std_msgs.msg import MultiArrayDimension, MultiArrayLayout
+
+    n = len(joints)
+    return MultiArrayLayout(dim=[MultiArrayDimension(label=",".join(joints), size=n, stride=n)])

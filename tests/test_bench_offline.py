@@ -1,5 +1,7 @@
 """The bench without ROS: judging a run (points along links), the offline loop, scenario events."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -8,7 +10,7 @@ from flexmech_ros.bench.offline import PidController, controller_class, run_offl
 from flexmech_ros.bench.scenario import load_scenario
 from flexmech_ros.core.errors import ConfigurationError
 from flexmech_ros.core.kinematics import ErlsKinematics
-from flexmech_ros.core.mechanism import load_mechanism
+from flexmech_ros.core.mechanism import config_dir, load_mechanism
 
 
 def _scenario(duration=0.6, **extra):
@@ -98,3 +100,46 @@ def test_faults_fail_the_run_and_bad_controllers_are_named():
     assert controller_class("flexmech_ros.bench.offline:PidController") is PidController
     with pytest.raises(ConfigurationError, match="unknown parameter.*kp"):
         scenario_plant(_scenario(), {"kp": 3.0})
+
+
+ARM = {"mechanism_config": os.path.join(config_dir(), "two_link_arm.yaml")}
+
+
+def _arm_scenario(setpoints, duration=0.4):
+    return load_scenario({"scenario": {"name": "arm", "duration": duration, "plant": dict(ARM, torque_limit=0.5),
+                                       "setpoints": setpoints,
+                                       "criteria": {"rise_time": {"joint": "shoulder_joint", "max": 1.0}}}})
+
+
+def test_a_pid_on_each_motor_gets_the_set_points_in_the_motors_order():
+    seen = []
+
+    class Recording(PidController):
+        def update(self, t, m):
+            seen.append(list(m.setpoints.items()))
+            return super().update(t, m)
+
+    # listed elbow first: the controller (and the setpoints topic) get them in the YAML's input order
+    s = _arm_scenario({"elbow_joint": {"segments": [{"type": "step", "time": 0.1, "value": -0.1}]},
+                       "shoulder_joint": {"initial": 0.0, "segments": [{"type": "step", "time": 0.1, "value": 0.1}]}})
+    run, values, results = run_offline(s, Recording(kp=[0.3, 0.3], kd=[0.1, 0.003], u_min=-0.5, u_max=0.5,
+                                                    feedback_joint=["shoulder_joint", "elbow_joint"]))
+    assert seen[0] == [("shoulder_joint", 0.0), ("elbow_joint", 0.0)]
+    assert seen[-1] == [("shoulder_joint", 0.1), ("elbow_joint", -0.1)]
+    assert run.joints["shoulder_joint"][-1] > 0.02 and run.joints["elbow_joint"][-1] < -0.02, "both move their way"
+    assert results[-1].name == "plant_faults" and results[-1].passed
+    with pytest.raises(ConfigurationError, match="got 2 set-points"):
+        run_offline(s, PidController(feedback_joint="shoulder_joint"))
+
+
+def test_a_scenario_of_a_mechanism_with_two_motors_sets_both():
+    s = _arm_scenario({"shoulder_joint": {"segments": [{"type": "step", "time": 0.1, "value": 0.1}]}})
+    with pytest.raises(ConfigurationError, match="no set-point for elbow_joint: two_link_flexible_arm has 2 motors"):
+        run_offline(s, PidController(feedback_joint=["shoulder_joint", "elbow_joint"]))
+
+
+def test_a_scenarios_mechanism_config_is_relative_to_its_file():
+    from flexmech_ros.bench.offline import scenario_parameters
+
+    p = scenario_parameters(load_scenario(os.path.join(config_dir(), "scenarios", "arm_step.yaml")))
+    assert os.path.samefile(p["mechanism_config"], os.path.join(config_dir(), "two_link_arm.yaml"))

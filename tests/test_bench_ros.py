@@ -75,6 +75,39 @@ def test_lockstep_is_bit_identical_twice_and_equals_the_offline_run(flexmech_sce
     assert a.results[-1].name == "plant_faults" and a.results[-1].passed
 
 
+def test_the_pid_node_on_each_motor_of_the_arm_equals_the_offline_run(flexmech_scenario, tmp_path):
+    """Two motors over topics: the set-points on ``setpoints`` (in the YAML's input order,
+    labelled), one PID per motor on ``joint_states``, the lockstep run equal to the offline one."""
+    import os
+
+    from flexmech_ros.bags import iter_messages
+    from flexmech_ros.bench.offline import PidController, run_offline
+    from flexmech_ros.bench.scenario import load_scenario
+    from flexmech_ros.core.mechanism import config_dir
+
+    doc = {"scenario": {
+        "name": "arm_short", "duration": 0.6,
+        "plant": {"mechanism_config": os.path.join(config_dir(), "two_link_arm.yaml"), "torque_limit": 0.5},
+        "setpoints": {"elbow_joint": {"segments": [{"type": "step", "time": 0.1, "value": -0.1}]},
+                      "shoulder_joint": {"segments": [{"type": "step", "time": 0.1, "value": 0.1}]}},
+        "criteria": {"iae": {"joint": "shoulder_joint", "max": 1.0},
+                     "peak_torque": {"joint": "elbow_joint", "max": 0.5}}}}
+    path = tmp_path / "arm_short.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    gains = {"kp": [0.3, 0.3], "kd": [0.1, 0.003], "u_min": -0.5, "u_max": 0.5}
+    pid = (PID + " --ros-args -p 'feedback_joint:=[shoulder_joint, elbow_joint]' -p 'kp:=[0.3, 0.3]'"
+           " -p 'kd:=[0.1, 0.003]' -p u_min:=-0.5 -p u_max:=0.5")
+    report = flexmech_scenario(str(path), pid)
+    setpoints = [m for topic, _, m in iter_messages(report.info["bag"]) if topic == "/setpoints"]
+    assert [d.label for d in setpoints[0].layout.dim] == ["shoulder_joint,elbow_joint"]
+    assert [list(m.data) for m in setpoints[:2]] == [[0.0, 0.0], [0.1, -0.1]]
+    _, values, _ = run_offline(load_scenario(str(path)), PidController(
+        feedback_joint=["shoulder_joint", "elbow_joint"], **gains))
+    assert values["peak_torque[elbow_joint]"] > 0.01
+    for r in report.results[:-1]:
+        assert r.value == pytest.approx(values[r.name], rel=1e-9, abs=1e-12), r.name
+
+
 def test_a_bad_controller_fails_with_exit_1_and_the_failing_criteria_named(short, tmp_path, domain_id):
     out = tmp_path / "bad"
     r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller", "--scenario", short,

@@ -46,3 +46,44 @@ def test_saturation_with_anti_windup():
 def test_bad_gains_rejected(kwargs, msg):
     with pytest.raises(ConfigurationError, match=msg):
         Pid(**kwargs)
+
+
+def test_motor_pids_are_one_pid_per_motor_with_shared_or_own_gains():
+    from flexmech_ros.core.pid import MotorPids
+
+    pids = MotorPids(2, [10.0, 2.0], 1.0, [0.1, 0.0], u_min=-1.0, u_max=[1.0, 0.5])
+    alone = [Pid(10.0, 1.0, 0.1, u_min=-1.0, u_max=1.0), Pid(2.0, 1.0, 0.0, u_min=-1.0, u_max=0.5)]
+    for k, (r, y) in enumerate([((0.02, 0.5), (0.0, 0.0)), ((0.02, 0.5), (0.001, 0.01)),
+                                ((0.03, -0.4), (0.004, 0.02))]):
+        assert pids.update(r, y, 0.002) == [p.update(ri, yi, 0.002) for p, ri, yi in zip(alone, r, y)], k
+    assert pids.update((0.0, 5.0), (0.0, 0.0), 0.002)[1] == 0.5, "the second motor's own limit"
+    pids.reset()
+    assert [p.integral for p in pids.pids] == [0.0, 0.0]
+
+
+def test_motor_pids_reject_a_bad_gain_naming_its_motor_and_change_nothing():
+    from flexmech_ros.core.pid import MotorPids
+
+    pids = MotorPids(2, 1.0, kd=0.1)
+    with pytest.raises(ConfigurationError, match="motor 1: kd must be >= 0"):
+        pids.set_gains(kp=[2.0, 3.0], ki=0.0, kd=[0.1, -1.0])
+    assert [p.kp for p in pids.pids] == [1.0, 1.0]
+    with pytest.raises(ConfigurationError, match="kp has 3 values for 2 motor"):
+        MotorPids(2, [1.0, 2.0, 3.0])
+
+
+def test_a_per_motor_parameter_takes_one_value_or_a_list_each_checked():
+    import array
+
+    from flexmech_ros.nodes.pid_controller_node import PARAMETERS
+
+    kp, joint = PARAMETERS["kp"], PARAMETERS["feedback_joint"]
+    assert kp.check("kp", 2) == 2.0 and kp.check("kp", [1, 0.5]) == [1.0, 0.5]
+    assert kp.check("kp", array.array("d", [0.3, 0.1])) == [0.3, 0.1], "a ROS double array"
+    assert joint.check("feedback_joint", ["shoulder_joint", "elbow_joint"]) == ["shoulder_joint", "elbow_joint"]
+    for bad in ([1.0, -1.0], [1.0, "x"], [], "5"):
+        with pytest.raises(ConfigurationError, match=r"parameter kp = .* rejected: it must be a number or a list "
+                                                     r"of numbers \(one per motor\), >= 0"):
+            kp.check("kp", bad)
+    with pytest.raises(ConfigurationError, match="rejected: it must be a number, >= 0"):
+        PARAMETERS["step_time"].check("step_time", [1.0, 2.0])

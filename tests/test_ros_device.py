@@ -255,6 +255,19 @@ def test_parameter_files_list_every_parameter_with_its_default(node):
         assert same, f"{node}.yaml: {name} = {value!r}, the node's default {default!r}"
 
 
+@pytest.mark.parametrize("args, message", [
+    (["feedback_joint:=[shoulder_joint, elbow_erls]"], "all ERLS coordinates (ground_truth/erls) or all joints"),
+    (["feedback_joint:=[shoulder_joint, elbow_joint]", "kp:=[1.0, 2.0, 3.0]"],
+     "parameter kp has 3 values for 2 motor(s) (feedback_joint: shoulder_joint, elbow_joint): give one or 2"),
+])
+def test_the_pid_node_refuses_per_motor_parameters_that_do_not_fit(env, args, message):
+    cmd = [sys.executable, "-m", "flexmech_ros.nodes.pid_controller_node", "--ros-args"]
+    for a in args:
+        cmd += ["-p", a]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
 def test_unknown_parameter_is_refused_by_name(env):
     r = subprocess.run([sys.executable, "-m", "flexmech_ros.nodes.pid_controller_node", "--ros-args", "-p",
                         "kpp:=3.0"], env=env, capture_output=True, text=True, timeout=60)

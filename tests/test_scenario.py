@@ -60,14 +60,15 @@ def edited(path, value):
 def test_shipped_scenarios_load(path):
     scenario = load_scenario(path)
     assert scenario.name == os.path.splitext(os.path.basename(path))[0]
-    assert scenario.criteria and scenario.joint_names == ["crank_joint"]
+    assert scenario.criteria and scenario.joint_names == (
+        ["shoulder_joint", "elbow_joint"] if scenario.name == "arm_step" else ["crank_joint"])
     assert scenario.path == path
 
 
-def test_shipped_scenarios_are_the_four_of_the_bench():
-    assert [os.path.basename(p) for p in SCENARIOS] == ["disturbance.yaml", "payload.yaml",
+def test_shipped_scenarios_are_the_four_of_the_bench_and_the_arms():
+    assert [os.path.basename(p) for p in SCENARIOS] == ["arm_step.yaml", "disturbance.yaml", "payload.yaml",
                                                          "step.yaml", "tracking.yaml"]
-    assert load_scenario(SCENARIOS[1]).payload == {"joint": "B", "mass": 0.05}
+    assert load_scenario(SCENARIOS[2]).payload == {"joint": "B", "mass": 0.05}
 
 
 def test_parsed_values_and_defaults():

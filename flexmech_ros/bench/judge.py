@@ -148,7 +148,7 @@ def measure(scenario, run, mech):
                 y = np.asarray(y)
                 if c.quantity == "acceleration":
                     y = y[:, 1]
-            if not np.any(t >= t_from):
+            if not np.any(t >= t_from - metrics.WINDOW_TOL):
                 values[c.key] = float("nan")
                 continue
             m = metrics.residual_vibration(t, y, t_from=t_from)

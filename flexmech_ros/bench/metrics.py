@@ -3,7 +3,7 @@
 The docstrings are the contract: an independent checker recomputes every figure from a
 recorded bag with these definitions. Signals are 1-D arrays over strictly increasing,
 possibly uneven, sample times ``t`` [s]. A *window* ``[a, b]`` is the set of samples with
-``a <= t <= b``; integrals over it are trapezoidal over those samples (nothing is
+``a <= t <= b`` to within 1 ns (a ROS stamp's resolution); integrals over it are trapezoidal over those samples (nothing is
 extrapolated to ``a`` or ``b``), and a *time average* is that integral divided by the time
 between the window's first and last sample. First crossings of a level are interpolated
 linearly between the two samples that bracket them.
@@ -85,9 +85,14 @@ def _signals(t, **signals):
     return arrays.values()
 
 
+#: Tolerance of the window edges [s].
+WINDOW_TOL = 1e-9
+
+
 def _window(t, a, b):
-    """Mask of the samples with ``a <= t <= b``; at least two of them."""
-    sel = (t >= a) & (t <= b)
+    """Mask of the samples with ``a <= t <= b`` to within a nanosecond (a ROS stamp's
+    resolution: ``0.6`` s comes back from one as ``0.6000000000000001``); at least two."""
+    sel = (t >= a - WINDOW_TOL) & (t <= b + WINDOW_TOL)
     if np.count_nonzero(sel) < 2:
         raise ValueError(f"the window [{a}, {b}] s holds {np.count_nonzero(sel)} sample(s), "
                          "at least 2 are needed")

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.errors import ConfigurationError
-from ..core.pid import DEFAULT_GAINS, Pid
+from ..core.pid import DEFAULT_GAINS, MotorPids, per_motor
 from ..parameters import PLANT_PARAMETERS, check_parameters, plant_from_parameters
 from .judge import RunData, judge
 from .player import ScenarioPlayer
@@ -62,27 +62,55 @@ class Measurements:
                                  f"ground_truth/erls: {', '.join(self.erls_names)})")
 
 
-class PidController:
-    """The PID node's law (:class:`~flexmech_ros.core.pid.Pid`, the node's defaults) on one joint.
+def stamped(t):
+    """``t`` [s] as a ROS time stamp carries it (whole seconds and nanoseconds) and a node
+    reads it back (``sec + nanosec 1e-9``): a controller's ``dt`` from stamps, to the bit."""
+    sec = math.floor(t)
+    nsec = int(round((t - sec) * 1e9))
+    if nsec >= 1_000_000_000:
+        sec, nsec = sec + 1, nsec - 1_000_000_000
+    return sec + nsec * 1e-9
 
-    ``feedback_joint`` as the node's parameter (``crank_erls``: the ERLS coordinate; a joint of
-    ``joint_states``, e.g. ``crank_joint``); the set-point is the scenario's for ``joint``.
+
+class PidController:
+    """The PID node's law (:class:`~flexmech_ros.core.pid.MotorPids`, the node's defaults).
+
+    Parameters as the node's: ``feedback_joint`` one measured joint per motor, in the
+    command's order (a name for one motor: ``crank_erls``, the ERLS coordinate; a joint of
+    ``joint_states``, e.g. ``crank_joint``); every gain a number (every motor) or one per motor.
+    ``joint``: the joint of each motor's set-point (default: the scenario's set-points in the
+    motors' order, as the node gets them on ``setpoints``).
     """
 
     def __init__(self, kp=DEFAULT_GAINS["kp"], ki=0.0, kd=DEFAULT_GAINS["kd"], tau_ff=0.0, u_min=-2.0,
-                 u_max=2.0, derivative_filter_tc=0.0, feedback_joint="crank_erls", joint="crank_joint"):
-        self.pid = Pid(kp, ki, kd, tau_ff=tau_ff, u_min=u_min, u_max=u_max, tf=derivative_filter_tc)
-        self.feedback_joint, self.joint = feedback_joint, joint
+                 u_max=2.0, derivative_filter_tc=0.0, feedback_joint="crank_erls", joint=None):
+        self.feedback = [feedback_joint] if isinstance(feedback_joint, str) else list(feedback_joint)
+        n = len(self.feedback)
+        self.joints = None if joint is None else per_motor("joint", joint, n)
+        self.pids = MotorPids(n, kp, ki, kd, tau_ff=tau_ff, u_min=u_min, u_max=u_max, tf=derivative_filter_tc)
         self._t = None
 
     def reset(self):
-        self.pid.reset()
+        self.pids.reset()
         self._t = None
 
     def update(self, t, m):
+        t = stamped(t)                    # dt from the stamps, as the node gets them
         dt = t - self._t if self._t is not None else 1e-3
         self._t = t
-        return [self.pid.update(m.setpoints[self.joint], m.joint(self.feedback_joint), dt)]
+        if self.joints is None:
+            if len(m.setpoints) != len(self.feedback):
+                raise ConfigurationError(f"PidController on {len(self.feedback)} motor(s) "
+                                         f"({', '.join(self.feedback)}) got {len(m.setpoints)} set-points "
+                                         f"({', '.join(m.setpoints)})")
+            sp = list(m.setpoints.values())
+        else:
+            missing = [j for j in self.joints if j not in m.setpoints]
+            if missing:
+                raise ConfigurationError(f"PidController: no set-point for {', '.join(missing)} "
+                                         f"(the scenario's: {', '.join(m.setpoints)})")
+            sp = [m.setpoints[j] for j in self.joints]
+        return self.pids.update(sp, [m.joint(j) for j in self.feedback], dt)
 
 
 def controller_class(path):
@@ -102,8 +130,11 @@ def controller_class(path):
 
 def scenario_parameters(scenario, overrides=None):
     """The checked ``plant_node`` parameters of a scenario: its ``plant`` parameters,
-    ``sensors``, ``drive`` and payload, with ``overrides`` on top."""
+    ``sensors``, ``drive`` and payload, with ``overrides`` on top. Relative paths of files
+    (``mechanism_config``, ``sensors``, ``drive``) are from the scenario file's folder."""
     values = dict(scenario.plant)
+    if values.get("mechanism_config"):
+        values["mechanism_config"] = _relative(values["mechanism_config"], scenario)
     for key in ("sensors", "drive"):
         if getattr(scenario, key) not in ("", "ideal"):
             values.setdefault(key, _relative(getattr(scenario, key), scenario))

@@ -5,8 +5,6 @@ offline runs of :mod:`flexmech_ros.bench.offline`, so that both see the events a
 physics steps.
 """
 
-import numpy as np
-
 from ..core.errors import ConfigurationError
 from .scenario import Setpoints
 
@@ -23,12 +21,19 @@ class ScenarioPlayer:
 
     def __init__(self, scenario, plant):
         self.scenario, self.plant = scenario, plant
-        self.setpoints = Setpoints(scenario)
-        motors = [name for name, row in zip(plant.joint_names, plant.joint_inputs) if np.any(row)]
-        unknown = [j for j in self.setpoints.joint_names if j not in motors]
+        motors = [name for name in plant.motor_joints if name is not None]
+        unknown = [j for j in scenario.joint_names if j not in motors]
         if unknown:
             raise ConfigurationError(f"scenario {scenario.name!r}: set-point for {unknown[0]!r}, which is "
                                      f"not a motor joint of {plant.mech.name} (motor joints: {', '.join(motors)})")
+        missing = [j for j in motors if j not in scenario.joint_names]
+        if len(motors) > 1 and missing:
+            raise ConfigurationError(
+                f"scenario {scenario.name!r}: no set-point for {', '.join(missing)}: {plant.mech.name} has "
+                f"{len(motors)} motors ({', '.join(motors)}) and the set-points go to them together, one per "
+                f"motor (give a held one as 'initial' without segments)")
+        #: The set-points in the motors' order (the command's: the YAML's inputs).
+        self.setpoints = Setpoints(scenario, [j for j in motors if j in scenario.joint_names])
         self._inputs = plant.mech.input_names
         scenario.disturbance_torque(0.0, inputs=self._inputs)         # names checked now
         self._faults = sorted((d for d in scenario.disturbances if d["type"] == "sensor_fault"),

@@ -400,10 +400,13 @@ class Setpoints:
     Parameters
     ----------
     scenario : Scenario
+    joints : list of str, optional
+        The order of :attr:`joint_names` (the scenario's joints, reordered); default: the
+        scenario's order.
     """
 
-    def __init__(self, scenario):
-        self.joint_names = scenario.joint_names
+    def __init__(self, scenario, joints=None):
+        self.joint_names = scenario.joint_names if joints is None else list(joints)
         self._profiles = scenario.setpoints
         self._duration = scenario.duration
 

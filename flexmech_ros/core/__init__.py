@@ -33,7 +33,7 @@ from .lqg import (LqgController, LqgDesign, LqgWeights, ReducedModel, Schedule, 
 from .mechanism import Mechanism, default_config_path, load_description, load_mechanism
 from .metrics import normalised_difference, step_metrics
 from .modal import Modes, modal_analysis
-from .pid import Pid
+from .pid import MotorPids, Pid
 from .plant import CommandRejected, DeadlineClock, JointReadout, Plant
 from .sensors import Reading, SensorSuite
 from .simulator import Simulator
@@ -45,7 +45,7 @@ __all__ = [
     "ConfigTerms", "ConfigurationError", "DeadlineClock", "Drives", "EndStops", "Reading", "SensorSuite", "EXPERIMENTS", "ErlsKinematics",
     "ErlsState", "ExponentialIntegrator", "FlexibleModel", "FlexmechError", "InputTable",
     "IntegrationError", "JointReadout", "LinearModel", "LinearSystem", "LqgController", "LqgDesign",
-    "LqgWeights", "Mechanism", "Modes", "ReducedModel", "Schedule", "closed_loop_poles", "design_lqg",
+    "LqgWeights", "Mechanism", "Modes", "MotorPids", "ReducedModel", "Schedule", "closed_loop_poles", "design_lqg",
     "design_schedule", "frequency_response_error", "kalman_gain", "load_design", "lqr_gain",
     "reduce_model", "save_design",
     "NonFiniteError", "NonlinearSystem", "OutOfRangeError", "Pid", "Plant", "SimulationResult",

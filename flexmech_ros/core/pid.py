@@ -1,4 +1,5 @@
-r"""PID law on the crank, as a pure class (like control_toolbox's ``Pid``).
+r"""PID law on a motor, as a pure class (like control_toolbox's ``Pid``); one per motor
+(:class:`MotorPids`) for a mechanism with several.
 
 .. math::
     \tau = \tau_{ff} + K_p e + K_i \int e\,dt - K_d \dot y_f,\qquad e = r - y
@@ -88,3 +89,49 @@ class Pid:
             self.integral += e * dt
         u = self.tau_ff + self.kp * e + self.ki * self.integral - self.kd * self.dy
         return min(max(u, self.u_min), self.u_max)
+
+
+
+def per_motor(name, value, n):
+    """``value`` for each of ``n`` motors: one value (every motor) or a sequence of ``n``;
+    raises :class:`ConfigurationError` naming ``name`` otherwise."""
+    values = list(value) if isinstance(value, (list, tuple)) else [value]
+    if len(values) == 1:
+        return values * n
+    if len(values) != n:
+        raise ConfigurationError(f"{name} has {len(values)} values for {n} motor(s): give one "
+                                 f"(every motor) or one per motor")
+    return values
+
+
+class MotorPids:
+    """A :class:`Pid` on each of ``n`` motors, in the command's order (the YAML's inputs).
+
+    Every gain is a number (every motor) or a sequence with one per motor (:func:`per_motor`).
+    """
+
+    def __init__(self, n, kp, ki=0.0, kd=0.0, *, tau_ff=0.0, u_min=-math.inf, u_max=math.inf, tf=0.0):
+        self.pids = [Pid(1.0) for _ in range(n)]
+        self.set_gains(kp=kp, ki=ki, kd=kd, tau_ff=tau_ff, u_min=u_min, u_max=u_max, tf=tf)
+
+    def set_gains(self, **gains):
+        """Validate every motor's gains (the keywords of :meth:`Pid.set_gains`), then set them
+        all: a bad one changes nothing."""
+        n = len(self.pids)
+        columns = {k: per_motor(k, v, n) for k, v in gains.items()}
+        rows = [{k: col[i] for k, col in columns.items()} for i in range(n)]
+        for i, row in enumerate(rows):
+            try:
+                Pid(1.0).set_gains(**row)
+            except ConfigurationError as exc:
+                raise ConfigurationError(f"motor {i}: {exc}" if n > 1 else str(exc)) from None
+        for pid, row in zip(self.pids, rows):
+            pid.set_gains(**row)
+
+    def reset(self):
+        for pid in self.pids:
+            pid.reset()
+
+    def update(self, setpoints, measurements, dt):
+        """One torque [N m] per motor from its set-point and measurement [rad] (:meth:`Pid.update`)."""
+        return [pid.update(r, y, dt) for pid, r, y in zip(self.pids, setpoints, measurements)]

@@ -11,7 +11,9 @@ from builtin_interfaces.msg import Time
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
+from .. import topics
 from ..core.errors import FlexmechError
+from ..core.pid import per_motor
 
 
 def to_stamp(t):
@@ -76,59 +78,67 @@ class Parameters:
 
 
 class SetpointSource:
-    """The set-point of a controller node [rad]: the latest ``crank_setpoint`` (``std_msgs/Float64``)
-    if any, else the ``setpoint`` parameter (NaN: the first measurement) plus the built-in profile,
-    a step of ``step_size`` at ``step_time`` after the first measurement."""
+    """The set-points of a controller node on ``n`` motors [rad], one per motor in the
+    command's order: the latest ``crank_setpoint`` (``std_msgs/Float64``; one motor) or
+    ``setpoints`` (``std_msgs/Float64MultiArray``, one value per motor; several) if any, else
+    the ``setpoint`` parameter (NaN: the first measurement) plus the built-in profile, a step
+    of ``step_size`` at ``step_time`` after the first measurement (both per motor, or one for
+    all: :func:`~flexmech_ros.core.pid.per_motor`)."""
 
-    def __init__(self, node, params, subscribe=True):
-        from std_msgs.msg import Float64
+    def __init__(self, node, params, n=1, subscribe=True):
+        from std_msgs.msg import Float64, Float64MultiArray
 
-        self.node, self.params = node, params
-        self.base = None if math.isnan(params["setpoint"]) else float(params["setpoint"])
+        self.node, self.params, self.n = node, params, n
+        self.base = [None if math.isnan(v) else float(v) for v in per_motor("setpoint", params["setpoint"], n)]
+        self.step = per_motor("step_size", params["step_size"], n)
         self.external = None
         self.t_first = None
         #: ``(type, topic, qos, callback)`` of the set-point (``subscribe=False``: the node
         #: subscribes it itself, e.g. with :class:`DirectSubscriptions`)
-        self.subscription = (Float64, "crank_setpoint", 10, self._on_message)
+        self.subscription = ((Float64, topics.SETPOINT, 10, self._on_message) if n == 1 else
+                             (Float64MultiArray, topics.SETPOINTS, 10, self._on_message))
         if subscribe:
-            node.create_subscription(Float64, "crank_setpoint", self._on_message, 10)
+            msg_type, topic, qos, callback = self.subscription
+            node.create_subscription(msg_type, topic, callback, qos)
 
     def _on_message(self, msg):
-        if not math.isfinite(msg.data):
-            self.node.get_logger().warning(f"set-point must be finite, got {msg.data}", throttle_duration_sec=1.0)
+        values = [msg.data] if self.n == 1 else list(msg.data)
+        if len(values) != self.n or not all(math.isfinite(v) for v in values):
+            self.node.get_logger().warning(f"{topics.SETPOINTS}: need {self.n} finite set-points (one per motor), "
+                                           f"got {values}: ignored", throttle_duration_sec=1.0)
             return
-        self.external = float(msg.data)
+        self.external = [float(v) for v in values]
 
-    def first_measurement(self, stamp, y):
-        """Note the first measurement (the profile's time origin); True the first time."""
+    def first_measurement(self, stamp, ys):
+        """Note the first measurements (the profile's time origin); True the first time."""
         if self.t_first is not None:
             return False
         self.t_first = stamp
-        if self.base is None:
-            self.base = y
+        self.base = [y if b is None else b for b, y in zip(self.base, ys)]
         return True
 
     def at(self, stamp):
-        """The set-point for a measurement stamped ``stamp`` [s]."""
+        """The set-points for measurements stamped ``stamp`` [s], one per motor."""
         if self.external is not None:
             return self.external
-        sp = self.base
-        if self.params["step_size"] and stamp - self.t_first >= self.params["step_time"] - 1e-9:
-            sp += self.params["step_size"]
-        return sp
+        stepped = stamp - self.t_first >= self.params["step_time"] - 1e-9
+        return [b + (d if stepped else 0.0) for b, d in zip(self.base, self.step)]
 
 
-def joint_position(node, msg, joint):
-    """The finite position of ``joint`` in a ``JointState``, or None (warned, throttled)."""
+def joint_positions(node, msg, joints):
+    """The finite positions of ``joints`` in a ``JointState``, or None (warned, throttled)."""
+    names = list(msg.name)
     try:
-        y = float(msg.position[list(msg.name).index(joint)])
+        ys = [float(msg.position[names.index(j)]) for j in joints]
     except (ValueError, IndexError):
-        node.get_logger().warning(f"joint state without a position for {joint!r}", throttle_duration_sec=1.0)
+        missing = [j for j in joints if j not in names]
+        node.get_logger().warning(f"joint state without a position for {', '.join(missing) or joints}",
+                                  throttle_duration_sec=1.0)
         return None
-    if not math.isfinite(y):
-        node.get_logger().warning(f"non-finite measurement {y}", throttle_duration_sec=1.0)
+    if not all(math.isfinite(y) for y in ys):
+        node.get_logger().warning(f"non-finite measurement {ys}", throttle_duration_sec=1.0)
         return None
-    return y
+    return ys
 
 
 def publish_status(publisher, status, values, stamp):

@@ -35,7 +35,7 @@ from ..core import lqg
 from ..core.errors import ConfigurationError
 from ..core.plant import DeadlineClock
 from ..parameters import Param
-from .common import (Parameters, SetpointSource, Worker, from_stamp, joint_position,
+from .common import (Parameters, SetpointSource, Worker, from_stamp, joint_positions,
                      publish_status, run_node)
 
 _W = lqg.LqgWeights()
@@ -140,15 +140,16 @@ class LqgControllerNode(Node):
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_joint_state(self, msg):
-        y = joint_position(self, msg, self.params["feedback_joint"])
-        if y is None:
+        ys = joint_positions(self, msg, [self.params["feedback_joint"]])
+        if ys is None:
             self.bad_measurements += 1
             return
+        y = ys[0]
         stamp = from_stamp(msg.header.stamp)
         with self._lock:
             if self._last_stamp is not None and stamp <= self._last_stamp:
                 return                                   # old or repeated
-            if self.setpoints.first_measurement(stamp, y):
+            if self.setpoints.first_measurement(stamp, ys):
                 self.get_logger().info(f"first measurement {y:.6g} rad: controlling")
             resumed = self._fallback is not None
             if self._last_stamp is not None:
@@ -165,7 +166,7 @@ class LqgControllerNode(Node):
             self._last_stamp = stamp
             self._last_arrival = time.monotonic()
             c0 = time.thread_time_ns()
-            u = self.controller.update(self.setpoints.at(stamp), [y])
+            u = self.controller.update(self.setpoints.at(stamp)[0], ys)
             self._cpu_us[self.updates % self._cpu_us.size] = (time.thread_time_ns() - c0) * 1e-3
             self.updates += 1
             self.saturated_updates += self.controller.saturated

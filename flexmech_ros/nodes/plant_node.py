@@ -134,6 +134,8 @@ class PlantNode(Node):
             one = len(self.player.joint_names) == 1
             self.pub_setpoint = (self.create_publisher(Float64, topics.SETPOINT, 10) if one else
                                  self.create_publisher(Float64MultiArray, topics.SETPOINTS, 10))
+            #: One dimension: the motors, in the command's order, named in its label.
+            self._setpoint_layout = topics.setpoint_layout(self.player.joint_names)
         self.pub_markers = self.create_publisher(MarkerArray, "mechanism_markers", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.sim_clock else None
@@ -415,7 +417,7 @@ class PlantNode(Node):
         if self.pub_setpoint.msg_type is Float64:
             self.pub_setpoint.publish(Float64(data=float(value[0])))
         else:
-            self.pub_setpoint.publish(Float64MultiArray(data=value.tolist()))
+            self.pub_setpoint.publish(Float64MultiArray(layout=self._setpoint_layout, data=value.tolist()))
 
     def _publish_reading(self, r):
         stamp = self._stamp(r.stamp)
