@@ -239,6 +239,27 @@ def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
         assert missing_stamps(st) == 0, f"{topic}: {missing_stamps(st)} lost in the stall"
 
 
+def test_a_stalled_plant_reports_the_stretch_once_and_then_is_ok_again(env, probe, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
+    with NodeGroup(env, log_dir=str(tmp_path)) as group:
+        plant = group.start("plant_node", {"diagnostics_rate": 4.0, "command_timeout": 1e3})
+        assert probe.wait_for(lambda: len(diag) > 2, 60), plant.output()
+        plant.signal(signal.SIGSTOP)
+        time.sleep(1.5)
+        plant.signal(signal.SIGCONT)
+        time.sleep(3.0)
+    statuses = [(st.level, st.message, float({kv.key: kv.value for kv in st.values}["stretched_s"]))
+                for m in diag for st in m.status if st.name == "/plant_node: plant"]
+    stall = [i for i, (_, msg, _) in enumerate(statuses) if "behind now()" in msg]
+    assert stall and statuses[stall[0]][2] > 1.0, statuses
+    after = statuses[stall[-1] + 1:]
+    assert len(after) >= 6 and all(level == DiagnosticStatus.OK for level, _, _ in after[-6:]), \
+        "the stretch is reported when it grows, not forever: the stamps keep it, they never jump"
+    assert all(st == statuses[-1][2] for _, _, st in after), "no stretching after the stall"
+
+
 @pytest.mark.parametrize("node", ["plant_node", "pid_controller_node", "lqg_controller_node", "recorder_node"])
 def test_parameter_files_list_every_parameter_with_its_default(node):
     import importlib

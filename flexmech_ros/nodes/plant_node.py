@@ -168,6 +168,7 @@ class PlantNode(Node):
         self.wrong_type = []
         self._last_rejection = ""
         self._model_limit_seen = 0
+        self._stretch_seen = 0.0  # stretched_s at the last diagnostics
         self._step_us = np.zeros(10000)
         self._answer_us = np.zeros(10000)      # lockstep: wait for the controller's answer
         self._n_answers = 0
@@ -651,9 +652,12 @@ class PlantNode(Node):
         if d["real_time_factor"] < 0.95 and self.params["real_time_factor"] == 1.0 and not self.lockstep:
             warn.append(f"overloaded: real-time factor {d['real_time_factor']:.2f} over the last second "
                         f"({self.params['overload_policy']})")
-        if d["stamp_lag_ms"] > 10.0:
+        if d["stamp_lag_ms"] > 10.0 and d["stretched_s"] > self._stretch_seen:
+            # reported when it grows: a stall's stretch stays in the stamps (they never jump)
             warn.append(f"stamps {d['stamp_lag_ms']:.0f} ms behind now() (simulated time stretched by "
-                        f"{d['stretched_s']:.3f} s)")
+                        f"{d['stretched_s']:.3f} s, {d['stretched_s'] - self._stretch_seen:.3f} s since the "
+                        "last report)")
+        self._stretch_seen = d["stretched_s"]
         if self.wrong_type:
             warn.append(f"publishers of the wrong type on {self.command_topic}: {d['wrong_type_publishers']}")
         if self._last_rejection:
