@@ -108,6 +108,24 @@ def test_the_pid_node_on_each_motor_of_the_arm_equals_the_offline_run(flexmech_s
         assert r.value == pytest.approx(values[r.name], rel=1e-9, abs=1e-12), r.name
 
 
+def test_a_scenario_that_leaves_a_motor_without_set_point_is_bad_input_before_anything_starts(tmp_path, domain_id):
+    import os
+
+    from flexmech_ros.core.mechanism import config_dir
+
+    doc = {"scenario": {"name": "arm_one", "duration": 0.5,
+                        "plant": {"mechanism_config": os.path.join(config_dir(), "two_link_arm.yaml")},
+                        "setpoints": {"shoulder_joint": {"segments": [{"type": "step", "time": 0.1, "value": 0.1}]}},
+                        "criteria": {"iae": {"joint": "shoulder_joint", "max": 1.0}}}}
+    path = tmp_path / "arm_one.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller", "--scenario", str(path),
+                        "--controller", PID, "--out", str(tmp_path / "o"), "--domain-id", str(domain_id)],
+                       env=ros_env(domain_id), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "no set-point for elbow_joint: two_link_flexible_arm has 2 motors" in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists(), "refused before any process started"
+
+
 def test_a_bad_controller_fails_with_exit_1_and_the_failing_criteria_named(short, tmp_path, domain_id):
     out = tmp_path / "bad"
     r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller", "--scenario", short,

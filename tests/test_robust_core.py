@@ -153,6 +153,27 @@ def test_plant_tabulates_everything_before_stepping_and_reuses_the_cache():
     assert first.atlas.switches >= 1
 
 
+def test_cache_entries_are_memory_mapped_copy_on_write_and_written_atomically(tmp_path, monkeypatch):
+    from flexmech_ros.core import cache as disk
+
+    monkeypatch.setenv("FLEXMECH_CACHE_DIR", str(tmp_path))
+    key = disk.cache_key("test-entry", 1)
+    assert disk.load(key) is None and not disk.exists(key)
+    disk.save(key, {"store0": np.arange(6.0).reshape(2, 3), "filled": np.ones(2, np.uint8),
+                    "empty": np.zeros(0)})
+    assert disk.exists(key) and [p.name for p in tmp_path.iterdir()] == [key], "no temporary left"
+    got = disk.load(key)
+    assert isinstance(got["store0"], np.memmap) and got["store0"].flags.writeable
+    np.testing.assert_array_equal(got["store0"], np.arange(6.0).reshape(2, 3))
+    assert got["empty"].shape == (0,) and got["filled"].dtype == np.uint8
+    got["store0"][0, 0] = 99.0                       # a process's own write stays its own
+    assert disk.load(key)["store0"][0, 0] == 0.0
+    disk.save(key, {"store0": np.zeros(1)})          # stored already (another process): kept
+    assert disk.load(key)["store0"].shape == (2, 3)
+    (tmp_path / key / "store0.npy").write_bytes(b"not an array")
+    assert disk.load(key) is None, "unreadable: rebuilt, never an error"
+
+
 @pytest.mark.parametrize("q", [0.5, 2.7])
 def test_modes_on_the_other_assembly_branch_mirror_the_yaml_branch(q):
     """The paper's four-bar is symmetric about its ground line A-D: its other assembly

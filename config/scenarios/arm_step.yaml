@@ -8,8 +8,8 @@
 # overshoot 29.8 %, settling 5.93 s (fails: this decoupled joint PD hardly damps the arm's
 # swing), steady-state error 3.9e-3 rad, elbow IAE 0.22 rad s, peak shoulder torque 0.09 N m,
 # residual vibration at the forearm's tip 4.1e-5 m rms.
-#   flexmech test-controller --scenario config/scenarios/arm_step.yaml --lockstep --out results/arm \
-#     --controller "pid_controller_node --ros-args -p feedback_joint:='[shoulder_joint, elbow_joint]' \
+#   .venv/bin/flexmech test-controller --scenario config/scenarios/arm_step.yaml --lockstep --out results/arm \
+#     --controller ".venv/bin/pid_controller_node --ros-args -p feedback_joint:='[shoulder_joint, elbow_joint]' \
 #       -p kp:='[0.3, 0.3]' -p kd:='[0.1, 0.003]' -p u_min:=-0.5 -p u_max:=0.5"
 scenario:
   name: arm_step

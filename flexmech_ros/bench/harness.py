@@ -77,12 +77,14 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     from ..parameters import PLANT_PARAMETERS
     from .judge import judge, run_from_bag
     from .offline import scenario_mechanism, scenario_parameters
+    from .player import motor_setpoints
     from .scenario import load_scenario
 
     t_wall0 = time.monotonic()
     scenario = load_scenario(scenario_path)
     params = scenario_parameters(scenario, plant_overrides)
     mech = scenario_mechanism(params)
+    motor_setpoints(scenario, mech)              # before any process starts
     argv = _controller_command(controller)
     if os.path.exists(out_dir) and os.listdir(out_dir):
         raise ConfigurationError(f"output folder {out_dir!r} is not empty: give a new one (nothing is overwritten)")

@@ -9,6 +9,24 @@ from ..core.errors import ConfigurationError
 from .scenario import Setpoints
 
 
+def motor_setpoints(scenario, mech):
+    """The joints of ``scenario``'s set-points in the motors' order (the YAML's inputs), after
+    the checks: each a motor joint of ``mech``, and every motor given one when it has several
+    (they go out together, one per motor); raises :class:`ConfigurationError` naming the joint."""
+    motors = [name for name in mech.motor_joints if name is not None]
+    unknown = [j for j in scenario.joint_names if j not in motors]
+    if unknown:
+        raise ConfigurationError(f"scenario {scenario.name!r}: set-point for {unknown[0]!r}, which is "
+                                 f"not a motor joint of {mech.name} (motor joints: {', '.join(motors)})")
+    missing = [j for j in motors if j not in scenario.joint_names]
+    if len(motors) > 1 and missing:
+        raise ConfigurationError(
+            f"scenario {scenario.name!r}: no set-point for {', '.join(missing)}: {mech.name} has "
+            f"{len(motors)} motors ({', '.join(motors)}) and the set-points go to them together, one per "
+            f"motor (give a held one as 'initial' without segments)")
+    return [j for j in motors if j in scenario.joint_names]
+
+
 class ScenarioPlayer:
     """Applies a :class:`~flexmech_ros.bench.scenario.Scenario` to a
     :class:`~flexmech_ros.core.plant.Plant`.
@@ -21,19 +39,8 @@ class ScenarioPlayer:
 
     def __init__(self, scenario, plant):
         self.scenario, self.plant = scenario, plant
-        motors = [name for name in plant.motor_joints if name is not None]
-        unknown = [j for j in scenario.joint_names if j not in motors]
-        if unknown:
-            raise ConfigurationError(f"scenario {scenario.name!r}: set-point for {unknown[0]!r}, which is "
-                                     f"not a motor joint of {plant.mech.name} (motor joints: {', '.join(motors)})")
-        missing = [j for j in motors if j not in scenario.joint_names]
-        if len(motors) > 1 and missing:
-            raise ConfigurationError(
-                f"scenario {scenario.name!r}: no set-point for {', '.join(missing)}: {plant.mech.name} has "
-                f"{len(motors)} motors ({', '.join(motors)}) and the set-points go to them together, one per "
-                f"motor (give a held one as 'initial' without segments)")
         #: The set-points in the motors' order (the command's: the YAML's inputs).
-        self.setpoints = Setpoints(scenario, [j for j in motors if j in scenario.joint_names])
+        self.setpoints = Setpoints(scenario, motor_setpoints(scenario, plant.mech))
         self._inputs = plant.mech.input_names
         scenario.disturbance_torque(0.0, inputs=self._inputs)         # names checked now
         self._faults = sorted((d for d in scenario.disturbances if d["type"] == "sensor_fault"),

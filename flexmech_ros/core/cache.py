@@ -1,10 +1,12 @@
 """On-disk cache of the plant's tables, keyed by the mechanism, the mesh and the model code.
 
 Location: ``$FLEXMECH_CACHE_DIR``, else ``$XDG_CACHE_HOME/flexmech_ros``, else
-``~/.cache/flexmech_ros``. A file's name is the SHA-256 of everything its content depends
-on: the mechanism description (mesh, damping, gravity included), the chart, the step and
-spacing, and the source of the modules that compute it; so an edit of the model code or of a
-YAML file makes a new entry, never a stale hit. Deleting the folder is always safe.
+``~/.cache/flexmech_ros``. An entry is a folder of ``.npy`` files (memory-mapped when read);
+its name is the SHA-256 of everything its content depends on: the mechanism description
+(mesh, damping, gravity included), the chart, the step and spacing, and the source of the
+modules that compute it; so an edit of the model code or of a YAML file makes a new entry,
+never a stale hit. Deleting the folder is always safe (entries of the older ``.npz`` format
+are not read: delete them).
 """
 
 import hashlib
@@ -48,31 +50,53 @@ def cache_key(*parts):
     return hashlib.sha256((_CODE + text).encode()).hexdigest()
 
 
+def _entry(key):
+    """The folder of the entry under ``key``: one ``.npy`` file per array."""
+    return os.path.join(cache_dir(), key)
+
+
 def exists(key):
     """Whether an entry is stored under ``key``."""
-    return os.path.exists(os.path.join(cache_dir(), f"{key}.npz"))
+    return os.path.isdir(_entry(key))
 
 
 def load(key):
-    """``{name: array}`` stored under ``key``, or None (missing or unreadable: rebuilt)."""
-    path = os.path.join(cache_dir(), f"{key}.npz")
+    """``{name: array}`` stored under ``key``, or None (missing or unreadable: rebuilt).
+
+    The arrays are memory-mapped copy-on-write: a process reads from disk only the pages it
+    touches (the cells of the configurations it visits), shares them with every other process
+    on the same entry, and its own writes stay its own."""
+    folder = _entry(key)
     try:
-        with np.load(path) as data:
-            return {k: data[k] for k in data.files}
-    except (OSError, ValueError, KeyError):
+        names = [f for f in os.listdir(folder) if f.endswith(".npy")]
+        out = {}
+        for f in names:
+            path = os.path.join(folder, f)
+            try:
+                out[f[:-4]] = np.load(path, mmap_mode="c")
+            except ValueError:                 # an empty array cannot be mapped
+                out[f[:-4]] = np.load(path)
+        return out or None
+    except (OSError, ValueError):
         return None
 
 
 def save(key, arrays):
-    """Store ``arrays`` under ``key`` atomically (write to a temporary file, then rename)."""
+    """Store ``arrays`` under ``key`` atomically (written to a temporary folder, then renamed:
+    a reader sees the whole entry or none)."""
+    import shutil
+
     folder = cache_dir()
+    tmp = os.path.join(folder, f".{key}.{os.getpid()}.tmp")
     try:
-        os.makedirs(folder, exist_ok=True)
-        tmp = os.path.join(folder, f".{key}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, **arrays)
-        os.replace(tmp, os.path.join(folder, f"{key}.npz"))
+        os.makedirs(tmp, exist_ok=True)
+        for name, value in arrays.items():
+            np.save(os.path.join(tmp, f"{name}.npy"), np.ascontiguousarray(value))
+        os.rename(tmp, _entry(key))            # fails if another process stored it first
     except OSError:
         pass                                   # a cache that cannot be written only costs time
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def build_tables(key, tables):

@@ -549,6 +549,13 @@ class Mechanism:
         """Generalized coordinates ``[u_in, q]``: ``n_u + n_q``."""
         return self.n_u + self.n_q
 
+    @property
+    def motor_joints(self):
+        """The measured joint (a ``state`` name) at each input, its motor's shaft, in input
+        order; None for an input without a joint state there."""
+        return [next((name for name, a, b, _ in self.joint_states if node in (a, b)), None)
+                for node in self.input_nodes]
+
     def midspan_node(self, link_name):
         """Node nearest to the middle of a link (node 4 / 7 on the paper's mesh)."""
         link = next((l for l in self.links if l.name == link_name), None)
