@@ -163,7 +163,8 @@ def test_cache_entries_are_memory_mapped_copy_on_write_and_written_atomically(tm
                     "empty": np.zeros(0)})
     assert disk.exists(key) and [p.name for p in tmp_path.iterdir()] == [key], "no temporary left"
     got = disk.load(key)
-    assert isinstance(got["store0"], np.memmap) and got["store0"].flags.writeable
+    assert type(got["store0"]) is np.ndarray and isinstance(got["store0"].base, np.memmap)
+    assert got["store0"].flags.writeable
     np.testing.assert_array_equal(got["store0"], np.arange(6.0).reshape(2, 3))
     assert got["empty"].shape == (0,) and got["filled"].dtype == np.uint8
     got["store0"][0, 0] = 99.0                       # a process's own write stays its own

@@ -73,7 +73,9 @@ def load(key):
         for f in names:
             path = os.path.join(folder, f)
             try:
-                out[f[:-4]] = np.load(path, mmap_mode="c")
+                # a plain ndarray on the mapping: numba's dispatch of an np.memmap (a subclass)
+                # costs about 0.7 us per argument and call
+                out[f[:-4]] = np.asarray(np.load(path, mmap_mode="c"))
             except ValueError:                 # an empty array cannot be mapped
                 out[f[:-4]] = np.load(path)
         return out or None

@@ -886,7 +886,7 @@ def erls_state(z, J0, ccos, csin, n_q, ends, arms, node_l, node_s, el_link, zero
     return True
 
 
-@_jit
+@_jit_exact
 def _rotate_add(A, scale, c, s, dofs, out, B):
     """``out[dofs, dofs] += scale T^T A T`` with ``T`` the element rotation by (c, s) (its two
     2 x 2 blocks ``[[c, s], [-s, c]]`` on the nodes' translations); ``B`` (6, 6) scratch."""
@@ -902,7 +902,7 @@ def _rotate_add(A, scale, c, s, dofs, out, B):
             out[dofs[a + 2], dofs[j]] += scale * B[a + 2, j]
 
 
-@_jit
+@_jit_exact
 def _project(X, S, dofmap, nu, out):
     """``out = W^T X``, ``W = [P, S]``: the P rows gather by ``dofmap``."""
     out[:, :] = 0.0
@@ -920,7 +920,7 @@ def _project(X, S, dofmap, nu, out):
                     out[nu + k, j] += sk * X[i, j]
 
 
-@_jit
+@_jit_exact
 def _times_p(X, dofmap, nu, out):
     """``out = X P``."""
     out[:, :] = 0.0
@@ -931,7 +931,7 @@ def _times_p(X, dofmap, nu, out):
                 out[i, d] += X[i, j]
 
 
-@_jit
+@_jit_exact
 def config_terms(phi, dphi, S, dS, Ml, Kl, Gl, edofs, lumped, dofmap, load, gravity, alpha, beta,
                  Mr, Minv, g, B, c, Gy, D, K, Mg):
     """The reduced matrices of ``FlexibleModel.terms`` at one ERLS state, into the arrays given;
@@ -992,7 +992,7 @@ def config_terms(phi, dphi, S, dS, Ml, Kl, Gl, edofs, lumped, dofmap, load, grav
     return _spd_inverse(Mr, Minv)
 
 
-@_jit
+@_jit_exact
 def _cholesky(A, L):
     """Lower Cholesky factor of ``A`` into ``L``; False when ``A`` is not positive definite."""
     n = A.shape[0]
@@ -1012,7 +1012,7 @@ def _cholesky(A, L):
     return True
 
 
-@_jit
+@_jit_exact
 def _lower_inverse(L, Li):
     n = L.shape[0]
     Li[:, :] = 0.0
@@ -1025,7 +1025,7 @@ def _lower_inverse(L, Li):
             Li[i, j] = acc / L[i, i]
 
 
-@_jit
+@_jit_exact
 def _spd_inverse(A, out):
     """``out = A^-1`` of a symmetric positive definite ``A``; False when it is not one."""
     n = A.shape[0]
@@ -1043,7 +1043,7 @@ def _spd_inverse(A, out):
     return True
 
 
-@_jit
+@_jit_exact
 def modal_basis(Mr, Kuu, D, h, degree, theta, Phi, G, blocks):
     """The modes of :class:`~flexmech_ros.core.integration.Modes`: ``Phi`` (``M_r``-orthonormal,
     ``K phi = omega^2 M_r phi``), ``G = Phi^-1`` and each mode's phi functions (:func:`modal_phis`,
@@ -1071,7 +1071,7 @@ def modal_basis(Mr, Kuu, D, h, degree, theta, Phi, G, blocks):
     return True
 
 
-@_jit
+@_jit_exact
 def _mul2(a, b, out):
     a00, a01, a10, a11 = a[0, 0], a[0, 1], a[1, 0], a[1, 1]
     b00, b01, b10, b11 = b[0, 0], b[0, 1], b[1, 0], b[1, 1]
@@ -1079,7 +1079,7 @@ def _mul2(a, b, out):
     out[1, 0], out[1, 1] = a10 * b00 + a11 * b10, a10 * b01 + a11 * b11
 
 
-@_jit
+@_jit_exact
 def modal_phis(w2, c, h, degree, theta, out):
     """``e^{hA}``, ``h phi_1(hA)``, ``h phi_2(hA)`` of each mode's ``A = [[-c, -w2], [1, 0]]``
     (on ``(eta_dot, eta)``) into ``out[i, 0..2]``: :func:`~flexmech_ros.core.linearization.
@@ -1125,7 +1125,7 @@ def modal_phis(w2, c, h, degree, theta, out):
             out[i, m, 0, 1], out[i, m, 1, 0] = w * mat[0, 1] * sig, w * mat[1, 0] / sig
 
 
-@_jit
+@_jit_exact
 def _modal_apply(Phi, G, blocks, k, y, out):
     """``out += Phi_2 B_k Phi_2^-1 y`` (``Phi_2 = diag(Phi, Phi)``, ``B_k`` the modes' k-th phi
     function): one of ``e^{hJ}``, ``h phi_1``, ``h phi_2`` on a state-shaped vector."""
@@ -1140,7 +1140,7 @@ def _modal_apply(Phi, G, blocks, k, y, out):
     out[n:] += Phi @ d0
 
 
-@_jit
+@_jit_exact
 def modal_predict(Phi, G, blocks, x, f, a, ef):
     """Stage 1 of the modal ETD2RK step: ``a = x + h phi_1 f``, ``ef = e^{hJ} f``."""
     a[:] = x
@@ -1149,14 +1149,14 @@ def modal_predict(Phi, G, blocks, x, f, a, ef):
     _modal_apply(Phi, G, blocks, 0, f, ef)
 
 
-@_jit
+@_jit_exact
 def modal_correct(Phi, G, blocks, a, fa, ef, out):
     """Stage 2: ``out = a + h phi_2 (f(a) - e^{hJ} f)``."""
     out[:] = a
     _modal_apply(Phi, G, blocks, 2, fa - ef, out)
 
 
-@_jit
+@_jit_exact
 def exact_rhs(Minv, g, B, c, K, Gy, D, x, v, out):
     """``x_dot`` of eq. (31) from exact terms (``FlexibleModel.rhs_from_terms``, without
     geometric stiffening): any number of free coordinates."""
