@@ -53,6 +53,10 @@ def test_lockstep_is_bit_identical_twice_and_equals_the_offline_run(flexmech_sce
     a = flexmech_scenario(short, pid)
     b = flexmech_scenario(short, pid)
     assert a.info["real_time_factor"] > 0 and a.info["commands"] >= 500
+    import os
+
+    log = open(os.path.join(os.path.dirname(a.info["bag"]), "recorder_node.log")).read()
+    assert "no gaps" in log and "LOST" not in log, "no false gaps on /diagnostics (plant and recorder publish it)"
     ta, tb = _plant_topics(a.info["bag"], 1.0), _plant_topics(b.info["bag"], 1.0)
     assert sorted(ta) == sorted(tb) and len(ta["/joint_states"]) == 501
     assert [m.split("data=")[1].split(",")[0] for m in ta["/crank_setpoint"]] == ["0.0", "0.1"], \

@@ -201,51 +201,89 @@ class DirectSubscriptions:
     message (a wait set rebuilt from every entity of the node, a task, two guard-condition
     triggers, so a second wake-up) costs more than a fast controller's whole answer; here a
     message costs one wait and one take. The subscriptions are the node's own in the graph
-    (same names, types and QoS); ``node.subscriptions`` does not list them. :meth:`destroy`
-    (in the node's ``destroy_node``) stops the thread and destroys them.
+    (same names, types and QoS); ``node.subscriptions`` does not list them. :meth:`add` and
+    :meth:`remove` change them while the thread runs (a recorder discovering topics);
+    :meth:`destroy` (in the node's ``destroy_node``) stops the thread and destroys them.
     """
 
-    #: The thread looks at ``stopping`` this often at least [s].
+    #: The thread looks at ``stopping`` (and at added subscriptions) this often at least [s].
     POLL = 0.1
 
-    def __init__(self, node, subscriptions, name="subscriptions"):
+    def __init__(self, node, subscriptions=(), name="subscriptions"):
+        self.node = node
+        self.entries = []
+        self._lock = threading.Lock()
+        self._changed = True
+        for spec in subscriptions:
+            self.add(*spec)
+        self.worker = Worker(node, self._run, name)
+
+    def add(self, msg_type, topic, qos, callback, raw=False):
+        """Subscribe ``topic``; ``callback(msg)``, or ``callback(data, info)`` with ``raw`` (the
+        serialized message and its message info, as rclpy's ``raw`` subscriptions). Returns
+        the entry (for :meth:`remove`)."""
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         from rclpy.qos import QoSProfile
         from rclpy.type_support import check_is_valid_msg_type
 
-        self.node = node
-        self.entries = []
-        for msg_type, topic, qos, callback in subscriptions:
-            if not isinstance(qos, QoSProfile):
-                qos = QoSProfile(depth=qos)
-            check_is_valid_msg_type(msg_type)            # imports its type support
-            with node.handle:
-                handle = _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
-            self.entries.append((handle, msg_type, callback))
-        self.wait_set = _rclpy.WaitSet(len(self.entries), 0, 0, 0, 0, 0, node.context.handle)
-        self.worker = Worker(node, self._run, name)
+        if not isinstance(qos, QoSProfile):
+            qos = QoSProfile(depth=qos)
+        check_is_valid_msg_type(msg_type)                # imports its type support
+        with self.node.handle:
+            handle = _rclpy.Subscription(self.node.handle, msg_type, topic, qos.get_c_qos_profile())
+        entry = (handle, msg_type, callback, raw)
+        with self._lock:
+            self.entries.append(entry)
+            self._changed = True
+        return entry
+
+    def remove(self, entry):
+        """Unsubscribe ``entry`` (of :meth:`add`)."""
+        with self._lock:
+            self.entries.remove(entry)
+            self._changed = True
+        entry[0].destroy_when_not_in_use()
 
     def _run(self, stopping):
-        wait_set, entries, context = self.wait_set, self.entries, self.node.context
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        from rclpy.exceptions import InvalidHandle
+
+        context, entries, wait_set = self.node.context, [], None
         while not stopping.is_set():
-            for handle, msg_type, callback in entries:
-                while True:
-                    with handle:
-                        taken = handle.take_message(msg_type, False)
-                    if taken is None:
-                        break
-                    callback(taken[0])
-            with context.handle:
-                wait_set.clear_entities()
-                for handle, _, _ in entries:
-                    wait_set.add_subscription(handle)
-                wait_set.wait(int(self.POLL * 1e9))
+            with self._lock:
+                if self._changed:
+                    entries, self._changed = list(self.entries), False
+                    wait_set = _rclpy.WaitSet(len(entries), 0, 0, 0, 0, 0, context.handle) if entries else None
+            try:
+                for handle, msg_type, callback, raw in entries:
+                    while True:
+                        with handle:
+                            taken = handle.take_message(msg_type, raw)
+                        if taken is None:
+                            break
+                        if raw:
+                            callback(*taken)
+                        else:
+                            callback(taken[0])
+                if wait_set is None:
+                    stopping.wait(self.POLL)
+                    continue
+                with context.handle:
+                    wait_set.clear_entities()
+                    for handle, *_ in entries:
+                        with handle:
+                            wait_set.add_subscription(handle)
+                    wait_set.wait(int(self.POLL * 1e9))
+            except InvalidHandle:                          # removed meanwhile: rebuilt above
+                with self._lock:
+                    self._changed = True
 
     def destroy(self):
         self.worker.stop()
-        for handle, _, _ in self.entries:
+        with self._lock:
+            entries, self.entries = self.entries, []
+        for handle, *_ in entries:
             handle.destroy_when_not_in_use()
-        self.entries = []
 
 
 #: A draining node ends once no message arrived for this long after SIGINT/SIGTERM [s] ...

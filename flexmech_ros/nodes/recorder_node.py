@@ -3,7 +3,9 @@
 Subscribes raw (CDR bytes, no deserialization) to each topic of ``topics`` (names are
 resolved in the recorder's namespace; give absolute names to record other namespaces),
 the project's own topics at once (their types are known), others as soon as they appear
-in the graph, with a QoS every publisher matches. Each message goes to a
+in the graph, with a QoS every publisher matches, and takes them in a thread of its own, every
+waiting message at each wake-up (:class:`~flexmech_ros.nodes.common.DirectSubscriptions`; the
+executor serves the timers). Each message goes to a
 :class:`flexmech_ros.bags.BagWriter`: ``<output>/metadata.yaml`` and
 ``<output>/<output>_0.mcap`` (split files numbered), the channel's offered QoS profiles
 and type hash, ``publish_time`` from the message's own stamp where it has one.
@@ -17,6 +19,7 @@ bag closed and readable up to its last complete chunk, with its metadata.
 import importlib
 import os
 import struct
+import threading
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock as RosClock, ClockType
@@ -27,7 +30,7 @@ from .. import topics
 from ..bags import BagError, BagFullError, BagWriter, message_definition
 from ..core.errors import ConfigurationError, FlexmechError
 from ..parameters import Param
-from .common import Parameters, run_node
+from .common import DirectSubscriptions, Parameters, run_node
 
 #: Types of the project's topics (relative names, in any namespace): subscribed at start-up,
 #: before discovery.
@@ -138,16 +141,22 @@ class Gaps:
 
     Sequence numbers count per publisher and the message info does not say which
     publisher sent a message: each message continues the stream whose last number is
-    the nearest below it (exact with one publisher per topic, as for the plant's topics).
+    the nearest below it. That is exact with one publisher per topic (the plant's topics);
+    a topic that has had several (``/diagnostics``) is not judged (:attr:`shared`): a
+    publisher heard first at number 7 (its first messages went before the match) would
+    continue another's stream and count false gaps.
     """
 
     def __init__(self):
         self.last = []
         self.missing = 0
         self.unavailable = False
+        self.shared = False
 
     def see(self, seq):
         """Record sequence number ``seq``; returns how many messages it shows missing."""
+        if self.shared:
+            return 0
         if not seq:
             self.unavailable = True          # the middleware gives no sequence numbers
             return 0
@@ -182,7 +191,13 @@ class RecorderNode(Node):
         #: ``<ns>/sensors/accel/`` for ``sensors/accel/*``: every topic under it, as it appears
         self.prefixes = [self.resolve_topic_name(t) + "/" for t in prefixes]
         self.wanted = {self.resolve_topic_name(t): t for t in p["topics"] if not t.endswith("/*")}
+        #: topic -> (entry of :attr:`direct`, QoS), or None (not recordable)
         self.subs = {}
+        #: The subscriptions, taken by a thread of their own (every waiting message at each
+        #: wake-up: the executor's path cost 70 % of the recorder's CPU at 2500 messages/s)
+        self.direct = DirectSubscriptions(self, name="recorder")
+        self._lock = threading.Lock()       # the writer: the taking thread and the timers
+        self._fatal = None
         self.newest_source_ns = 0
         self.types = {}
         self.gaps = {}
@@ -206,12 +221,17 @@ class RecorderNode(Node):
             if topic in self.wanted and topic not in self.subs:
                 self._subscribe(topic, type_name)
         for topic, sub in list(self.subs.items()):
+            if sub is None:
+                continue
+            pubs = self.get_publishers_info_by_topic(topic)
+            if len(pubs) > 1 and not self.gaps[topic].shared:
+                self.gaps[topic].shared = True
+                self.gaps[topic].missing = 0          # what it counted was not judged exactly
             # A reliable subscription matches no best-effort publisher: subscribe again best effort.
-            if sub is not None and sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE and any(
-                    i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-                    for i in self.get_publishers_info_by_topic(topic)):
+            if sub[1].reliability == ReliabilityPolicy.RELIABLE and any(
+                    i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in pubs):
                 self.get_logger().info(f"{topic}: a best-effort publisher appeared; recording it best effort")
-                self.destroy_subscription(sub)
+                self._unsubscribe(topic)
                 self._subscribe(topic, self.types[topic])
 
     def _subscribe(self, topic, type_name):
@@ -231,10 +251,20 @@ class RecorderNode(Node):
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
         self.types[topic] = type_name
         self.gaps.setdefault(topic, Gaps())
-        self.subs[topic] = self.create_subscription(
-            msg_class, topic, lambda data, info, topic=topic: self._on_message(topic, data, info), qos, raw=True)
+        entry = self.direct.add(msg_class, topic, qos,
+                                lambda data, info, topic=topic: self._on_message(topic, data, info), raw=True)
+        self.subs[topic] = (entry, qos)
+
+    def _unsubscribe(self, topic):
+        sub, self.subs[topic] = self.subs[topic], None
+        if sub is not None:
+            self.direct.remove(sub[0])
 
     def _on_message(self, topic, data, info):
+        with self._lock:
+            self._record(topic, data, info)
+
+    def _record(self, topic, data, info):
         if self.full is not None:
             return
         now = self.get_clock().now().nanoseconds          # follows use_sim_time, as rosbag2 does
@@ -247,8 +277,7 @@ class RecorderNode(Node):
                 self._stop_full(exc)
             except BagError as exc:
                 self.get_logger().error(f"cannot record {topic}: {exc}")
-                self.destroy_subscription(self.subs[topic])
-                self.subs[topic] = None
+                self._unsubscribe(topic)
                 return
         self.newest_source_ns = max(self.newest_source_ns, info.get("source_timestamp") or 0)
         gap = self.gaps[topic].see(info.get("publication_sequence_number"))
@@ -263,24 +292,29 @@ class RecorderNode(Node):
             self._stop_full(exc)
 
     def _flush(self):
-        if self.full is None:
-            try:
-                self.writer.flush()
-            except BagFullError as exc:
-                self._stop_full(exc)
+        with self._lock:
+            if self.full is None:
+                try:
+                    self.writer.flush()
+                except BagFullError as exc:
+                    self._stop_full(exc)
+        if self._fatal is not None:          # raised here, in the executor: the process ends
+            raise self._fatal
 
     def _stop_full(self, exc):
+        """Stop recording (the writer's lock held); the next :meth:`_flush` ends the process."""
         self.full = str(exc)
         self.get_logger().error(f"recording stopped: {exc}")
-        raise RecorderFull(f"recording stopped, the disk is full: {exc}; {self.summary()}")
+        self._fatal = RecorderFull(f"recording stopped, the disk is full: {exc}; {self.summary()}")
 
     def summary(self):
         counts = ", ".join(f"{k}: {v}" for k, v in self.writer.counts.items()) or "nothing"
         lost = {k: g.missing for k, g in self.gaps.items() if g.missing}
-        blind = sorted(k for k, g in self.gaps.items() if g.unavailable)
+        blind = sorted(k for k, g in self.gaps.items() if g.unavailable or g.shared)
         text = f"recorded to {self.writer.path}: {counts}"
         text += f"; LOST (sequence gaps): {lost}" if lost else "; no gaps"
-        return text + (f" (gap detection unavailable on {', '.join(blind)})" if blind else "")
+        return text + (f" (gap detection unavailable on {', '.join(blind)}: no sequence numbers, or "
+                       "several publishers)" if blind else "")
 
     def _publish_diagnostics(self):
         st = DiagnosticStatus()
@@ -309,6 +343,7 @@ class RecorderNode(Node):
         return self.newest_source_ns > since_ns
 
     def destroy_node(self):
+        self.direct.destroy()
         try:
             self.writer.close()
         except BagFullError as exc:
