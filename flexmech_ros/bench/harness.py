@@ -150,7 +150,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         plant_code = plant.stop()
         time.sleep(0.3)
         rec_code = rec.stop(timeout=40.0)      # it first records what it still holds (drain)
-        commands = probe.commands              # the plant's count (its diagnostics) up to its end
+        commands = probe.commands              # the plant's count (its diagnostics), near its end
     plant_log = _tail(os.path.join(out_dir, "plant_node.log"), 10**8).splitlines()
     faults = [line.split("]: ", 1)[-1] for line in plant_log if "ERROR" in line and "fault at t" in line]
     summary = next((json.loads(line.split("summary: ", 1)[1]) for line in plant_log
@@ -158,6 +158,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     # over what the harness saw of the run; when it first heard the plant near the end (a short
     # lockstep run while discovery was slow), the plant's own figure over its life
     rtf = sim_run / t_run if sim_run > 0.1 * scenario.duration else summary.get("real_time_factor_total")
+    if "commands_accepted" in summary:         # its count at its end (the diagnostics' may be older)
+        commands = summary["commands_accepted"] + summary.get("commands_rejected", 0)
     run = run_from_bag(bag, torque_limit=params["torque_limit"])
     run.faults = faults
     run = _trim(run, scenario.duration)
