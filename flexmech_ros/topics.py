@@ -63,3 +63,14 @@ def setpoint_layout(joints):
 
     n = len(joints)
     return MultiArrayLayout(dim=[MultiArrayDimension(label=",".join(joints), size=n, stride=n)])
+
+
+def stamp_parts(t):
+    """``(sec, nanosec)`` of a ROS time stamp of ``t`` [s] (nanoseconds rounded)."""
+    import math
+
+    sec = math.floor(t)
+    nsec = int(round((t - sec) * 1e9))
+    if nsec >= 1_000_000_000:
+        sec, nsec = sec + 1, nsec - 1_000_000_000
+    return int(sec), nsec

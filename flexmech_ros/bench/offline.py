@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.errors import ConfigurationError
+from ..topics import stamp_parts
 from ..core.pid import DEFAULT_GAINS, MotorPids, per_motor
 from ..parameters import PLANT_PARAMETERS, check_parameters, plant_from_parameters
 from .judge import RunData, judge
@@ -65,10 +66,7 @@ class Measurements:
 def stamped(t):
     """``t`` [s] as a ROS time stamp carries it (whole seconds and nanoseconds) and a node
     reads it back (``sec + nanosec 1e-9``): a controller's ``dt`` from stamps, to the bit."""
-    sec = math.floor(t)
-    nsec = int(round((t - sec) * 1e9))
-    if nsec >= 1_000_000_000:
-        sec, nsec = sec + 1, nsec - 1_000_000_000
+    sec, nsec = stamp_parts(t)
     return sec + nsec * 1e-9
 
 

@@ -18,11 +18,8 @@ from ..core.pid import per_motor
 
 def to_stamp(t):
     """``builtin_interfaces/Time`` of ``t`` seconds."""
-    sec = math.floor(t)
-    nsec = int(round((t - sec) * 1e9))
-    if nsec >= 1_000_000_000:
-        sec, nsec = sec + 1, nsec - 1_000_000_000
-    return Time(sec=int(sec), nanosec=nsec)
+    sec, nsec = topics.stamp_parts(t)
+    return Time(sec=sec, nanosec=nsec)
 
 
 def from_stamp(stamp):
@@ -104,8 +101,8 @@ class SetpointSource:
     def _on_message(self, msg):
         values = [msg.data] if self.n == 1 else list(msg.data)
         if len(values) != self.n or not all(math.isfinite(v) for v in values):
-            self.node.get_logger().warning(f"{topics.SETPOINTS}: need {self.n} finite set-points (one per motor), "
-                                           f"got {values}: ignored", throttle_duration_sec=1.0)
+            self.node.get_logger().warning(f"{self.subscription[1]}: need {self.n} finite set-point(s), one per "
+                                           f"motor, got {values}: ignored", throttle_duration_sec=1.0)
             return
         self.external = [float(v) for v in values]
 

@@ -196,7 +196,7 @@ class RecorderNode(Node):
         #: The subscriptions, taken by a thread of their own (every waiting message at each
         #: wake-up: the executor's path cost 70 % of the recorder's CPU at 2500 messages/s)
         self.direct = DirectSubscriptions(self, name="recorder")
-        self._lock = threading.Lock()       # the writer: the taking thread and the timers
+        self._lock = threading.RLock()      # the writer and its counts: the taking thread, the timers
         self._fatal = None
         self.newest_source_ns = 0
         self.types = {}
@@ -308,9 +308,10 @@ class RecorderNode(Node):
         self._fatal = RecorderFull(f"recording stopped, the disk is full: {exc}; {self.summary()}")
 
     def summary(self):
-        counts = ", ".join(f"{k}: {v}" for k, v in self.writer.counts.items()) or "nothing"
-        lost = {k: g.missing for k, g in self.gaps.items() if g.missing}
-        blind = sorted(k for k, g in self.gaps.items() if g.unavailable or g.shared)
+        with self._lock:
+            counts = ", ".join(f"{k}: {v}" for k, v in self.writer.counts.items()) or "nothing"
+            lost = {k: g.missing for k, g in self.gaps.items() if g.missing}
+            blind = sorted(k for k, g in self.gaps.items() if g.unavailable or g.shared)
         text = f"recorded to {self.writer.path}: {counts}"
         text += f"; LOST (sequence gaps): {lost}" if lost else "; no gaps"
         return text + (f" (gap detection unavailable on {', '.join(blind)}: no sequence numbers, or "
@@ -327,15 +328,17 @@ class RecorderNode(Node):
             st.level, st.message = DiagnosticStatus.WARN, f"{lost} message(s) lost (sequence gaps)"
         else:
             st.level, st.message = DiagnosticStatus.OK, "recording"
-        st.values = [KeyValue(key=f"count {k}", value=str(v)) for k, v in self.writer.counts.items()] + [
-            KeyValue(key=f"lost {k}", value=str(g.missing)) for k, g in self.gaps.items()]
+        with self._lock:
+            st.values = [KeyValue(key=f"count {k}", value=str(v)) for k, v in self.writer.counts.items()] + [
+                KeyValue(key=f"lost {k}", value=str(g.missing)) for k, g in self.gaps.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(arr)
 
     def activity(self):
         """Messages taken so far (the drain at exit watches it)."""
-        return sum(self.writer.counts.values())
+        with self._lock:
+            return sum(self.writer.counts.values())
 
     def drained(self, since_ns):
         """Whether a message published after ``since_ns`` (wall clock) was taken: what waited in
