@@ -32,4 +32,4 @@ lqg_controller_node:
     measurement_timeout: 0.04          # no measurement for this long: ramp the torque to zero [s] (a loaded 2-core machine stalls 25-40 ms at times); a number, > 0 and <= 10
     ramp_time: 0.01                    # duration of that ramp [s]; a number, > 0 and <= 10
     resume_horizon: 0.5                # measurements back after a loss shorter than this [s]: the estimate is coasted through and control goes on; longer: restart from rest; a number, >= 0 and <= 60
-    qos_depth: 1000                    # history depth of the command publisher; an integer, >= 1 and <= 100000
+    qos_depth: 3000                    # history depth of the command publisher (a recorder stalled 6 s at 500 Hz loses nothing, as of the plant's topics); an integer, >= 1 and <= 100000

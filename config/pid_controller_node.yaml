@@ -15,5 +15,5 @@ pid_controller_node:
     setpoint: .nan                     # set-point [rad] (a restarted controller goes back to it); NaN: hold the first measurement; a number or a list of numbers (one per motor)
     step_size: 0.0                     # built-in profile: set-point step [rad] (0: none); a number or a list of numbers (one per motor), >= -1000 and <= 1000
     step_time: 1.0                     # built-in profile: step time after the first measurement [s]; a number, >= 0 and <= 1e+06
-    qos_depth: 1000                    # history depth of the command publisher (a recorder stalled 2 s at 500 Hz loses nothing); an integer, >= 1 and <= 100000
+    qos_depth: 3000                    # history depth of the command publisher (a recorder stalled 6 s at 500 Hz loses nothing, as of the plant's topics); an integer, >= 1 and <= 100000
     publish_state: false               # publish ~/controller_state (the loop-latency benchmark needs it); a boolean

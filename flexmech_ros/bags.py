@@ -259,8 +259,12 @@ class BagWriter:
             raise BagError(f"split_size >= 0 and chunk_size >= 1 bytes are required, got {split_size}, {chunk_size}")
         self.path = os.fspath(path)
         if os.path.lexists(self.path) and not (os.path.isdir(self.path) and not os.listdir(self.path)):
-            raise BagError(f"{self.path} exists and is not an empty directory; not overwriting it")
-        os.makedirs(self.path, exist_ok=True)
+            what = "a directory that is not empty" if os.path.isdir(self.path) else "not a directory"
+            raise BagError(f"{self.path} exists and is {what}; not overwriting it")
+        try:
+            os.makedirs(self.path, exist_ok=True)
+        except OSError as exc:
+            raise BagError(f"cannot create the bag directory {self.path}: {exc.strerror or exc}") from None
         # Room for the summary and metadata.yaml when the disk fills: freed then (and at close).
         self._reserve = os.path.join(self.path, RESERVE_NAME)
         try:

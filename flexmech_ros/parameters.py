@@ -73,6 +73,9 @@ class Param:
         return self._check_one(name, value)
 
     def _check_one(self, name, value):
+        if value is None:                       # rclpy's value of an empty list given on the command line
+            raise ConfigurationError(f"parameter {name} has no value (an empty list?): it must be {self.rule()}")
+
         def bad():
             return ConfigurationError(f"parameter {name} = {value!r} rejected: it must be {self.rule()}")
 

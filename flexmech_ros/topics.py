@@ -65,12 +65,8 @@ def setpoint_layout(joints):
     return MultiArrayLayout(dim=[MultiArrayDimension(label=",".join(joints), size=n, stride=n)])
 
 
-def stamp_parts(t):
-    """``(sec, nanosec)`` of a ROS time stamp of ``t`` [s] (nanoseconds rounded)."""
-    import math
-
-    sec = math.floor(t)
-    nsec = int(round((t - sec) * 1e9))
-    if nsec >= 1_000_000_000:
-        sec, nsec = sec + 1, nsec - 1_000_000_000
-    return int(sec), nsec
+def stamp_parts(t, epoch_ns=0):
+    """``(sec, nanosec)`` of the ROS time stamp ``epoch_ns`` [ns] + ``t`` [s], ``t`` rounded to
+    whole nanoseconds: stamps ``k dt`` apart are exactly ``dt`` apart in integers (a float sum
+    with today's epoch, 1.8e9 s, resolves only 0.24 us)."""
+    return divmod(int(epoch_ns) + round(t * 1e9), 1_000_000_000)

@@ -261,11 +261,13 @@ def test_refuses_existing_data_and_bad_input(tmp_path):
     full = tmp_path / "full"
     full.mkdir()
     (full / "keep.txt").write_text("data")
-    with pytest.raises(BagError, match="not an empty directory"):
+    with pytest.raises(BagError, match="exists and is a directory that is not empty; not overwriting it"):
         BagWriter(full)
     assert os.listdir(full) == ["keep.txt"] and (full / "keep.txt").read_text() == "data"
-    with pytest.raises(BagError, match="not an empty directory"):
+    with pytest.raises(BagError, match="exists and is not a directory; not overwriting it"):
         BagWriter(full / "keep.txt")
+    with pytest.raises(BagError, match="cannot create the bag directory .*: Not a directory"):
+        BagWriter(full / "keep.txt" / "run")
     (tmp_path / "empty").mkdir()
     w = BagWriter(tmp_path / "empty")
     with pytest.raises(BagError, match="not added"):

@@ -87,3 +87,6 @@ def test_a_per_motor_parameter_takes_one_value_or_a_list_each_checked():
             kp.check("kp", bad)
     with pytest.raises(ConfigurationError, match="rejected: it must be a number, >= 0"):
         PARAMETERS["step_time"].check("step_time", [1.0, 2.0])
+    with pytest.raises(ConfigurationError, match=r"parameter feedback_joint has no value \(an empty list\?\): it must "
+                                                 r"be a string or a list of strings"):
+        joint.check("feedback_joint", None)        # rclpy's value of -p feedback_joint:=[]

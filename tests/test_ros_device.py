@@ -224,6 +224,9 @@ def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
     bag = str(tmp_path / "stall")
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
         rec, _ = start_recorded_plant(group, bag)
+        pid = group.start("pid_controller_node", {"step_size": 0.02})
+        assert wait_for(lambda: "controlling" in pid.output(), 60), pid.output()
+        time.sleep(1.0)
         rec.signal(signal.SIGSTOP)
         time.sleep(5.0)
         rec.signal(signal.SIGCONT)
@@ -237,6 +240,9 @@ def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
         received = np.array([t for t, _ in data[topic]]) * 1e-9
         assert np.diff(received).max() > 4.0, f"{topic}: the stall is inside the recording"
         assert missing_stamps(st) == 0, f"{topic}: {missing_stamps(st)} lost in the stall"
+    ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in data["/joint_states"]])
+    assert set(np.diff(ns).tolist()) == {2_000_000}, "stamps exactly 2 ms apart, in integer nanoseconds"
+    assert len(data["/effort_controller/commands"]) > 2000, "the PID's commands, through the stall too"
 
 
 def test_a_stalled_plant_reports_the_stretch_once_and_then_is_ok_again(env, probe, tmp_path):

@@ -16,9 +16,10 @@ from ..core.errors import FlexmechError
 from ..core.pid import per_motor
 
 
-def to_stamp(t):
-    """``builtin_interfaces/Time`` of ``t`` seconds."""
-    sec, nsec = topics.stamp_parts(t)
+def to_stamp(t, epoch_ns=0):
+    """``builtin_interfaces/Time`` of ``t`` seconds after ``epoch_ns`` nanoseconds
+    (:func:`~flexmech_ros.topics.stamp_parts`)."""
+    sec, nsec = topics.stamp_parts(t, epoch_ns)
     return Time(sec=sec, nanosec=nsec)
 
 

@@ -71,7 +71,8 @@ PARAMETERS = {
     "resume_horizon": Param(0.5, "measurements back after a loss shorter than this [s]: the estimate is "
                                  "coasted through and control goes on; longer: restart from rest",
                             lo=0.0, hi=60.0),
-    "qos_depth": Param(1000, "history depth of the command publisher", lo=1, hi=100000),
+    "qos_depth": Param(3000, "history depth of the command publisher (a recorder stalled 6 s at 500 Hz "
+                             "loses nothing, as of the plant's topics)", lo=1, hi=100000),
 }
 
 

@@ -58,8 +58,8 @@ PARAMETERS = {
                                     "the first measurement", allow_nan=True, per_motor=True),
     "step_size": Param(0.0, "built-in profile: set-point step [rad] (0: none)", lo=-1e3, hi=1e3, per_motor=True),
     "step_time": Param(1.0, "built-in profile: step time after the first measurement [s]", lo=0.0, hi=1e6),
-    "qos_depth": Param(1000, "history depth of the command publisher (a recorder stalled 2 s at 500 Hz "
-                             "loses nothing)", lo=1, hi=100000),
+    "qos_depth": Param(3000, "history depth of the command publisher (a recorder stalled 6 s at 500 Hz "
+                             "loses nothing, as of the plant's topics)", lo=1, hi=100000),
     "publish_state": Param(False, "publish ~/controller_state (the loop-latency benchmark needs it)"),
 }
 

@@ -182,6 +182,7 @@ class PlantNode(Node):
         self._logged_error = None
         self._t_start = time.perf_counter()
         self.epoch = 0.0
+        self._epoch_ns = 0
         if self.get_parameter("use_sim_time").value and not self.sim_clock:
             self.get_logger().warning("use_sim_time has no effect on the plant: it is the time source "
                                       "(publish_clock:=true publishes simulated time on /clock)")
@@ -288,6 +289,7 @@ class PlantNode(Node):
         self.pacer = pacer
         self._t_start = time.perf_counter()
         self.epoch = 0.0 if self.sim_clock else time.time() - pacer.deadlines.lag()
+        self._epoch_ns = round(self.epoch * 1e9)   # stamps in integers: exactly dt apart
         pub_every = int(round(1.0 / (p["publish_rate"] * plant.dt)))
         el_every = pub_every * int(round(p["publish_rate"] / (p["elastic_rate"] or p["publish_rate"])))
         self._last_marker = -1.0
@@ -403,7 +405,7 @@ class PlantNode(Node):
         self._publish_setpoint(self.plant.t + pub_every * self.plant.dt)
 
     def _stamp(self, t=None):
-        return to_stamp(self.epoch + (self.plant.t if t is None else t))
+        return to_stamp(self.plant.t if t is None else t, self._epoch_ns)
 
     def _publish_setpoint(self, t):
         if self.pub_setpoint is None or t > self.player.scenario.duration + 1e-9:
