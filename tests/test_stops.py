@@ -127,7 +127,7 @@ def test_a_very_stiff_stop_holds_its_limit_and_never_adds_energy():
     # a rebound, not a stick: at t = 1 s, after the first impacts, most of the energy is there
     # (0.59-0.60 of it); what the 1 ms step takes out over the many impacts that follow depends
     # on their timing, which a change in the 12th digit moves (0.11-0.29 of it left at 3 s)
-    assert e[1000 - 301] > 0.4 * energy[300] and e[-1] > 0.05 * energy[300]
+    assert e[1000 - 301] > 0.5 * energy[300] and e[-1] > 0.05 * energy[300]
 
 
 def test_the_four_bar_survives_a_saturated_crank_against_its_rocker_stop():

@@ -749,12 +749,11 @@ def joint_pd_radius(model, *, kp, kd, q=None, rate=500.0, delay=0.001, dt_physic
     st = model.kin.solve(q)
     readout = JointReadout(mech)
     readout.read(st.r, np.zeros_like(st.r))                   # builds the joints' gather rows
-    joints = []
-    for k in range(mech.n_in):                                 # each motor's measured joint
-        rows = [j for j, (_, a, b, _) in enumerate(mech.joint_states) if mech.input_nodes[k] in (a, b)]
-        if not rows:
-            raise ConfigurationError(f"input {mech.input_names[k]!r} acts at no measured joint")
-        joints.append(rows[0])
+    names = [js[0] for js in mech.joint_states]
+    for name, joint in zip(mech.input_names, mech.motor_joints):   # each motor's measured joint
+        if joint is None:
+            raise ConfigurationError(f"input {name!r} acts at no measured joint")
+    joints = [names.index(joint) for joint in mech.motor_joints]
     W = np.hstack([model.P, st.S])
     Jw = readout._gather[joints] @ W                           # joint angles per (u, q)
     Hp, Hv = np.zeros((mech.n_in, 2 * n)), np.zeros((mech.n_in, 2 * n))

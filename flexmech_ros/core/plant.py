@@ -377,8 +377,6 @@ class Plant:
         self.joint_inputs = np.array([[1.0 if mech.input_nodes[k] in (a, b) else 0.0
                                        for k in range(mech.n_in)] for _, a, b, _ in js]).reshape(
                                            len(js), mech.n_in)
-        #: The measured joint at each input (its motor's shaft), in input order.
-        self.motor_joints = mech.motor_joints
         #: The nodal DOFs (with their signs) each of the model's inputs (motors, then stops)
         #: turns: for their work (a few scalars: faster than a product of small arrays).
         self._load_terms = [[(int(d), float(col[d])) for d in np.flatnonzero(col)]
