@@ -96,3 +96,29 @@ def test_the_papers_path_never_meets_the_limit():
     pid.reset()
     run(plant, lambda t, p: pid.update(0.0, p.q, p.dt), 2.0)
     assert plant.model_limit_events == 0 and abs(plant.q) < 0.3
+
+
+def test_a_deformed_state_no_other_chart_holds_passes_a_charts_end_at_speed():
+    """An unstable controller (a PD on the shaft encoder, kp 2, kd 0.1) had pumped the crank's
+    vibration to a 0.39 rad turn of its hub against its ERLS at 117 rad/s. No other chart holds
+    so deformed a state (a turn of 0.1 rad is enough: their ERLS lie 0.1-0.6 m from this one's),
+    so the plant stays in its chart to its
+    end, and the step leaves the term table. The rigid retry stepped in the chart it started in,
+    where even a quarter step left the table at that rate: the plant faulted on "q = ... is
+    outside the term table of this chart". The retry chooses its chart first."""
+    plant = Plant(command_timeout=100)
+    chart = plant.atlas.charts[plant.sim.chart]
+    m = chart.model
+    x = np.zeros_like(plant.sim.x)
+    x[m.n + m.n_u] = chart.q_hi - 0.002                 # 2 mrad before the chart's end
+    x[m.n_u] = 117.0                                   # turning towards it at 117 rad/s
+    x[m.n + list(m.mech.independent_dofs).index(2)] = 0.2    # theta(1): the crank's hub, turned
+    plant.sim.set_state(x, chart=chart.index)
+    assert all(plant.atlas.convert(x, chart.index, k) is None
+               for k in range(len(plant.atlas.charts)) if k != chart.index)
+    plant._read()
+    plant._watch_restart()
+    plant.step()
+    assert plant.status == "running" and plant.faults == 0, plant.error
+    assert plant.sim.chart != chart.index and "diverged" in plant.model_limit
+    assert abs(plant.qd - 117.0) < 5.0                 # the rigid motion kept

@@ -638,6 +638,9 @@ class Plant:
         for parts in (1, RIGID_SPLIT):     # in parts, the chart may change between them
             self.sim.set_state(rigid, chart=chart_before)
             try:
+                if self.atlas is not None:    # a state too deformed for another chart may have
+                    chart, y = self.atlas.select(chart_before, rigid)     # held on to its end
+                    self.sim.set_state(y, chart=chart)
                 for _ in range(parts):
                     self.sim.step(v, None if parts == 1 else self.dt / parts)
                 return None
