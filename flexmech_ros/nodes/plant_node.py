@@ -5,7 +5,9 @@ Topics and services are relative (``-r __ns:=/r1`` moves them all); the contract
 
 - subscribes ``effort_controller/commands`` (``std_msgs/Float64MultiArray``, one torque
   [N m] per input of the mechanism, in YAML order; best effort, keep last: reliable and
-  best-effort publishers both match);
+  best-effort publishers both match). The physics thread takes the commands itself at
+  each step boundary (the executor never sees that subscription): a command applies from
+  the step after the boundary it was taken at, as a drive latches its current-loop input;
 - publishes, as a rig's drives and sensors would: ``joint_states`` (the measured joints:
   with the ideal sensors every joint named in the YAML, exactly; with a rig's sensors the
   joints with an encoder, from its latest reading; effort = the motor torque),
@@ -27,8 +29,7 @@ Topics and services are relative (``-r __ns:=/r1`` moves them all); the contract
 publication (the first command after it; one command per ``joint_states`` message), or after
 ``lockstep_timeout`` (counted in the diagnostics); stamps are simulated time, ``/clock`` is
 published. A run is then deterministic: the same stamps and payloads every time. In lockstep
-the physics thread takes the commands itself (the executor never sees that subscription), and
-publishes ``joint_states`` and ``ground_truth/erls`` first, ``/clock`` last; a command that
+the physics thread waits for the answer, and publishes ``joint_states`` and ``ground_truth/erls`` first, ``/clock`` last; a command that
 arrives before a publication answers nothing (``lockstep_extra_commands``, counted when the
 next publication is armed, and checked: a malformed one is rejected and reported as any); a
 malformed command is no answer (the plant waits on for a valid one, up to the timeout).
@@ -142,18 +143,17 @@ class PlantNode(Node):
         self._publish_robot_description()
         self._tf = self._tf_publisher()
         command_qos = QoSProfile(depth=p["command_depth"], reliability=ReliabilityPolicy.BEST_EFFORT)
-        self._command_handle = self._wait_set = None
-        if self.lockstep:
-            # The physics thread takes the commands itself (:meth:`_await_answer`): the same
-            # subscription of this node, outside the executor (its wake-up, wait-set rebuild and
-            # hand-over to this thread cost more than the controller's answer)
-            check_is_valid_msg_type(Float64MultiArray)        # imports its type support
-            with self.handle:
-                self._command_handle = _rclpy.Subscription(self.handle, Float64MultiArray, topics.COMMANDS,
-                                                           command_qos.get_c_qos_profile())
-            self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
-        else:
-            self.create_subscription(Float64MultiArray, topics.COMMANDS, self._on_command, command_qos)
+        # The physics thread takes the commands itself, at each step boundary (:meth:`_step`; in
+        # lockstep :meth:`_await_answer`): the same subscription of this node, outside the
+        # executor. The executor's path (a wake-up, a wait set rebuilt from every entity of the
+        # node, a task, the lock) cost more than the step, and its thread held the GIL the
+        # physics thread waited for: with the rig's sensors and a 1 kHz controller the step took
+        # 490 us in the node against 90 us offline.
+        check_is_valid_msg_type(Float64MultiArray)            # imports its type support
+        with self.handle:
+            self._command_handle = _rclpy.Subscription(self.handle, Float64MultiArray, topics.COMMANDS,
+                                                       command_qos.get_c_qos_profile())
+        self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle) if self.lockstep else None
         self.command_topic = self.resolve_topic_name(topics.COMMANDS)
         self.lockstep_timeouts = 0
         self.lockstep_extra_commands = 0
@@ -212,6 +212,7 @@ class PlantNode(Node):
         sensors = self.plant.sensors
         self.pub_encoders = self.pub_strain = None
         self.pub_accel = {}
+        self._reading_msgs = {}
         if sensors is None:
             return
         if sensors.encoders:
@@ -325,6 +326,9 @@ class PlantNode(Node):
     def _step(self):
         """One physics step with the requests, the scenario's events and the sensors' readings."""
         plant = self.plant
+        if not self.lockstep:                # the commands that arrived since the last step
+            while (msg := self._take_command()) is not None:
+                self._on_command(msg)
         t0 = time.perf_counter()
         with self._lock:
             while self._requests:
@@ -363,7 +367,7 @@ class PlantNode(Node):
             time.sleep(0.01)
 
     def _take_command(self):
-        """Lockstep: the next command waiting in the subscription's queue, or None."""
+        """The next command waiting in the subscription's queue, or None."""
         with self._command_handle:
             taken = self._command_handle.take_message(Float64MultiArray, False)
         return None if taken is None else taken[0]
@@ -422,22 +426,34 @@ class PlantNode(Node):
         else:
             self.pub_setpoint.publish(Float64MultiArray(layout=self._setpoint_layout, data=value.tolist()))
 
-    def _publish_reading(self, r):
-        stamp = self._stamp(r.stamp)
-        if r.kind == "accel":
-            msg = Imu()
-            msg.header.stamp, msg.header.frame_id = stamp, self.frame_prefix + r.names[0]
-            msg.orientation_covariance[0] = -1.0             # no orientation estimate
-            msg.linear_acceleration.x, msg.linear_acceleration.y = float(r.value[0]), float(r.value[1])
-            if r.angular_rate is None:
-                msg.angular_velocity_covariance[0] = -1.0
+    def _reading_message(self, r):
+        """The message for readings of ``r``'s kind and sensors: made once, then reused (a
+        publication serializes it at once; building a ``JointState`` or an ``Imu`` cost as
+        much as publishing it: 8-12 us each, measured)."""
+        key = (r.kind, tuple(r.names))
+        msg = self._reading_msgs.get(key)
+        if msg is None:
+            if r.kind == "accel":
+                msg = Imu()
+                msg.header.frame_id = self.frame_prefix + r.names[0]
+                msg.orientation_covariance[0] = -1.0             # no orientation estimate
+                if r.angular_rate is None:
+                    msg.angular_velocity_covariance[0] = -1.0     # no gyro
             else:
+                msg = JointState()
+                msg.name = list(r.names)
+            self._reading_msgs[key] = msg
+        return msg
+
+    def _publish_reading(self, r):
+        msg = self._reading_message(r)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = topics.stamp_parts(r.stamp, self._epoch_ns)
+        if r.kind == "accel":
+            msg.linear_acceleration.x, msg.linear_acceleration.y = float(r.value[0]), float(r.value[1])
+            if r.angular_rate is not None:
                 msg.angular_velocity.z = float(r.angular_rate)
             self.pub_accel[r.names[0]].publish(msg)
-            return
-        msg = JointState()
-        msg.header.stamp, msg.name = stamp, list(r.names)
-        if r.kind == "encoders":
+        elif r.kind == "encoders":
             msg.position, msg.velocity = _doubles(r.position), _doubles(r.velocity)
             self._encoder_latest.update(zip(r.names, zip(r.position.tolist(), r.velocity.tolist())))
             self.pub_encoders.publish(msg)
