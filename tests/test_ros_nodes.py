@@ -160,6 +160,7 @@ def test_bad_commands_rejected_and_plant_keeps_running(env, probe, tmp_path):
         assert plant.alive()
         _, d = diagnostics_values(diag)
         assert int(d["commands_accepted"]) >= 1 and d["fault"] == ""
+        assert "must hold 1 value(s)" in d["last_rejection"], d     # kept after its reports
         plant.stop()
         log = plant.output()
         assert "command rejected: command must be finite" in log, log

@@ -167,7 +167,7 @@ class PlantNode(Node):
         self.pacer = None
         self.wrong_type = []
         self._last_rejection = ""
-        self._model_limit_seen = 0
+        self._model_limit_seen = self._rejected_seen = 0
         self._stretch_seen = 0.0  # stretched_s at the last diagnostics
         self._step_us = np.zeros(10000)
         self._answer_us = np.zeros(10000)      # lockstep: wait for the controller's answer
@@ -678,9 +678,10 @@ class PlantNode(Node):
         self._stretch_seen = d["stretched_s"]
         if self.wrong_type:
             warn.append(f"publishers of the wrong type on {self.command_topic}: {d['wrong_type_publishers']}")
-        if self._last_rejection:
-            warn.append(f"{self.commands_rejected} command(s) rejected, last: {self._last_rejection}")
-            self._last_rejection = ""
+        if self.commands_rejected > self._rejected_seen:       # the last one stays in the values
+            warn.append(f"{self.commands_rejected - self._rejected_seen} command(s) rejected since the "
+                        f"last report ({self.commands_rejected} in all), last: {self._last_rejection}")
+            self._rejected_seen = self.commands_rejected
         if d["model_limit_events"] > self._model_limit_seen:
             warn.append(f"beyond the model's range {d['model_limit_events'] - self._model_limit_seen} "
                         f"time(s) since the last report, last at {d['model_limit']}")
