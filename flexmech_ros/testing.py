@@ -15,7 +15,8 @@ loopback), and returns the :class:`~flexmech_ros.bench.report.Report`: ``passed`
 given by a bare name is one of the package's (``config/scenarios/<name>``). Lockstep is the
 default in tests: the verdict does not depend on the machine's load. Every process the run
 starts is stopped when it returns (or fails: a controller that does not start raises
-:class:`~flexmech_ros.bench.harness.ControllerError`).
+:class:`~flexmech_ros.bench.harness.ControllerError`, a bag that misses the scenario's start
+:class:`~flexmech_ros.bench.harness.RecordingError`).
 """
 
 import os

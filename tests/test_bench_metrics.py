@@ -208,3 +208,19 @@ def test_every_metric_has_a_kind_unit_and_definition():
     for name, metric in METRICS.items():
         assert metric.kind in ("step", "joint", "vibration") and metric.unit, name
         assert len(metric.definition) > 20, name
+
+
+def test_a_bag_that_misses_the_scenarios_start_is_not_judged():
+    """An outside trial's real-time run passed falsely: its bag began at t = 2.474 s, after the
+    set-point step (the recorder had matched the plant's topics late)."""
+    from flexmech_ros.bench import RecordingError, RunData
+    from flexmech_ros.bench.harness import recorded_from_start
+
+    def run(t0):
+        t = t0 + 0.002 * np.arange(100)
+        return RunData(t=t, joints={"crank_joint": np.zeros(100)}, effort={}, t_el=t, q=np.zeros((100, 1)),
+                       u=np.zeros((100, 3)), torque_limit=2.0)
+
+    assert recorded_from_start(run(0.0), "bag").t[0] == 0.0
+    with pytest.raises(RecordingError, match="the recording starts at t = 2.474 s of the scenario"):
+        recorded_from_start(run(2.474), "bag")

@@ -79,6 +79,21 @@ def test_lockstep_is_bit_identical_twice_and_equals_the_offline_run(flexmech_sce
     assert a.results[-1].name == "plant_faults" and a.results[-1].passed
 
 
+def test_a_real_time_run_is_recorded_from_its_first_step(flexmech_scenario, short):
+    """In real time (no lockstep) the plant of a scenario waits for its topics' subscribers
+    before its first step: an outside trial's run had started stepping 2.4 s before the
+    recorder's subscriptions matched, and passed falsely without its set-point step."""
+    from flexmech_ros.bags import iter_messages
+
+    report = flexmech_scenario(short, PID, lockstep=False)
+    assert report.mode == "real-time"
+    stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for topic, _, m in iter_messages(report.info["bag"])
+              if topic == "/ground_truth/joint_states"]
+    assert stamps[0] == 0.0 and len(stamps) >= 450, (stamps[:3], len(stamps))
+    rise = next(r for r in report.results if r.name.startswith("rise_time"))
+    assert 0.0 < rise.value < 0.2, rise                     # the step at 0.2 s was seen
+
+
 def test_the_pid_node_on_each_motor_of_the_arm_equals_the_offline_run(flexmech_scenario, tmp_path):
     """Two motors over topics: the set-points on ``setpoints`` (in the YAML's input order,
     labelled), one PID per motor on ``joint_states``, the lockstep run equal to the offline one."""

@@ -12,7 +12,7 @@ No module imports rclpy at import time::
     from flexmech_ros.bench import PidController, load_scenario, run_offline
 """
 
-from .harness import ControllerError, run_controller
+from .harness import ControllerError, RecordingError, run_controller
 from .judge import RunData, judge, measure, run_from_bag, transverse_displacement
 from .metrics import (METRICS, Criterion, Metric, Result, evaluate, reach_time,
                       residual_vibration, step_response, torque_usage, tracking)
@@ -22,7 +22,8 @@ from .report import Report, write_report
 from .scenario import SCHEMA, Scenario, Setpoints, load_scenario, resolve_path
 
 __all__ = ["METRICS", "SCHEMA", "ControllerError", "Criterion", "Measurements", "Metric", "PidController",
-           "Report", "Result", "RunData", "Scenario", "ScenarioPlayer", "Setpoints", "controller_class",
-           "evaluate", "judge", "load_scenario", "measure", "reach_time", "residual_vibration",
-           "resolve_path", "run_from_bag", "run_offline", "scenario_plant", "step_response",
-           "run_controller", "torque_usage", "tracking", "transverse_displacement", "write_report"]
+           "RecordingError", "Report", "Result", "RunData", "Scenario", "ScenarioPlayer", "Setpoints",
+           "controller_class", "evaluate", "judge", "load_scenario", "measure", "reach_time",
+           "residual_vibration", "resolve_path", "run_from_bag", "run_offline", "scenario_plant",
+           "step_response", "run_controller", "torque_usage", "tracking", "transverse_displacement",
+           "write_report"]

@@ -35,10 +35,17 @@ START_TIMEOUT = 60.0
 FIRST_COMMAND_TIMEOUT = 10.0
 #: How often the harness takes its messages [s].
 PROBE_PERIOD = 0.02
+#: The bag must hold the plant's state from at most this simulated time on [s] (its first
+#: publication is at t = 0), or the run is not judged.
+RECORDING_START = 0.05
 
 
 class ControllerError(ConfigurationError):
     """The controller under test did not start, exited early, or never published a command."""
+
+
+class RecordingError(ConfigurationError):
+    """The bag misses the scenario's start: the run cannot be judged."""
 
 
 def _controller_command(command):
@@ -160,7 +167,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     rtf = sim_run / t_run if sim_run > 0.1 * scenario.duration else summary.get("real_time_factor_total")
     if "commands_accepted" in summary:         # its count at its end (the diagnostics' may be older)
         commands = summary["commands_accepted"] + summary.get("commands_rejected", 0)
-    run = run_from_bag(bag, torque_limit=params["torque_limit"])
+    run = recorded_from_start(run_from_bag(bag, torque_limit=params["torque_limit"]), bag)
     run.faults = faults
     run = _trim(run, scenario.duration)
     values, results = judge(scenario, run, mech)
@@ -176,6 +183,18 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     write_report(report, out_dir, run, scenario, mech)
     report.info["report_s"] = round(time.monotonic() - t_wall0 - wall, 2)
     return report
+
+
+def recorded_from_start(run, bag):
+    """``run`` (:class:`~flexmech_ros.bench.judge.RunData`) if its bag holds the plant's state from
+    the scenario's start (within :data:`RECORDING_START`); else :class:`RecordingError`: a run
+    judged without its first seconds (the set-point step in them) would pass falsely."""
+    if run.t[0] > RECORDING_START:
+        raise RecordingError(
+            f"the recording starts at t = {run.t[0]:.3f} s of the scenario: the recorder missed its "
+            f"start (its subscriptions matched the plant's topics too late), so the run is not judged; "
+            f"the bag is kept in {bag}")
+    return run
 
 
 def _trim(run, duration):

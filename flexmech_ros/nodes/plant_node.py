@@ -81,8 +81,9 @@ LOCKSTEP_SETPOINT_LEAD = 2e-3
 #: A scenario's set-point is published when it changes, and unchanged once per this much
 #: simulated time [s] (for a controller that joins late).
 SETPOINT_REFRESH = 1.0
-#: Lockstep: wall time [s] the first publication waits for its topics' subscribers.
-LOCKSTEP_MATCH_WAIT = 3.0
+#: Lockstep or a scenario: wall time [s] the first step waits for its topics' subscribers and a
+#: command publisher.
+MATCH_WAIT = 3.0
 #: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
 SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "model_limit_events", "commands_accepted",
                 "commands_rejected", "watchdog_trips", "stretched_s", "lockstep_timeouts",
@@ -285,6 +286,8 @@ class PlantNode(Node):
     # -- physics thread ----------------------------------------------------------------------
     def _run(self, stopping):
         plant, p = self.plant, self.params
+        if self.lockstep or self.player is not None:
+            self._await_subscribers(stopping)     # before the clock starts: nothing to catch up
         pacer = Pacer(plant.dt / p["real_time_factor"], p["overload_policy"], p["max_burst"],
                       p["max_lag"] / p["real_time_factor"])
         self.pacer = pacer
@@ -294,8 +297,6 @@ class PlantNode(Node):
         pub_every = int(round(1.0 / (p["publish_rate"] * plant.dt)))
         el_every = pub_every * int(round(p["publish_rate"] / (p["elastic_rate"] or p["publish_rate"])))
         self._last_marker = -1.0
-        if self.lockstep:
-            self._await_subscribers(stopping)
         self._publish_setpoint(plant.t)
         self._arm_answer()
         self._publish_state()
@@ -354,15 +355,17 @@ class PlantNode(Node):
             self._publish_markers()
 
     def _await_subscribers(self, stopping):
-        """Lockstep: the first publication waits (at most :data:`LOCKSTEP_MATCH_WAIT`) until
-        every state, sensor and set-point topic has a subscriber: a recorder started before
-        the plant matches its publishers a moment after they appear, and a lockstep run must
-        be recorded from its first step."""
+        """Lockstep, or a scenario: the first step waits (at most :data:`MATCH_WAIT`) until
+        every state, sensor and set-point topic has a subscriber and the commands a publisher.
+        A recorder started before the plant matches its publishers a moment after they appear
+        (2.4 s later on a loaded machine, in an outside trial: a real-time scenario run then
+        lost its step), and a scenario must be recorded from its first step."""
         pubs = [self.pub_joints, self.pub_gt_joints, self.pub_erls, self.pub_elastic, self.pub_setpoint,
                 self.pub_encoders, self.pub_strain, *self.pub_accel.values()]
-        end = time.perf_counter() + LOCKSTEP_MATCH_WAIT
+        end = time.perf_counter() + MATCH_WAIT
         while not stopping.is_set() and time.perf_counter() < end:
-            if all(p.get_subscription_count() > 0 for p in pubs if p is not None):
+            if all(p.get_subscription_count() > 0 for p in pubs if p is not None) \
+                    and self.count_publishers(self.command_topic) > 0:
                 return
             time.sleep(0.01)
 
