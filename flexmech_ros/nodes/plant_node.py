@@ -688,6 +688,7 @@ class PlantNode(Node):
         if d["model_limit_events"] > self._model_limit_seen:
             warn.append(f"beyond the model's range {d['model_limit_events'] - self._model_limit_seen} "
                         f"time(s) since the last report, last at {d['model_limit']}")
+            self.get_logger().warning(warn[-1])        # in the log too, once per report at most
             self._model_limit_seen = d["model_limit_events"]
         if d["fault"]:
             st.level, st.message = DiagnosticStatus.ERROR, d["fault"] + " (call ~/reset)"
