@@ -29,10 +29,13 @@ Topics and services are relative (``-r __ns:=/r1`` moves them all); the contract
 publication (the first command after it; one command per ``joint_states`` message), or after
 ``lockstep_timeout`` (counted in the diagnostics); stamps are simulated time, ``/clock`` is
 published. A run is then deterministic: the same stamps and payloads every time. In lockstep
-the physics thread waits for the answer, and publishes ``joint_states`` and ``ground_truth/erls`` first, ``/clock`` last; a command that
-arrives before a publication answers nothing (``lockstep_extra_commands``, counted when the
-next publication is armed, and checked: a malformed one is rejected and reported as any); a
-malformed command is no answer (the plant waits on for a valid one, up to the timeout).
+the physics thread waits for the answer, and publishes ``joint_states`` and
+``ground_truth/erls`` first, ``/clock`` last; a command that arrives before a publication
+answers nothing (``lockstep_extra_commands``, counted when the next publication is armed,
+and checked: a malformed one is rejected and reported as any); a malformed command is no
+answer (the plant waits on for a valid one, up to the timeout). In lockstep, and with a
+``scenario``, the first step waits (at most 3 s) until every published topic has a
+subscriber and the commands a publisher: a scenario is recorded from its first step.
 
 The device never falls silent: running, watchdog, paused or faulted, the physics thread
 keeps simulated time going and publishes at the configured rates; a fault holds the
@@ -129,6 +132,7 @@ class PlantNode(Node):
         self.pub_erls = self.create_publisher(JointState, topics.GT_ERLS, state_qos)
         self.pub_elastic = self.create_publisher(JointState, topics.GT_ELASTIC, state_qos)
         self._sensor_publishers(state_qos)
+        self._state_msgs = None                   # made at the first publication, then reused
         self.pub_setpoint = None
         self._last_setpoint = self._setpoint_changed = None
         self._setpoint_sent = 0.0
@@ -474,26 +478,23 @@ class PlantNode(Node):
                 time.sleep(wait)
             self._setpoint_changed = None
         m = plant.measurements()
-        stamp = self._stamp()
-        gt = JointState()
-        gt.header.stamp = stamp
-        gt.name = plant.joint_names
+        if self._state_msgs is None:
+            self._state_msgs = self._make_state_messages()
+        js, gt, erls, el, clock = self._state_msgs
+        sec, nsec = topics.stamp_parts(plant.t, self._epoch_ns)
+        for msg in (js, gt, erls, el):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+        clock.clock.sec, clock.clock.nanosec = sec, nsec
         gt.position = _doubles(m["joint_position"])
         gt.velocity = _doubles(m["joint_velocity"])
         gt.effort = _doubles(plant.joint_inputs @ (plant.tau + plant.disturbance))
-        js = JointState()
-        js.header.stamp = stamp
         effort = plant.joint_inputs @ plant.motor_torque
         if self.pub_encoders is not None:
-            js.name = list(self._encoder_latest)
             js.position = _doubles([pos for pos, _ in self._encoder_latest.values()])
             js.velocity = _doubles([vel for _, vel in self._encoder_latest.values()])
             js.effort = _doubles(effort[self._encoder_joints])
         else:
-            js.name, js.position, js.velocity, js.effort = gt.name, gt.position, gt.velocity, _doubles(effort)
-        erls = JointState()
-        erls.header.stamp = stamp
-        erls.name = plant.erls_names
+            js.position, js.velocity, js.effort = gt.position, gt.velocity, _doubles(effort)
         erls.position = _doubles(m["erls_position"])
         erls.velocity = _doubles(m["erls_velocity"])
         # what controllers answer first (the sensors' readings of the step are out already):
@@ -502,19 +503,16 @@ class PlantNode(Node):
         # the tick, in Python, before the measurement it answers: measured 0.1-0.7 ms a cycle)
         clock_first = self.pub_clock is not None and not self.lockstep
         if clock_first:
-            self.pub_clock.publish(Clock(clock=stamp))
+            self.pub_clock.publish(clock)
         self.pub_joints.publish(js)
         self.pub_erls.publish(erls)
         self.pub_gt_joints.publish(gt)
         if elastic:
-            el = JointState()
-            el.header.stamp = stamp
-            el.name = self._elastic_names
             el.position = _doubles(m["u"])
             el.velocity = _doubles(m["ud"])
             self.pub_elastic.publish(el)
         if self.pub_clock is not None and not clock_first:
-            self.pub_clock.publish(Clock(clock=stamp))
+            self.pub_clock.publish(clock)
         now = time.perf_counter()
         if not self.sim_clock:
             self._stamp_lag_us[self._n_pub % self._stamp_lag_us.size] = (
@@ -524,6 +522,19 @@ class PlantNode(Node):
             self._pub_period_us[self._n_periods % self._pub_period_us.size] = (now - self._last_pub) * 1e6
             self._n_periods += 1
         self._last_pub = now
+
+    def _make_state_messages(self):
+        """``joint_states``, ``ground_truth/joint_states``, ``ground_truth/erls``,
+        ``ground_truth/elastic_displacements`` and ``/clock`` messages, their names set once
+        and reused at every publication (a publication serializes at once; the names of the
+        elastic state, three per node, are checked string by string when set)."""
+        plant = self.plant
+        js, gt, erls, el = JointState(), JointState(), JointState(), JointState()
+        gt.name = plant.joint_names
+        js.name = list(self._encoder_latest) if self.pub_encoders is not None else gt.name
+        erls.name = plant.erls_names
+        el.name = self._elastic_names
+        return js, gt, erls, el, Clock()
 
     def _publish_markers(self):
         plant = self.plant
