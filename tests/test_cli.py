@@ -47,6 +47,54 @@ def test_linearize_writes_state_space(tmp_path, suffix):
     assert "shaft_angle" in names and "s_x(7)" in names
 
 
+def test_simulate_keeps_its_tables_and_a_second_run_is_the_first_to_the_bit(tmp_path):
+    """``simulate`` stores the table nodes it filled (only those) and a repeated run reads them:
+    the same CSV byte for byte, whether a step's cells were filled during it or read (a step
+    that fills cells runs in Python, then compiled again), and nothing computed the second time."""
+    import os
+
+    env = dict(os.environ, FLEXMECH_CACHE_DIR=str(tmp_path / "cache"))
+    runs = []
+    for name in ("cold.csv", "kept.csv"):
+        r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "simulate", "--experiment", "E1",
+                            "--t-end", "1", "--elements", "8,8,8", "--out", str(tmp_path / name)],
+                           capture_output=True, text=True, timeout=300, env=env)
+        assert r.returncode == 0, r.stderr
+        runs.append((tmp_path / name).read_bytes())
+        entries = os.listdir(tmp_path / "cache")
+    assert runs[0] == runs[1]
+    assert len(entries) == 1, entries                  # one case, its entry replaced in place
+    size = sum(os.path.getsize(os.path.join(tmp_path / "cache", entries[0], f))
+               for f in os.listdir(tmp_path / "cache" / entries[0]))
+    assert size < 5e6, size                            # the filled nodes, not the whole grid
+
+
+def test_kept_tables_fill_only_what_they_lack(tmp_path, monkeypatch):
+    from flexmech_ros.core import cache
+    from flexmech_ros.core.dynamics import FlexibleModel
+    from flexmech_ros.core.mechanism import load_mechanism
+    from flexmech_ros.core.tables import TermTable
+
+    monkeypatch.setenv("FLEXMECH_CACHE_DIR", str(tmp_path))
+    model = FlexibleModel(load_mechanism(None))
+    key = cache.cache_key("test-kept", 1)
+    first = TermTable(model)
+    with cache.kept_tables(key, (first,)):
+        a = first.at(0.31)
+    computed = []
+    second = TermTable(model)
+    monkeypatch.setattr(second, "_compute", lambda q: computed.append(q) or TermTable._compute(second, q))
+    with cache.kept_tables(key, (second,)):
+        b = second.at(0.31)                            # its cell: read
+        assert computed == []
+        second.at(1.5)                                 # another: filled now
+        assert len(computed) == 2
+    np.testing.assert_array_equal(a.Minv, b.Minv)
+    third = TermTable(model)
+    with cache.kept_tables(key, (third,)):
+        assert len(third) == len(second) > len(first)  # the entry grew with the second run
+
+
 def test_simulate_writes_the_spec_columns(tmp_path):
     path = tmp_path / "run.csv"
     r = flexmech("simulate", "--experiment", "E3", "--t-end", "0.3", "--out", str(path))

@@ -1,4 +1,5 @@
-"""On-disk cache of the plant's tables, keyed by the mechanism, the mesh and the model code.
+"""On-disk cache of the tables (the plant's, ``flexmech simulate``'s), keyed by the mechanism,
+the mesh and the model code.
 
 Location: ``$FLEXMECH_CACHE_DIR``, else ``$XDG_CACHE_HOME/flexmech_ros``, else
 ``~/.cache/flexmech_ros``. An entry is a folder of ``.npy`` files (memory-mapped when read);
@@ -83,22 +84,27 @@ def load(key):
         return None
 
 
-def save(key, arrays):
+def save(key, arrays, replace=False):
     """Store ``arrays`` under ``key`` atomically (written to a temporary folder, then renamed:
-    a reader sees the whole entry or none)."""
+    a reader sees the whole entry or none). An entry already there stays, unless ``replace``:
+    it is then renamed away and removed (a process that mapped its files keeps reading them)."""
     import shutil
 
     folder = cache_dir()
     tmp = os.path.join(folder, f".{key}.{os.getpid()}.tmp")
+    old = os.path.join(folder, f".{key}.{os.getpid()}.old")
     try:
         os.makedirs(tmp, exist_ok=True)
         for name, value in arrays.items():
             np.save(os.path.join(tmp, f"{name}.npy"), np.ascontiguousarray(value))
+        if replace and os.path.isdir(_entry(key)):
+            os.rename(_entry(key), old)
         os.rename(tmp, _entry(key))            # fails if another process stored it first
     except OSError:
         pass                                   # a cache that cannot be written only costs time
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def build_tables(key, tables):
@@ -115,3 +121,35 @@ def build_tables(key, tables):
     if key is not None:
         save(key, {f"t{j}_{k}": v for j, table in enumerate(tables) for k, v in table.arrays().items()})
     return False
+
+
+class kept_tables:
+    """``with kept_tables(key, tables):`` lazily filled ``tables`` (as :func:`build_tables`'s),
+    their filled nodes from the entry under ``key`` and the rest filled as needed (never
+    frozen), stored back on leaving when the run filled new ones, their filled nodes only
+    (``flexmech simulate``: a run visits part of the range; the next run of the same case
+    computes nothing it has). ``key`` None: nothing kept."""
+
+    def __init__(self, key, tables):
+        self.key, self.tables = key, tables
+        self._before = 0
+
+    def __enter__(self):
+        if self.key is None:
+            return self
+        stored = load(self.key)
+        if stored is not None:
+            parts = [{k[len(f"t{j}_"):]: v for k, v in stored.items() if k.startswith(f"t{j}_")}
+                     for j in range(len(self.tables))]
+            for table, part in zip(self.tables, parts):
+                if len(part) > 1 and len(table) == 0:     # stores beside the slots; a table
+                    table.restore_filled(part)            # of this process keeps its own
+        self._before = sum(len(table) for table in self.tables)
+        return self
+
+    def __exit__(self, *exc):
+        if self.key is not None and sum(len(table) for table in self.tables) > self._before \
+                and all(len(table) for table in self.tables):
+            save(self.key, {f"t{j}_{k}": v for j, table in enumerate(self.tables)
+                            for k, v in table.filled_arrays().items()}, replace=True)
+        return False

@@ -302,10 +302,24 @@ def simulate(experiment, *, model_kind="nonlinear", feedback="q", elements=None,
         x_final = X[-1]
     else:
         integ = ExponentialIntegrator(system, dt)
-        x_final = run_fixed_step(integ, parts["x0"], schedule, t_end, on_sample, progress=progress)
+        with _kept_tables(experiment, parts, integ, feedback, dt):
+            x_final = run_fixed_step(integ, parts["x0"], schedule, t_end, on_sample, progress=progress)
     columns = COLUMNS + (ENERGY_COLUMNS if energy else ())
     return SimulationResult(experiment, model_kind, np.array(rows), x_final, parts["tau_e"],
                             columns)
+
+
+def _kept_tables(experiment, parts, integ, feedback, dt):
+    """The run's term and propagator tables, the nodes an earlier run of the same case filled
+    read from the disk cache and the new ones stored back (:class:`~.cache.kept_tables`): a
+    repeated ``simulate`` computes no node it has. None of them for the linear model."""
+    from . import cache as disk
+
+    table, props = parts["system"].table, integ.propagators
+    key = None if table is None or props is None else disk.cache_key(
+        "simulate-tables", parts["model"].mech.description, dataclasses.asdict(experiment), feedback,
+        parts["tau_e"], dt, table.grid.key())
+    return disk.kept_tables(key, (table, props))
 
 
 def _simulate_over_charts(experiment, parts, *, dt, t_end, feedback, cache, progress):

@@ -154,6 +154,16 @@ class ExponentialIntegrator:
             x_new = self._compiled.step(x, v)
             if x_new is not None:
                 return x_new
+            # the Python step fills the cells it needs; then the compiled step again, so that
+            # a step gives the same state whether its cells were filled before or not (a
+            # simulate run from kept tables is the run that filled them, to the bit)
+            x_py = self._tabulated_step(x, v, h)
+            x_new = self._compiled.step(x, v)
+            return x_py if x_new is None else x_new
+        return self._tabulated_step(x, v, h)
+
+    def _tabulated_step(self, x, v, h):
+        """The step on the tables in Python (filling the cells it needs)."""
         system, rot, props = self.system, self.system.rotation, self.propagators
         qi = system.q_index
         f = system.rhs(x, v)

@@ -208,6 +208,26 @@ class _NodeTable:
         self._filled = bytearray(arrays["filled"].tobytes())
         self.freeze()
 
+    def filled_arrays(self):
+        """The filled slots (``slots``) and their values in each store: :meth:`arrays` of a
+        table filled in part, without its empty slots."""
+        slots = np.flatnonzero(np.frombuffer(bytes(self._filled), dtype=np.uint8))
+        out = {f"store{i}": st[slots] for i, st in enumerate(self._stores or [])}
+        out["slots"] = slots
+        return out
+
+    def restore_filled(self, arrays):
+        """Put the slots of :meth:`filled_arrays` (same grid and shapes) into this table; the
+        others are filled as needed."""
+        slots, n = arrays["slots"], len(arrays) - 1
+        if self._stores is None:
+            self._stores = [np.empty((self._n_slots,) + arrays[f"store{i}"].shape[1:],
+                                     dtype=arrays[f"store{i}"].dtype) for i in range(n)]
+        for i in range(n):
+            self._stores[i][slots] = arrays[f"store{i}"]
+        for s in slots.tolist():
+            self._filled[s] = 1
+
 
 #: Cubic Hermite basis on [0, 1] for (value a, dq*slope a, value b, dq*slope b), by power of t.
 _HERMITE = np.array([[1.0, 0.0, -3.0, 2.0], [0.0, 1.0, -2.0, 1.0],
