@@ -224,3 +224,20 @@ def test_a_bag_that_misses_the_scenarios_start_is_not_judged():
     assert recorded_from_start(run(0.0), "bag").t[0] == 0.0
     with pytest.raises(RecordingError, match="the recording starts at t = 2.474 s of the scenario"):
         recorded_from_start(run(2.474), "bag")
+
+
+def test_a_real_time_run_that_fell_behind_is_reported_so():
+    """An outside trial's controller ran at 0.81x real time and passed its plant-faults criterion
+    as if it had been tested in real time: the verdict now says so."""
+    from flexmech_ros.bench import Report
+    from flexmech_ros.bench.harness import slow_run_warnings
+    from flexmech_ros.bench.metrics import Result
+
+    assert slow_run_warnings(0.99, 1.0, {}) == [] and slow_run_warnings(None, 1.0, {}) == []
+    assert slow_run_warnings(0.49, 0.5, {}) == []              # as fast as asked
+    warnings = slow_run_warnings(0.81, 1.0, {"stretched_s": 0.96})
+    assert warnings and "0.81x real time (0.96 s of simulated time stretched)" in warnings[0]
+    report = Report("step", "ctl", "real-time", [Result("plant_faults", 0.0, "== 0", True)],
+                    info={"warnings": warnings})
+    lines = report.summary().splitlines()
+    assert lines[-2].startswith("WARNING: the plant ran at 0.81x") and lines[-1].startswith("PASSED")

@@ -35,6 +35,9 @@ START_TIMEOUT = 60.0
 FIRST_COMMAND_TIMEOUT = 10.0
 #: How often the harness takes its messages [s].
 PROBE_PERIOD = 0.02
+#: A real-time run slower than this fraction of its real-time factor is reported as not tested
+#: in real time.
+SLOW_RUN = 0.95
 #: The bag must hold the plant's state from at most this simulated time on [s] (its first
 #: publication is at t = 0), or the run is not judged.
 RECORDING_START = 0.05
@@ -60,9 +63,9 @@ def _controller_command(command):
 def _tail(path, n=1500):
     try:
         with open(path, encoding="utf-8", errors="replace") as fh:
-            return fh.read()[-n:]
+            return fh.read()[-n:] or "(empty)"
     except OSError:
-        return ""
+        return "(none)"
 
 
 def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain_id=None, progress=None,
@@ -114,9 +117,10 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         say(f"controller started: {' '.join(argv)} (ROS_DOMAIN_ID={domain}, DDS on loopback)")
         if not wait_for(lambda: probe.command_publishers() > 0 or ctrl.poll() is not None, start_timeout) \
                 or ctrl.poll() is not None:
-            raise ControllerError(
-                f"the controller {'exited (code %s)' % ctrl.returncode if ctrl.poll() is not None else 'has no publisher'}"
-                f" on {probe.command_topic} within {start_timeout:g} s; its log ({ctrl_log}):\n{_tail(ctrl_log)}")
+            what = (f"exited (code {ctrl.returncode}) before it had a publisher" if ctrl.poll() is not None
+                    else "has no publisher")
+            raise ControllerError(f"the controller {what} on {probe.command_topic} within {start_timeout:g} s; "
+                                  f"its log ({ctrl_log}):\n{_tail(ctrl_log)}")
         plant = group.start("plant_node", plant_params)
         if not wait_for(lambda: probe.sim_time is not None or not plant.alive(), start_timeout) or not plant.alive():
             raise ConfigurationError(f"the plant did not start:\n{plant.output()[-1500:]}")
@@ -172,6 +176,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     run = _trim(run, scenario.duration)
     values, results = judge(scenario, run, mech)
     wall = time.monotonic() - t_wall0
+    warnings = [] if lockstep else slow_run_warnings(rtf, params["real_time_factor"], summary)
     report = Report(scenario=scenario.name, controller=" ".join(argv), mode="lockstep" if lockstep else "real-time",
                     results=results, path=os.path.abspath(scenario_path),
                     info={"duration_s": scenario.duration, "wall_time_s": round(wall, 2),
@@ -179,10 +184,20 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                           "real_time_factor": None if rtf is None else round(rtf, 3), "commands": commands,
                           "plant_exit_code": plant_code, "recorder_exit_code": rec_code,
                           **{f"plant_{k}" if not k.startswith("lockstep") else k: v for k, v in summary.items()},
-                          "ros_domain_id": domain, "bag": os.path.abspath(bag)})
+                          "ros_domain_id": domain, "bag": os.path.abspath(bag), "warnings": warnings})
     write_report(report, out_dir, run, scenario, mech)
     report.info["report_s"] = round(time.monotonic() - t_wall0 - wall, 2)
     return report
+
+
+def slow_run_warnings(rtf, requested, summary):
+    """A real-time run's warnings: the plant slower than :data:`SLOW_RUN` of the ``requested``
+    real-time factor (``rtf`` measured, ``summary`` the plant's exit summary) did not test the
+    loop in real time (an outside trial's controller answered 63 % of its measurements at 0.81x)."""
+    if rtf is None or rtf >= SLOW_RUN * requested:
+        return []
+    return [f"the plant ran at {rtf:.2f}x real time ({summary.get('stretched_s', 0.0):g} s of simulated time "
+            "stretched): the loop was not tested in real time; run it on a quieter machine, or with --lockstep"]
 
 
 def recorded_from_start(run, bag):

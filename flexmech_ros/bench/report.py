@@ -49,6 +49,7 @@ class Report:
         for r in self.results:
             lines.append(f"  {'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  {_fmt(r.value):>11} "
                          f"{_unit(r.name):<6} {r.bound}")
+        lines += [f"WARNING: {w}" for w in self.info.get("warnings", [])]
         n_fail = len(self.failed)
         lines.append(f"{'PASSED' if not n_fail else 'FAILED'}: {len(self.results) - n_fail} of "
                      f"{len(self.results)} criteria met" + (f"; failed: {', '.join(r.name for r in self.failed)}"
@@ -118,7 +119,8 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
     with open(os.path.join(out_dir, "report.md"), "w") as fh:
         fh.write(f"# Scenario `{report.scenario}`: {'PASSED' if report.passed else 'FAILED'}\n\n"
                  f"Controller: `{report.controller}`, mode: {report.mode}\n\n"
-                 f"| criterion | value | unit | bound | verdict |\n|---|---|---|---|---|\n{rows}\n\n{info}\n")
+                 f"| criterion | value | unit | bound | verdict |\n|---|---|---|---|---|\n{rows}\n\n"
+                 + "".join(f"**Warning:** {w}\n\n" for w in report.info.get("warnings", [])) + f"{info}\n")
     cases = []
     for r in report.results:
         body = "" if r.passed else (f"<failure message={quoteattr(f'{_fmt(r.value)} {_unit(r.name)}, bound {r.bound}')}>"

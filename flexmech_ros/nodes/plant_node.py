@@ -185,7 +185,7 @@ class PlantNode(Node):
         self._n_timed = 0
         self._window = collections.deque(maxlen=1000)   # (wall [s], simulated [s]) per diagnostics tick
         self._logged_error = None
-        self._t_start = time.perf_counter()
+        self._t_start = math.inf                  # when stepping starts (set by the physics thread)
         self.epoch = 0.0
         self._epoch_ns = 0
         if self.get_parameter("use_sim_time").value and not self.sim_clock:
@@ -360,12 +360,13 @@ class PlantNode(Node):
 
     def _await_subscribers(self, stopping):
         """Lockstep, or a scenario: the first step waits (at most :data:`MATCH_WAIT`) until
-        every state, sensor and set-point topic has a subscriber and the commands a publisher.
+        every state, sensor, set-point and clock topic has a subscriber and the commands a
+        publisher.
         A recorder started before the plant matches its publishers a moment after they appear
         (2.4 s later on a loaded machine, in an outside trial: a real-time scenario run then
         lost its step), and a scenario must be recorded from its first step."""
         pubs = [self.pub_joints, self.pub_gt_joints, self.pub_erls, self.pub_elastic, self.pub_setpoint,
-                self.pub_encoders, self.pub_strain, *self.pub_accel.values()]
+                self.pub_encoders, self.pub_strain, *self.pub_accel.values(), self.pub_clock]
         end = time.perf_counter() + MATCH_WAIT
         while not stopping.is_set() and time.perf_counter() < end:
             if all(p.get_subscription_count() > 0 for p in pubs if p is not None) \
@@ -625,8 +626,9 @@ class PlantNode(Node):
         plant = self.plant
         now = time.perf_counter()
         self._window.append((now, plant.t))
-        # the sample nearest to 1 s ago (at least 0.5 s: the timer may tick late or early)
-        old = [w for w in self._window if now - w[0] >= 0.5]
+        # the sample nearest to 1 s ago (at least 0.5 s: the timer may tick late or early), taken
+        # since stepping started (a scenario's plant waits for its subscribers first)
+        old = [w for w in self._window if now - w[0] >= 0.5 and w[0] >= self._t_start]
         w0 = min(old, key=lambda w: abs(now - w[0] - 1.0)) if old else None
         window_rtf = (plant.t - w0[1]) / (now - w0[0]) if w0 else float("nan")
         pacer = self.pacer
