@@ -73,8 +73,7 @@ def main(argv=None):
     suite = SensorSuite.from_yaml(RIG, plant.mech, plant.dt)
     figures["SensorSuite.update (rig)"] = _per_call(
         lambda k: suite.update((k + 1) * plant.dt, kin), n, r, lambda: suite.reset(kin))
-    b, bd, rr = plant._kin
-    state = (rr, b, bd, plant._pos, plant._vel, plant.x, plant.tau, plant.disturbance,
+    state = (plant._jet, plant._pos, plant._vel, plant.x, plant.tau, plant.disturbance,
              plant.atlas.systems[plant.sim.chart].table.kernels)
     figures["SensorSuite.sense (rig, state)"] = _per_call(
         lambda k: suite.sense((k + 1) * plant.dt, *state), n, r, lambda: suite.reset(kin))

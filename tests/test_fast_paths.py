@@ -327,8 +327,7 @@ def test_a_sensor_that_does_not_sample_makes_no_call_and_needs_no_accelerations(
                                                              "rate": 500.0}]},
                         plant.mech, plant.dt)
     suite.reset(plant.kinematics(accelerations=True))
-    b, bd, r = plant._kin
-    state = (r, b, bd, plant._pos, plant._vel, plant.x, plant.tau, plant.disturbance, None)
+    state = (plant._jet, plant._pos, plant._vel, plant.x, plant.tau, plant.disturbance, None)
     # without a table: the steps where the IMU samples need the kinematics, the others not
     assert suite.sense(1 * plant.dt, *state) == []
     assert suite.sense(2 * plant.dt, *state) is None and suite._step == 1, "nothing changed"

@@ -379,6 +379,18 @@ def zoh_step(Ad, Bd, cd, x, v, max2, out):
 
 
 @_jit
+def _accelerations(jet, qd, qdd, x_dot, dofmap, out):
+    """``b_ddot = S q_ddot + dS/dq q_dot^2 + P u_ddot`` into ``out`` from the rows ``S``,
+    ``dS/dq`` of ``jet`` (:func:`nodal_kinematics`) and the state derivative ``x_dot``."""
+    for i in range(out.shape[0]):
+        d = dofmap[i]
+        udd = 0.0
+        if d >= 0:
+            udd = x_dot[d]
+        out[i] = jet[1, i] * qdd + jet[2, i] * qd * qd + udd
+
+
+@_jit
 def nodal_kinematics(x, x_dot, values, slopes, filled, grid, dims, dofmap, out):
     """Nodal kinematics of the state ``x`` from its term table into the rows of ``out``.
 
@@ -393,17 +405,16 @@ def nodal_kinematics(x, x_dot, values, slopes, filled, grid, dims, dofmap, out):
     if s0 < 0:
         return 1
     _cell_jet(values, slopes, s0, t, grid[1], dims[12], out)
-    qd, qdd = x[nu], x_dot[nu]
-    accelerations = out.shape[0] > 5
+    qd = x[nu]
     for i in range(out.shape[1]):
         d = dofmap[i]
-        u, ud, udd = 0.0, 0.0, 0.0
+        u, ud = 0.0, 0.0
         if d >= 0:
-            u, ud, udd = x[n + d], x[d], x_dot[d]
+            u, ud = x[n + d], x[d]
         out[3, i] = out[0, i] + u
         out[4, i] = out[1, i] * qd + ud
-        if accelerations:
-            out[5, i] = out[1, i] * qdd + out[2, i] * qd * qd + udd
+    if out.shape[0] > 5:
+        _accelerations(out, qd, x_dot[nu], x_dot, dofmap, out[5])
     return OK
 
 
@@ -683,37 +694,39 @@ def sense_kin(k, r, u, bd, bdd, pos, vel, ibuf, fbuf, out):
 
 
 @_jit
-def sense_state(k, r, b, bd, pos, vel, x, tau, disturbance, values, slopes, filled, grid, dims,
-                dofmap, ibuf, fbuf, out):
-    """:func:`sense_kin` from the plant's state: ``u = b - r``, and, when an accelerometer
-    samples, ``bdd`` from the state derivative under ``tau + disturbance``
-    (:func:`state_derivative`, :func:`nodal_kinematics` on the term table, as
-    :meth:`~flexmech_ros.core.plant.Plant.kinematics`); :data:`SENSE_NO_CELL` when its cell is
-    not filled."""
+def sense_state(k, jet, pos, vel, x, tau, disturbance, values, slopes, filled, grid, dims, dofmap,
+                ibuf, fbuf, out):
+    """:func:`sense_kin` from the plant's state and its nodal kinematics ``jet`` (shape (5,
+    n_full), rows ``r``, ``S``, ``dS/dq``, ``b``, ``b_dot``, as :func:`nodal_kinematics` gives
+    them): ``u = b - r``, and, when an accelerometer samples, ``b_ddot = S q_ddot + dS/dq
+    q_dot^2 + P u_ddot`` from the state derivative under ``tau + disturbance``
+    (:func:`state_derivative` on the term table, the arithmetic of :func:`nodal_kinematics`);
+    :data:`SENSE_NO_CELL` when its cell is not filled."""
     gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval = \
         _sense_unpack(ibuf, fbuf)
     need = np.zeros(3, np.int64)
     status = _sense_check(k, gi, noise.shape[0], fval.shape[0], need)
     if status < 0:
         return status
-    nf = r.shape[0]
+    nf = jet.shape[1]
+    r, bd = jet[0], jet[4]
     gt = np.empty((gdofs.shape[0], 1))
     at = np.empty((adofs.shape[0], 3))
     if need[1] != 0 or need[2] != 0:
         u = np.empty(nf)
         for i in range(nf):
-            u[i] = b[i] - r[i]
+            u[i] = jet[3, i] - r[i]
         if need[2] != 0:
             v = np.empty(tau.shape[0])
             for i in range(tau.shape[0]):
                 v[i] = tau[i] + disturbance[i]
-            x_dot = np.empty(2 * dims[4])
+            n = dims[4]
+            x_dot = np.empty(2 * n)
             if state_derivative(x, v, values, slopes, filled, grid, dims, x_dot) != OK:
                 return SENSE_NO_CELL
-            jet = np.empty((6, nf))
-            if nodal_kinematics(x, x_dot, values, slopes, filled, grid, dims, dofmap, jet) != OK:
-                return SENSE_NO_CELL
-            accel_truth(r, u, jet[5], bd, adofs, aw, gravity, at)
+            bdd = np.empty(nf)
+            _accelerations(jet, x[dims[5]], x_dot[dims[5]], x_dot, dofmap, bdd)
+            accel_truth(r, u, bdd, bd, adofs, aw, gravity, at)
         if need[1] != 0:
             strain_truth(r, u, gdofs, gw, gt)
     return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
@@ -1256,7 +1269,7 @@ def _warm_sensors():
     ibuf = np.zeros(SENSE_HEADER + 1, i8)         # no groups, no channels: misc only
     ibuf[H_BLOCK] = 1
     sense_kin(1, vec, vec, vec, vec, vec, vec, ibuf, np.zeros(4), np.zeros(0))
-    sense_state(1, vec, vec, vec, vec, vec, np.zeros(2), vec, vec, *cell[:3], cell[3], cell[4],
+    sense_state(1, np.zeros((5, 1)), vec, vec, np.zeros(2), vec, vec, *cell[:3], cell[3], cell[4],
                 np.zeros(1, i8), ibuf, np.zeros(4), np.zeros(0))
 
 
@@ -1373,6 +1386,7 @@ class TermKernels:
         self.geometric = model.geometric
         self.n_state = 2 * model.n
         self._bound = None
+        self._sense_tables = (None, None)
 
     def _stores(self):
         """``(values, slopes, filled)`` of the table, or None (not compiled, nothing filled)."""
@@ -1386,6 +1400,16 @@ class TermKernels:
             # the fill mask is a view of the table's bytearray: cells filled later are seen
             b = self._bound = (values, slopes, np.frombuffer(t._filled, dtype=np.uint8), t._stores)
         return b
+
+    def sense_tables(self):
+        """The table arguments of :func:`sense_state` (values, slopes, filled, grid, dims,
+        dofmap), or None (not compiled, nothing filled, geometric stiffening)."""
+        b = None if self.geometric else self._stores()
+        if b is None:
+            return None
+        if self._sense_tables[0] is not b:
+            self._sense_tables = (b, (b[0], b[1], b[2], self.grid, self.dims, self.dofmap))
+        return self._sense_tables[1]
 
     def nodal(self, x, x_dot=None):
         """:func:`nodal_kinematics`: shape (5, n_full), or (6, n_full) with ``x_dot``; or None."""

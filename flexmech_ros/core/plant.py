@@ -745,16 +745,20 @@ class Plant:
         """The sensors' readings at the end of the step: from the state in one compiled call
         (:meth:`~flexmech_ros.core.sensors.SensorSuite.sense`, nothing at a step where no sensor
         samples or releases), else from :meth:`kinematics`."""
-        b, bd, r = self._kin
-        table = None if self.atlas is None else self.atlas.systems[self.sim.chart].table.kernels
-        stops = self.sim.stops
+        jet, stops = self._jet, self.sim.stops
+        if jet is None:                            # several coordinates: no table, no S
+            b, bd, r = self._kin
+            zero = np.zeros_like(r)
+            jet, table = np.array((r, zero, zero, b, bd)), None
+        else:
+            table = None if self.atlas is None else self.atlas.systems[self.sim.chart].table.kernels
         if stops is None:                          # the kernel adds them: nothing allocated
             tau, disturbance = self.tau, self.disturbance
         else:                                      # the model's inputs: the stops' follow
             tau = np.concatenate([self.tau, stops.torque])
             disturbance = np.concatenate([self.disturbance, np.zeros(len(stops.torque))])
-        out = self.sensors.sense(self.t, r, b, bd, self._pos, self._vel, self.sim.x, tau,
-                                 disturbance, table)
+        out = self.sensors.sense(self.t, jet, self._pos, self._vel, self.sim.x, tau, disturbance,
+                                 table)
         return self.sensors.update(self.t, self.kinematics()) if out is None else out
 
     @property
@@ -781,7 +785,9 @@ class Plant:
         return out
 
     def _read(self):
-        self._kin = self._nodal()
+        x = self.x
+        jet = self._jet = self._nodal_jet(x)
+        self._kin = self.sim.system.nodal_state(x) if jet is None else (jet[3], jet[4], jet[0])
         self._pos, self._vel = self.readout.read(*self._kin[:2])
 
     def _deflection_before(self):
@@ -854,13 +860,16 @@ class Plant:
         """``(b, b_dot, r)``: deformed nodal positions and velocities, ERLS positions (of the
         present state, or of ``x`` in ``chart``)."""
         x = self.x if x is None else x
-        chart = self.sim.chart if chart is None else chart
+        jet = self._nodal_jet(x, chart)
+        return self.sim.system.nodal_state(x) if jet is None else (jet[3], jet[4], jet[0])
+
+    def _nodal_jet(self, x, chart=None):
+        """Rows ``r``, ``S``, ``dS/dq``, ``b``, ``b_dot`` of the state ``x`` (in ``chart``) from the
+        term table (:meth:`~flexmech_ros.core.tables.TermTable.nodal`); None with several free
+        coordinates (no table)."""
         if self.atlas is not None:
-            return self.atlas.nodal_state(chart, x)
-        if self._several:
-            return self.sim.system.nodal_state(x)
-        kin = self.table.nodal(x)
-        return kin[3], kin[4], kin[0]
+            return self.atlas.systems[self.sim.chart if chart is None else chart].table.nodal(x)
+        return None if self._several else self.table.nodal(x)
 
     def kinematics(self, accelerations=None):
         """The nodal kinematics the sensors read: ``r``, ``u``, ``b``, ``bd``, ``bdd`` (full nodal

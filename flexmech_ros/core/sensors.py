@@ -29,10 +29,10 @@ Conventions
   name)``, so adding, removing or reordering sensors leaves the others' noise unchanged.
 """
 
-import dataclasses
 import heapq
 import itertools
 import math
+import typing
 
 import numpy as np
 
@@ -71,9 +71,8 @@ class SensorUsageError(FlexmechError, RuntimeError):
     """The suite was updated before :meth:`SensorSuite.reset`, or twice at one step."""
 
 
-@dataclasses.dataclass(frozen=True)
-class Reading:
-    """Readings of one kind taken at one instant.
+class Reading(typing.NamedTuple):
+    """Readings of one kind taken at one instant (immutable).
 
     Attributes
     ----------
@@ -101,22 +100,9 @@ class Reading:
     angular_rate: float = None
 
 
-_new, _set = object.__new__, object.__setattr__
-
-
-def _fields(kind, names):
-    """A Reading's fields (``__dict__``) but its stamp and values."""
-    return {"kind": kind, "stamp": None, "names": names, "position": None, "velocity": None,
-            "value": None, "angular_rate": None}
-
-
-def _reading(kind, stamp, names, position=None, velocity=None, value=None, angular_rate=None):
-    """``Reading(...)`` without the frozen dataclass's per-field ``__setattr__`` calls (the
-    same object, a fifth of the cost: a step makes several)."""
-    r = _new(Reading)
-    _set(r, "__dict__", {"kind": kind, "stamp": stamp, "names": names, "position": position,
-                         "velocity": velocity, "value": value, "angular_rate": angular_rate})
-    return r
+#: ``_new(Reading, fields)``: a Reading from its seven fields without the keyword handling of
+#: ``Reading(...)`` (a step makes several).
+_new = tuple.__new__
 
 
 def _items(config, key):
@@ -416,10 +402,10 @@ class SensorSuite:
                     cf[c0 + i, kernels.F_ENC, 1:] = g.res[i], g.span[i]
                     ring = max(ring, ch.window + 1)
             self._rows.append(slice(c0, c0 + n))
-            #: The fields of the group's Reading and its sensors; accelerometers: of each, and
+            #: The names of the group's Reading and its sensors; accelerometers: of each, and
             #: whether it has a gyro.
-            self._builders.append((_fields(KINDS[g.kind], g.names), n) if g.kind < 2 else
-                                  [(_fields("accel", [ch.name]), ch.gyro) for ch in g.channels])
+            self._builders.append((g.names, n) if g.kind < 2 else
+                                  [([ch.name], ch.gyro) for ch in g.channels])
             c0, col = c0 + n, col + n * w
         #: Samples waiting for their release: per group a ring of ``slots`` (grows when full).
         slots = max([g.lag // g.every + 2 for g in groups], default=1)
@@ -618,12 +604,15 @@ class SensorSuite:
                 for r in self._readings(step * self.dt, kind, [
                     (self._groups[gi], self._groups[gi].release(v)) for *_, gi, v in items])]
 
-    def sense(self, t, r, b, bd, joint_position, joint_velocity, x, tau, disturbance, table):
+    def sense(self, t, jet, joint_position, joint_velocity, x, tau, disturbance, table):
         """:meth:`update` from a plant's state, in one compiled call
-        (:func:`~flexmech_ros.core.kernels.sense_state`): ``u = b - r`` and, when an
-        accelerometer samples, ``bdd`` from the state derivative under ``tau + disturbance``
-        on the term table's kernels ``table`` (:class:`~flexmech_ros.core.kernels.TermKernels`),
-        as :meth:`~flexmech_ros.core.plant.Plant.kinematics` computes it.
+        (:func:`~flexmech_ros.core.kernels.sense_state`): ``jet`` holds the nodal kinematics of
+        the state (shape (5, n_full), rows ``r``, ``S``, ``dS/dq``, ``b``, ``b_dot``, as
+        :meth:`~flexmech_ros.core.tables.TermTable.nodal` gives them; the rows ``S`` and
+        ``dS/dq`` are read only with ``table``), ``u = b - r`` and, when an accelerometer
+        samples, ``bdd`` from the state derivative under ``tau + disturbance`` on the term
+        table's kernels ``table`` (:class:`~flexmech_ros.core.kernels.TermKernels`), as
+        :meth:`~flexmech_ros.core.plant.Plant.kinematics` computes it.
 
         Returns
         -------
@@ -641,16 +630,12 @@ class SensorSuite:
         if k < (self._first(k) if self._next is None else self._next):
             self._step = k
             return []
-        stores = None if table is None or table.geometric else table._bound
-        if stores is None or stores[3] is not table.table._stores:
-            stores = None if table is None or table.geometric else table._stores()
-        if stores is not None:
-            tables = (stores[0], stores[1], stores[2], table.grid, table.dims, table.dofmap)
-        elif self._needs_bdd(k):
-            return None
-        else:
+        tables = None if table is None else table.sense_tables()
+        if tables is None:
+            if self._needs_bdd(k):
+                return None
             tables = self._no_table
-        args = (k, r, b, bd, joint_position, joint_velocity, x, tau, disturbance, *tables)
+        args = (k, jet, joint_position, joint_velocity, x, tau, disturbance, *tables)
         out = np.empty(self._out_size)
         status = kernels.sense_state(*args, self._ibuf, self._fbuf, out)
         if status < 0:
@@ -710,7 +695,7 @@ class SensorSuite:
 
     def _built(self, out, n):
         """The Readings of the ``n`` records of the last compiled step, values in ``out``."""
-        recs, dt, groups = self._recs[:n].tolist(), self.dt, self._groups
+        recs, dt, groups, builders = self._recs[:n].tolist(), self.dt, self._groups, self._builders
         readings = []
         i = 0
         while i < n:
@@ -724,26 +709,19 @@ class SensorSuite:
                         -1, groups[jj].width)) for _, _, jj, aa in recs[i:e]])
             elif kind == 2:
                 stamp = s * dt
-                for fields, gyro in self._builders[j]:
-                    d = fields.copy()     # kind, names, ... of this accelerometer
-                    d["stamp"], d["names"], d["value"] = stamp, d["names"][:], out[at:at + 2]
-                    if gyro:
-                        d["angular_rate"] = out.item(at + 2)
-                    r = _new(Reading)
-                    _set(r, "__dict__", d)
-                    readings.append(r)
+                for names, gyro in builders[j]:
+                    readings.append(_new(Reading, ("accel", stamp, names[:], None, None,
+                                                   out[at:at + 2],
+                                                   out.item(at + 2) if gyro else None)))
                     at += 3
+            elif kind == 0:
+                names, m = builders[j]
+                readings.append(_new(Reading, ("encoders", s * dt, names[:], out[at:at + 2 * m:2],
+                                               out[at + 1:at + 2 * m:2], None, None)))
             else:
-                fields, m = self._builders[j]
-                d = fields.copy()
-                d["stamp"], d["names"] = s * dt, d["names"][:]
-                if kind == 0:
-                    d["position"], d["velocity"] = out[at:at + 2 * m:2], out[at + 1:at + 2 * m:2]
-                else:
-                    d["value"] = out[at:at + m]
-                r = _new(Reading)
-                _set(r, "__dict__", d)
-                readings.append(r)
+                names, m = builders[j]
+                readings.append(_new(Reading, ("strain", s * dt, names[:], None, None,
+                                               out[at:at + m], None)))
             i = e
         return readings
 
@@ -757,10 +735,10 @@ class SensorSuite:
             names, sensors = [names[i] for i in order], [sensors[i] for i in order]
             v = np.concatenate([v for _, v in released])[order]
         if kind == 0:
-            return [_reading("encoders", stamp, names, position=v[:, 0], velocity=v[:, 1])]
+            return [Reading("encoders", stamp, names, position=v[:, 0], velocity=v[:, 1])]
         if kind == 1:
-            return [_reading("strain", stamp, names, value=v[:, 0])]
-        return [_reading("accel", stamp, [s.name], value=row[:2],
+            return [Reading("strain", stamp, names, value=v[:, 0])]
+        return [Reading("accel", stamp, [s.name], value=row[:2],
                          angular_rate=float(row[2]) if s.gyro else None)
                 for s, row in zip(sensors, v)]
 
