@@ -31,7 +31,6 @@ Example: python exudyn_arm.py --elements 8,8 --h 2e-5 --t-end 0.5 --eigen 6 --ou
 """
 
 import argparse
-import math
 import sys
 import time
 
