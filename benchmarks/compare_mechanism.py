@@ -6,7 +6,8 @@ Writes the mechanism as JSON (the joints' positions at its reference configurati
 masses, rotors and inputs), runs ``benchmarks/exudyn_mechanism.py`` on it with
 ``--exudyn-python`` (a Python that has Exudyn 1.13; it is not a dependency), and the same
 mechanism in flexmech_ros (``Plant``, undamped, no gravity, the torques given per step). Each
-input gets ``+TAU`` on [0, 0.1) s and ``-TAU`` on [0.1, 0.2) s, then nothing. Prints both sets of
+input gets ``+TAU`` on [0, 0.1) s and ``-TAU`` on [0.1, 0.2) s, then nothing (or the pulses of
+``--pulse``). Prints both sets of
 frequencies and, per signal, the largest pointwise difference over the run divided by the
 signal's peak: every input's shaft angle (the rotation of the section it drives, from its
 start) and every link's midspan deflection (the midspan node's offset from the chord of the
@@ -41,7 +42,7 @@ def _plant(config, elements, dt=1e-3):
     return Plant(mechanism=mech, command_timeout=1e3, torque_limit=100.0, dt=dt, initial_q=q0)
 
 
-def description(plant, taus):
+def description(plant, taus, pulse=PULSE):
     """The JSON model of :mod:`exudyn_mechanism` for ``plant``'s mechanism at its start."""
     mech, desc = plant.mech, plant.mech.description
     if mech.gravity_on or mech.alpha or mech.beta:
@@ -68,11 +69,11 @@ def description(plant, taus):
                             for ri in desc.get("rotary_inertias", [])],
         "inputs": [{**link_end(i), "reaction": link_end(i["reaction"]) if i.get("reaction") else None}
                    for i in desc["inputs"]],
-        "pulses": [[t0, t1, [sign * tau for tau in taus]] for t0, t1, sign in PULSE],
+        "pulses": [[t0, t1, [sign * tau for tau in taus]] for t0, t1, sign in pulse],
     }
 
 
-def ours(plant, taus, t_end):
+def ours(plant, taus, t_end, pulse=PULSE):
     """Columns as exudyn_mechanism.py writes them, every 1 ms."""
     mech, every = plant.mech, int(round(1e-3 / plant.dt))
     picks = [(link.name, k, nodes[k]) for link, nodes in zip(mech.links, mech.link_nodes)
@@ -83,7 +84,7 @@ def ours(plant, taus, t_end):
             b = plant.kinematics(accelerations=False)["b"]
             rows.append([plant.t] + [b[3 * n + c] for _, _, n in picks for c in range(3)])
         t = (k + 0.5) * plant.dt
-        sign = next((s for t0, t1, s in PULSE if t0 <= t < t1), 0.0)
+        sign = next((s for t0, t1, s in pulse if t0 <= t < t1), 0.0)
         plant.step(torque=[sign * tau for tau in taus])
     cols = ["t"] + [f"{name}_{k}_{c}" for name, k, _ in picks for c in ("x", "y", "phi")]
     return cols, np.array(rows)
@@ -114,6 +115,8 @@ def main(argv=None):
     p.add_argument("--config", default=os.path.join(config_dir(), "two_link_arm.yaml"))
     p.add_argument("--elements", type=int, default=8, help="elements per link (even)")
     p.add_argument("--torque", default="0.05,0.02", help="pulse amplitude per input [N m]")
+    p.add_argument("--pulse", action="append", metavar="T0,T1,SCALE",
+                   help="the torques TAU x SCALE on [T0, T1) s instead of the two pulses (repeatable)")
     p.add_argument("--h", default="5e-6", help="Exudyn's step [s]")
     p.add_argument("--t-end", type=float, default=0.5)
     p.add_argument("--dt", type=float, default=1e-3, help="flexmech_ros's step [s] (divides 1 ms)")
@@ -124,7 +127,8 @@ def main(argv=None):
     taus = [float(v) for v in args.torque.split(",")]
     if len(taus) != plant.mech.n_in:
         raise SystemExit(f"--torque needs {plant.mech.n_in} values, one per input")
-    model = description(plant, taus)
+    pulse = PULSE if not args.pulse else [tuple(float(v) for v in s.split(",")) for s in args.pulse]
+    model = description(plant, taus, pulse)
     with tempfile.TemporaryDirectory() as tmp:
         path, out = os.path.join(tmp, "model.json"), os.path.join(tmp, "exudyn.csv")
         with open(path, "w", encoding="utf-8") as fh:
@@ -143,13 +147,14 @@ def main(argv=None):
                   count=6)["frequencies_hz"]
     print("flexmech_ros natural frequencies at the reference configuration [Hz]:",
           " ".join(f"{f:.4f}" for f in freqs))
-    cols, mine = ours(plant, taus, args.t_end)
+    cols, mine = ours(plant, taus, args.t_end, pulse)
     n = min(len(ref), len(mine))
     if not np.allclose(ref[:n, 0], mine[:n, 0], atol=1e-9):
         raise SystemExit("the time grids differ")
     a, b = signals(ref_cols, ref[:n], model), signals(cols, mine[:n], model)
     print(f"{plant.mech.name}: {args.elements} elements per link, step {args.dt:g} s against "
-          f"Exudyn's {args.h} s; {n} samples over {args.t_end:g} s, torques +-{taus} N m")
+          f"Exudyn's {args.h} s; {n} samples over {args.t_end:g} s, torques {taus} N m x "
+          f"{[list(seg) for seg in pulse]}")
     for name in a:
         peak = np.max(np.abs(a[name]))
         print(f"  {name:36s} peak {peak:.4g}, largest difference "

@@ -11,9 +11,12 @@ Installed with flexmech_ros (entry point ``pytest11``), it gives the fixture
 :func:`flexmech_ros.bench.harness.run_controller` (what ``flexmech test-controller`` does)
 in a fresh folder under the test's ``tmp_path``, on a ROS_DOMAIN_ID of its own (DDS on
 loopback), and returns the :class:`~flexmech_ros.bench.report.Report`: ``passed``,
-``results`` (name, value, bound, passed per criterion), ``summary()``, ``info``. A scenario
-given by a bare name is one of the package's (``config/scenarios/<name>``). Lockstep is the
-default in tests: the verdict does not depend on the machine's load. Every process the run
+``results`` (name, value, bound, passed per criterion), ``invalid`` (why a run does not test
+the controller, or None: a lockstep run whose publications went unanswered), ``summary()``,
+``info``. A scenario given by a bare name is one of the package's
+(``config/scenarios/<name>``). Lockstep is the default in tests: the verdict does not depend
+on the machine's load; ``lockstep="sensors/encoders"`` for a controller that answers the
+encoders' readings, not ``joint_states``. Every process the run
 starts is stopped when it returns (or fails: a controller that does not start raises
 :class:`~flexmech_ros.bench.harness.ControllerError`, a bag that misses the scenario's start
 :class:`~flexmech_ros.bench.harness.RecordingError`).

@@ -1,5 +1,6 @@
 """The controller test bench over ROS: lockstep determinism, verdicts, controllers that fail."""
 
+import os
 import subprocess
 import sys
 
@@ -36,7 +37,8 @@ def _plant_topics(bag, duration):
     from flexmech_ros.bags import iter_messages
 
     keep = {"/joint_states", "/ground_truth/joint_states", "/ground_truth/erls",
-            "/ground_truth/elastic_displacements", "/pid_controller_node/controller_state", "/crank_setpoint"}
+            "/ground_truth/elastic_displacements", "/pid_controller_node/controller_state", "/crank_setpoint",
+            "/sensors/encoders", "/sensors/strain"}
     out = {}
     for topic, _, m in iter_messages(bag):
         if topic in keep and (not hasattr(m, "header") or m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
@@ -53,7 +55,6 @@ def test_lockstep_is_bit_identical_twice_and_equals_the_offline_run(flexmech_sce
     a = flexmech_scenario(short, pid)
     b = flexmech_scenario(short, pid)
     assert a.info["real_time_factor"] > 0 and a.info["commands"] >= 500
-    import os
 
     log = open(os.path.join(os.path.dirname(a.info["bag"]), "recorder_node.log")).read()
     assert "no gaps" in log and "LOST" not in log, "no false gaps on /diagnostics (plant and recorder publish it)"
@@ -77,6 +78,30 @@ def test_lockstep_is_bit_identical_twice_and_equals_the_offline_run(flexmech_sce
     for r in a.results[:-1]:
         assert r.value == pytest.approx(values[r.name], rel=1e-9, abs=1e-12), r.name
     assert a.results[-1].name == "plant_faults" and a.results[-1].passed
+
+
+ENCODER_PD = f"{sys.executable} {os.path.join(os.path.dirname(__file__), 'encoder_pd.py')}"
+
+
+def test_lockstep_on_the_encoders_answers_a_controller_of_the_encoders(flexmech_scenario, tmp_path):
+    """A controller on ``sensors/encoders`` (one command per reading, 1 kHz) in lockstep on its
+    readings: no publication unanswered, the same commands and states twice. Waiting on
+    ``joint_states`` instead (an outside trial) it answers nothing the plant waits for: the run
+    is invalid, and says why."""
+    path = tmp_path / "rig_step.yaml"
+    path.write_text(yaml.safe_dump({"scenario": {**SHORT["scenario"], "duration": 0.5, "sensors": "rig",
+                                                 "disturbances": []}}))
+    a = flexmech_scenario(str(path), ENCODER_PD, lockstep="sensors/encoders")
+    b = flexmech_scenario(str(path), ENCODER_PD, lockstep="sensors/encoders")
+    assert a.invalid is None and a.info["lockstep_missed"] == 0 and a.info["lockstep_answers"] == "sensors/encoders"
+    assert a.info["commands"] >= 490, "one command per reading"
+    ta, tb = _plant_topics(a.info["bag"], 0.5), _plant_topics(b.info["bag"], 0.5)
+    assert len(ta["/sensors/encoders"]) >= 499
+    for topic in ta:
+        assert ta[topic] == tb[topic], f"{topic} differs between two lockstep runs"
+    wrong = flexmech_scenario(str(path), ENCODER_PD, plant={"lockstep_timeout": 0.02})
+    assert wrong.invalid and not wrong.passed and wrong.info["lockstep_missed"] > 0
+    assert "--lockstep sensors/encoders" in wrong.invalid and "INVALID" in wrong.summary()
 
 
 def test_a_real_time_run_is_recorded_from_its_first_step(flexmech_scenario, short):

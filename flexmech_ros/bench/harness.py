@@ -41,6 +41,9 @@ SLOW_RUN = 0.95
 #: The bag must hold the plant's state from at most this simulated time on [s] (its first
 #: publication is at t = 0), or the run is not judged.
 RECORDING_START = 0.05
+#: What a controller answers in lockstep, one command each: the plant's parameter
+#: ``lockstep_answers`` (the first: its default).
+LOCKSTEP_ANSWERS = ("joint_states", "sensors/encoders")
 
 
 class ControllerError(ConfigurationError):
@@ -69,13 +72,18 @@ def _tail(path, n=1500):
 
 
 def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain_id=None, progress=None,
-                    plant_overrides=None, start_timeout=START_TIMEOUT, first_command_timeout=FIRST_COMMAND_TIMEOUT):
+                    plant_overrides=None, start_timeout=START_TIMEOUT, first_command_timeout=FIRST_COMMAND_TIMEOUT,
+                    started=None):
     """Run ``controller`` (a command line) through the scenario at ``scenario_path``; the
     :class:`~flexmech_ros.bench.report.Report` (also written to ``out_dir``).
 
+    ``lockstep``: False (real time), True or ``'joint_states'`` (the controller answers each
+    ``joint_states`` message with one command), ``'sensors/encoders'`` (each encoders' reading).
+
     ``start_timeout`` [s]: wall time for the controller to create its command publisher and
     for the plant to start; ``first_command_timeout`` [s]: for the first command after the
-    plant's first measurement.
+    plant's first measurement. ``started``: the ``time.monotonic()`` the overhead counts from
+    (``flexmech test-controller``: its process's start, :func:`process_start`; default now).
 
     Raises
     ------
@@ -90,7 +98,11 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     from .player import motor_setpoints
     from .scenario import load_scenario
 
-    t_wall0 = time.monotonic()
+    t_wall0 = time.monotonic() if started is None else started
+    answers = lockstep if isinstance(lockstep, str) else LOCKSTEP_ANSWERS[0]
+    if answers not in LOCKSTEP_ANSWERS:
+        raise ConfigurationError(f"lockstep {lockstep!r}: the controller answers one of "
+                                 f"{', '.join(LOCKSTEP_ANSWERS)}")
     scenario = load_scenario(scenario_path)
     params = scenario_parameters(scenario, plant_overrides)
     mech = scenario_mechanism(params)
@@ -106,6 +118,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     plant_params = {k: v for k, v in params.items() if v != PLANT_PARAMETERS[k].default}
     plant_params.update(publish_clock=True, scenario=os.path.abspath(scenario_path), lockstep=bool(lockstep),
                         diagnostics_rate=max(params["diagnostics_rate"], 5.0))
+    if lockstep and answers != LOCKSTEP_ANSWERS[0]:
+        plant_params["lockstep_answers"] = answers
     ctrl_log = os.path.join(out_dir, "controller.log")
     with NodeGroup(env, log_dir=out_dir) as group, open(ctrl_log, "w") as log, _Probe(env) as probe:
         rec = group.start("recorder_node", {"output": os.path.abspath(bag)})
@@ -155,8 +169,9 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                 or probe.commands == 0:
             raise silent()
         sim_run = probe.sim_time - sim0
-        say(f"t = {probe.sim_time:6.2f} / {scenario.duration:g} s simulated, done in {t_run:.1f} s "
-            f"({sim_run / t_run:.2f}x real time)")
+        say(f"t = {probe.sim_time:6.2f} / {scenario.duration:g} s simulated, done: {sim_run:.2f} s of it "
+            f"in {t_run:.1f} s of wall time, {sim_run / t_run:.2f}x real time (from t = {sim0:.2f} s, when "
+            "this harness first heard the plant)")
         _stop(ctrl)
         plant_code = plant.stop()
         time.sleep(0.3)
@@ -176,9 +191,15 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     run = _trim(run, scenario.duration)
     values, results = judge(scenario, run, mech)
     wall = time.monotonic() - t_wall0
-    warnings = [] if lockstep else slow_run_warnings(rtf, params["real_time_factor"], summary)
+    warnings = rejection_warnings(summary)
+    invalid = None
+    if lockstep:
+        invalid, more = lockstep_warnings(summary, answers)
+        warnings += more
+    else:
+        warnings += slow_run_warnings(rtf, params["real_time_factor"], summary)
     report = Report(scenario=scenario.name, controller=" ".join(argv), mode="lockstep" if lockstep else "real-time",
-                    results=results, path=os.path.abspath(scenario_path),
+                    results=results, path=os.path.abspath(scenario_path), invalid=invalid,
                     info={"duration_s": scenario.duration, "wall_time_s": round(wall, 2),
                           "run_wall_time_s": round(t_run, 2), "overhead_s": round(wall - t_run, 2),
                           "real_time_factor": None if rtf is None else round(rtf, 3), "commands": commands,
@@ -188,6 +209,50 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     write_report(report, out_dir, run, scenario, mech)
     report.info["report_s"] = round(time.monotonic() - t_wall0 - wall, 2)
     return report
+
+
+def process_start():
+    """The ``time.monotonic()`` at which this process started (Linux ``/proc``; now elsewhere):
+    the overhead of ``flexmech test-controller`` counts its imports too."""
+    now = time.monotonic()
+    try:
+        with open("/proc/self/stat", encoding="ascii") as fh:
+            ticks = int(fh.read().rsplit(")", 1)[1].split()[19])     # field 22: starttime
+        with open("/proc/uptime", encoding="ascii") as fh:
+            uptime = float(fh.read().split()[0])
+        return now - max(0.0, uptime - ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return now
+
+
+def lockstep_warnings(summary, answers):
+    """A lockstep run's ``(invalid, warnings)``: ``invalid`` (a reason, or None) when
+    publications went unanswered after the controller's first answer (``summary``: the plant's
+    exit summary; those before it are the discovery still matching): time then advanced
+    without the controller, one ``lockstep_timeout`` each, and the run is no lockstep run (an
+    outside trial's controller on the encoders, with the plant waiting on ``joint_states``:
+    390 timeouts in 8 s simulated, the loop unstable)."""
+    missed, extra = summary.get("lockstep_missed") or 0, summary.get("lockstep_extra_commands") or 0
+    other = [a for a in LOCKSTEP_ANSWERS if a != answers][0]
+    invalid = None if not missed else (
+        f"{missed} of the plant's {answers} publications went unanswered after the controller's first "
+        f"command (the plant waited lockstep_timeout for each, then stepped on without it): the "
+        f"controller does not publish one command per {answers} message, so this was no lockstep run; "
+        f"a controller that answers {other} runs with --lockstep {other}")
+    warnings = [] if not extra else [
+        f"{extra} commands answered no publication (they came before the one they followed): the "
+        f"controller publishes more than one command per {answers} message, so which one answers "
+        "depends on timing, and the run may not repeat exactly"]
+    return invalid, warnings
+
+
+def rejection_warnings(summary):
+    """The plant rejected commands (``summary``: its exit summary): how many, the last reason."""
+    rejected, accepted = summary.get("commands_rejected") or 0, summary.get("commands_accepted") or 0
+    if not rejected:
+        return []
+    return [f"the plant rejected {rejected} of the controller's {rejected + accepted} commands, the last "
+            f"one: {summary.get('last_rejection') or '?'}"]
 
 
 def slow_run_warnings(rtf, requested, summary):

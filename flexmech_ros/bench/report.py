@@ -33,10 +33,13 @@ class Report:
     results: list
     path: str = None
     info: dict = field(default_factory=dict)
+    #: Why the run does not test the controller (a lockstep run with unanswered publications),
+    #: or None; an invalid run does not pass.
+    invalid: str = None
 
     @property
     def passed(self):
-        return all(r.passed for r in self.results)
+        return self.invalid is None and all(r.passed for r in self.results)
 
     @property
     def failed(self):
@@ -51,14 +54,16 @@ class Report:
                          f"{_unit(r.name):<6} {r.bound}")
         lines += [f"WARNING: {w}" for w in self.info.get("warnings", [])]
         n_fail = len(self.failed)
-        lines.append(f"{'PASSED' if not n_fail else 'FAILED'}: {len(self.results) - n_fail} of "
+        verdict = "INVALID" if self.invalid else "PASSED" if not n_fail else "FAILED"
+        lines.append(f"{verdict}: {len(self.results) - n_fail} of "
                      f"{len(self.results)} criteria met" + (f"; failed: {', '.join(r.name for r in self.failed)}"
-                                                             if n_fail else ""))
+                                                             if n_fail else "")
+                     + (f"; the run is invalid: {self.invalid}" if self.invalid else ""))
         return "\n".join(lines)
 
     def as_dict(self):
         return {"scenario": self.scenario, "scenario_file": self.path, "controller": self.controller,
-                "mode": self.mode, "passed": self.passed,
+                "mode": self.mode, "passed": self.passed, "invalid": self.invalid,
                 "criteria": [dict(asdict(r) if hasattr(r, "__dataclass_fields__") else r._asdict(),
                                   unit=_unit(r.name), definition=_definition(r.name)) for r in self.results],
                 **self.info}
@@ -117,8 +122,10 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
                      f"{'pass' if r.passed else '**FAIL**'} |" for r in report.results)
     info = "\n".join(f"- {k}: {v}" for k, v in report.info.items() if not isinstance(v, (dict, list)))
     with open(os.path.join(out_dir, "report.md"), "w") as fh:
-        fh.write(f"# Scenario `{report.scenario}`: {'PASSED' if report.passed else 'FAILED'}\n\n"
+        verdict = "INVALID" if report.invalid else "PASSED" if report.passed else "FAILED"
+        fh.write(f"# Scenario `{report.scenario}`: {verdict}\n\n"
                  f"Controller: `{report.controller}`, mode: {report.mode}\n\n"
+                 + (f"**The run is invalid:** {report.invalid}\n\n" if report.invalid else "") +
                  f"| criterion | value | unit | bound | verdict |\n|---|---|---|---|---|\n{rows}\n\n"
                  + "".join(f"**Warning:** {w}\n\n" for w in report.info.get("warnings", [])) + f"{info}\n")
     cases = []
@@ -127,9 +134,12 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
                                     f"</failure>")
         cases.append(f'  <testcase classname={quoteattr("flexmech." + report.scenario)} name={quoteattr(r.name)} '
                      f'time="0">{body}</testcase>')
+    if report.invalid:                           # the run itself: an error of the suite
+        cases.append(f'  <testcase classname={quoteattr("flexmech." + report.scenario)} name="run" time="0">'
+                     f'<error message={quoteattr(report.invalid)}></error></testcase>')
     with open(os.path.join(out_dir, "junit.xml"), "w") as fh:
         fh.write(f'<?xml version="1.0" encoding="utf-8"?>\n<testsuite name={quoteattr("flexmech." + report.scenario)} '
-                 f'tests="{len(report.results)}" failures="{len(report.failed)}" errors="0">\n'
+                 f'tests="{len(cases)}" failures="{len(report.failed)}" errors="{int(bool(report.invalid))}">\n'
                  + "\n".join(cases) + "\n</testsuite>\n")
     if run is not None:
         plot_run(run, scenario, mech, os.path.join(out_dir, "report.png"),

@@ -6,19 +6,22 @@ a controller that does not start or never publishes).
 
 import sys
 
-from .common import RunFailed
+from .common import CliError, RunFailed
 
 
 def add_parser(sub):
     p = sub.add_parser("test-controller", help="run a controller (any ROS 2 node) through a scenario; "
-                                               "report, junit.xml and a verdict (exit 0/1)")
+                                               "report, junit.xml and a verdict (exit 0 passed, 1 failed, 2 bad input or an invalid run)")
     p.add_argument("--scenario", required=True, help="scenario YAML (e.g. config/scenarios/step.yaml)")
     p.add_argument("--controller", required=True,
                    help="the controller's command line, e.g. \"ros2 run my_pkg my_controller\"; the harness "
                         "appends --ros-args -p use_sim_time:=true")
     p.add_argument("--out", required=True, help="output folder (new or empty): bag, logs, report.*, junit.xml")
-    p.add_argument("--lockstep", action="store_true",
-                   help="deterministic lockstep: simulated time waits for each command (one per joint_states)")
+    p.add_argument("--lockstep", nargs="?", const="joint_states", default=None,
+                   choices=("joint_states", "sensors/encoders"), metavar="ANSWERS",
+                   help="deterministic lockstep: simulated time waits for the controller's command answering "
+                        "each measurement, one per joint_states message (the default) or, with "
+                        "'--lockstep sensors/encoders', per encoders' reading (a controller on the rig's encoders)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID of the run (default: the environment's, else 0)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -48,7 +51,7 @@ def parse_assignments(items, table):
 
 
 def cmd_test_controller(args):
-    from ..bench.harness import run_controller
+    from ..bench.harness import process_start, run_controller
     from ..parameters import PLANT_PARAMETERS
 
     tty = sys.stderr.isatty()
@@ -58,13 +61,16 @@ def cmd_test_controller(args):
             return
         print(msg, end=end, file=sys.stderr, flush=True)
 
-    report = run_controller(args.scenario, args.controller, args.out, lockstep=args.lockstep,
+    report = run_controller(args.scenario, args.controller, args.out, lockstep=args.lockstep or False,
+                             started=process_start(),
                              domain_id=args.domain_id, progress=say,
                              plant_overrides=parse_assignments(args.set, PLANT_PARAMETERS),
                              start_timeout=args.start_timeout, first_command_timeout=args.first_command_timeout)
     print(report.summary())
     print(f"report: {args.out}/report.md, report.json, report.png, junit.xml; overhead "
           f"{report.info['overhead_s']:.1f} s beyond the run's {report.info['run_wall_time_s']:.1f} s")
+    if report.invalid:
+        raise CliError(f"the run is invalid: {report.invalid}")
     if not report.passed:
         raise RunFailed(f"{len(report.failed)} criteria failed: {', '.join(r.name for r in report.failed)}")
     return 0

@@ -26,9 +26,11 @@ Topics and services are relative (``-r __ns:=/r1`` moves them all); the contract
 - services ``~/reset`` and ``~/start`` (``std_srvs/Trigger``).
 
 ``lockstep``: simulated time advances only when the controller has answered the last
-publication (the first command after it; one command per ``joint_states`` message), or after
-``lockstep_timeout`` (counted in the diagnostics); stamps are simulated time, ``/clock`` is
-published. A run is then deterministic: the same stamps and payloads every time. In lockstep
+publication (the first command after it; one command per ``joint_states`` message, or with
+``lockstep_answers:=sensors/encoders`` per encoders' reading: a controller on the rig's
+encoders), or after ``lockstep_timeout`` (counted in the diagnostics: ``lockstep_missed``
+those after the controller's first answer, when the discovery has matched); stamps are
+simulated time, ``/clock`` is published. A run is then deterministic: the same stamps and payloads every time. In lockstep
 the physics thread waits for the answer, and publishes ``joint_states`` and
 ``ground_truth/erls`` first, ``/clock`` last; a command that arrives before a publication
 answers nothing (``lockstep_extra_commands``, counted when the next publication is armed,
@@ -89,8 +91,8 @@ SETPOINT_REFRESH = 1.0
 MATCH_WAIT = 3.0
 #: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
 SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "model_limit_events", "commands_accepted",
-                "commands_rejected", "watchdog_trips", "stretched_s", "lockstep_timeouts",
-                "lockstep_extra_commands", "lockstep_answer_us_p50", "lockstep_answer_us_p99", "step_us_p50")
+                "commands_rejected", "last_rejection", "watchdog_trips", "stretched_s", "lockstep_timeouts",
+                "lockstep_answers", "lockstep_missed", "lockstep_extra_commands", "lockstep_answer_us_p50", "lockstep_answer_us_p99", "step_us_p50")
 
 def _doubles(values):
     """``array('d')`` of ``values``: a message's float64 sequence takes it as is (a list is
@@ -124,6 +126,8 @@ class PlantNode(Node):
         if p["start_paused"]:
             self.plant.pause()
         self.lockstep = p["lockstep"]
+        #: Lockstep: the controller answers the encoders' readings (else the joint states).
+        self._answer_encoders = self.lockstep and p["lockstep_answers"] == topics.ENCODERS
         self.sim_clock = p["publish_clock"] or self.lockstep
         self.frame_prefix = _frame_prefix(p["frame_prefix"], self.get_namespace())
         state_qos = QoSProfile(depth=p["state_history"], reliability=ReliabilityPolicy.RELIABLE)
@@ -132,6 +136,9 @@ class PlantNode(Node):
         self.pub_erls = self.create_publisher(JointState, topics.GT_ERLS, state_qos)
         self.pub_elastic = self.create_publisher(JointState, topics.GT_ELASTIC, state_qos)
         self._sensor_publishers(state_qos)
+        if self._answer_encoders and self.pub_encoders is None:
+            raise ConfigurationError(f"parameter lockstep_answers = {topics.ENCODERS!r} rejected: the plant "
+                                     "has no encoders (configure sensors, e.g. sensors:=rig)")
         self._state_msgs = None                   # made at the first publication, then reused
         self.pub_setpoint = None
         self._last_setpoint = self._setpoint_changed = None
@@ -161,6 +168,9 @@ class PlantNode(Node):
         self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle) if self.lockstep else None
         self.command_topic = self.resolve_topic_name(topics.COMMANDS)
         self.lockstep_timeouts = 0
+        #: Timeouts after the controller's first answer (those before it: discovery still matching).
+        self.lockstep_missed = 0
+        self._answered = False
         self.lockstep_extra_commands = 0
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/start", self._on_start)
@@ -302,9 +312,12 @@ class PlantNode(Node):
         el_every = pub_every * int(round(p["publish_rate"] / (p["elastic_rate"] or p["publish_rate"])))
         self._last_marker = -1.0
         self._publish_setpoint(plant.t)
-        self._arm_answer()
+        answer_state = self.lockstep and not self._answer_encoders
+        enc_every = min((e.every for e in plant.sensors.encoders), default=1) if self._answer_encoders else 1
+        if answer_state:
+            self._arm_answer()
         self._publish_state()
-        if self.lockstep:
+        if answer_state:
             self._await_answer(stopping, pub_every)
         while not stopping.is_set():
             if self.lockstep:
@@ -317,19 +330,24 @@ class PlantNode(Node):
                         time.sleep(min(wait, 0.01))
                     continue
             for _ in range(due):
-                self._step()
+                encoders_out = self._step()
                 if not self.lockstep:
                     pacer.done(1)
                 if plant.steps % pub_every == 0:
                     if not self.lockstep:
                         self._publish_setpoint(plant.t)
-                    self._arm_answer()
+                    if answer_state:
+                        self._arm_answer()
                     self._publish_state(elastic=plant.steps % el_every == 0)
-                    if self.lockstep:
+                    if answer_state:
                         self._await_answer(stopping, pub_every)
+                if encoders_out and self._answer_encoders:
+                    self._await_answer(stopping, enc_every)
 
     def _step(self):
-        """One physics step with the requests, the scenario's events and the sensors' readings."""
+        """One physics step with the requests, the scenario's events and the sensors' readings;
+        returns whether it published encoder readings (in lockstep on the encoders their answer
+        is armed before, the set-point's lead kept)."""
         plant = self.plant
         if not self.lockstep:                # the commands that arrived since the last step
             while (msg := self._take_command()) is not None:
@@ -347,7 +365,13 @@ class PlantNode(Node):
         if integrated:                       # a held step (faulted, paused) costs nothing to time
             self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
             self._n_timed += 1
+        encoders_out = False
         for r in readings:
+            if r.kind == "encoders":
+                if self._answer_encoders and not encoders_out:
+                    self._setpoint_lead()
+                    self._arm_answer()
+                encoders_out = True
             self._publish_reading(r)
         if plant.error != self._logged_error:
             if plant.error:
@@ -357,6 +381,7 @@ class PlantNode(Node):
         if mr > 0 and plant.t - self._last_marker >= 1.0 / mr - 1e-9:
             self._last_marker = plant.t
             self._publish_markers()
+        return encoders_out
 
     def _await_subscribers(self, stopping):
         """Lockstep, or a scenario: the first step waits (at most :data:`MATCH_WAIT`) until
@@ -389,9 +414,9 @@ class PlantNode(Node):
                 self.lockstep_extra_commands += 1
                 self._on_command(msg, apply=False)            # a malformed one is reported too
 
-    def _await_answer(self, stopping, pub_every):
+    def _await_answer(self, stopping, lead):
         """Lockstep: wait for the controller's command answering the publication just made
-        (taken and applied here, in the physics thread)."""
+        (taken and applied here, in the physics thread); the next one is ``lead`` steps on."""
         t0 = time.perf_counter()
         deadline = t0 + self.params["lockstep_timeout"]
         handle, wait_set = self._command_handle, self._wait_set
@@ -399,6 +424,7 @@ class PlantNode(Node):
             msg = self._take_command()
             if msg is not None:
                 if self._on_command(msg):
+                    self._answered = True
                     break
                 continue                                       # a malformed one answers nothing
             if stopping.is_set():
@@ -406,6 +432,7 @@ class PlantNode(Node):
             left = deadline - time.perf_counter()
             if left <= 0:
                 self.lockstep_timeouts += 1
+                self.lockstep_missed += self._answered
                 break
             with handle, self.context.handle:
                 wait_set.clear_entities()
@@ -413,8 +440,8 @@ class PlantNode(Node):
                 wait_set.wait(int(min(left, 0.05) * 1e9))
         self._answer_us[self._n_answers % self._answer_us.size] = (time.perf_counter() - t0) * 1e6
         self._n_answers += 1
-        # the next publication's set-point now, well before its joint states
-        self._publish_setpoint(self.plant.t + pub_every * self.plant.dt)
+        # the next publication's set-point now, well before its measurement
+        self._publish_setpoint(self.plant.t + lead * self.plant.dt)
 
     def _stamp(self, t=None):
         return to_stamp(self.plant.t if t is None else t, self._epoch_ns)
@@ -469,15 +496,19 @@ class PlantNode(Node):
             msg.position = _doubles(r.value)
             self.pub_strain.publish(msg)
 
-    def _publish_state(self, elastic=True):
-        plant = self.plant
+    def _setpoint_lead(self):
+        """Lockstep: a new set-point reaches the controller before the measurement it applies
+        to (topics are not ordered with one another; the controller is idle meanwhile)."""
         if self.lockstep and self._setpoint_changed is not None:
-            # a new set-point reaches the controller before the measurement it applies to
-            # (topics are not ordered with one another; the controller is idle meanwhile)
             wait = self._setpoint_changed + LOCKSTEP_SETPOINT_LEAD - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
             self._setpoint_changed = None
+
+    def _publish_state(self, elastic=True):
+        plant = self.plant
+        if not self._answer_encoders:
+            self._setpoint_lead()
         m = plant.measurements()
         if self._state_msgs is None:
             self._state_msgs = self._make_state_messages()
@@ -657,7 +688,9 @@ class PlantNode(Node):
             "stretched_s": pacer.stretched_steps * plant.dt if pacer else 0.0,
             "max_lag_ms": pacer.max_lag * 1e3 if pacer else 0.0,
             "lockstep": self.lockstep,
+            "lockstep_answers": self.params["lockstep_answers"] if self.lockstep else None,
             "lockstep_timeouts": self.lockstep_timeouts,
+            "lockstep_missed": self.lockstep_missed,
             "lockstep_answer_us_p50": pct(self._answer_us, self._n_answers, 50),
             "lockstep_answer_us_p99": pct(self._answer_us, self._n_answers, 99),
             "lockstep_extra_commands": self.lockstep_extra_commands,
