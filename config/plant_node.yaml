@@ -38,4 +38,5 @@ plant_node:
     scenario: ""                       # scenario YAML whose events the plant plays on simulated time: set-points (crank_setpoint for one motor, setpoints for several), torque pulses, sensor faults ('': none); a string
     lockstep: false                    # deterministic lockstep: simulated time advances only when the controller has answered each joint_states message (one command per message) or lockstep_timeout passed; stamps are simulated time, /clock is published; a boolean
     lockstep_timeout: 1.0              # lockstep: wall time to wait for the controller's answer [s] (then the step goes on, counted); a number, > 0 and <= 60
+    start_wait: 3.0                    # lockstep or a scenario: wall time [s] the first step waits at most for a subscriber on every published topic and a publisher of the commands; a number, >= 0 and <= 600
     lockstep_answers: joint_states     # lockstep: the measurement the controller answers with one command each: 'joint_states' or 'sensors/encoders' (needs encoders configured: the rig's sensors); one of 'joint_states', 'sensors/encoders'

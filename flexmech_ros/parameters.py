@@ -173,6 +173,9 @@ PLANT_PARAMETERS = {
                              "lockstep_timeout passed; stamps are simulated time, /clock is published"),
     "lockstep_timeout": Param(1.0, "lockstep: wall time to wait for the controller's answer [s] (then "
                                    "the step goes on, counted)", lo=0.0, hi=60.0, lo_open=True),
+    "start_wait": Param(3.0, "lockstep or a scenario: wall time [s] the first step waits at most for a "
+                             "subscriber on every published topic and a publisher of the commands",
+                        lo=0.0, hi=600.0),
     "lockstep_answers": Param("joint_states", "lockstep: the measurement the controller answers with one "
                                               "command each: 'joint_states' or 'sensors/encoders' (needs "
                                               "encoders configured: the rig's sensors)",

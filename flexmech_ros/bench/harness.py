@@ -27,7 +27,7 @@ import subprocess
 import time
 
 from ..core.errors import ConfigurationError
-from .report import Report, write_report
+from .report import Report, plot_run, write_report
 
 #: Wall time [s] the controller has to create its command publisher, the plant to publish
 #: its first state, and the controller to send its first command after that.
@@ -117,18 +117,23 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     bag = os.path.join(out_dir, "run")
     plant_params = {k: v for k, v in params.items() if v != PLANT_PARAMETERS[k].default}
     plant_params.update(publish_clock=True, scenario=os.path.abspath(scenario_path), lockstep=bool(lockstep),
-                        diagnostics_rate=max(params["diagnostics_rate"], 5.0))
+                        diagnostics_rate=max(params["diagnostics_rate"], 5.0), start_wait=start_timeout)
     if lockstep and answers != LOCKSTEP_ANSWERS[0]:
         plant_params["lockstep_answers"] = answers
     ctrl_log = os.path.join(out_dir, "controller.log")
     with NodeGroup(env, log_dir=out_dir) as group, open(ctrl_log, "w") as log, _Probe(env) as probe:
+        # the recorder and the controller start together, the plant once the controller has
+        # its publisher (this probe then matches the plant's topics before its first step: the
+        # plant waits for a subscriber on each, the recorder's may be the first, and a plant
+        # started with the others ran a whole lockstep run before this probe heard it); the
+        # plant's first step waits for the recorder's subscriptions (its start_wait)
         rec = group.start("recorder_node", {"output": os.path.abspath(bag)})
-        if not wait_for(lambda: "subscribed to" in rec.output() or not rec.alive(), start_timeout) or not rec.alive():
-            raise ConfigurationError(f"the recorder did not start:\n{rec.output()[-1500:]}")
         ctrl = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True)
         group.procs.append(_Adopted(ctrl, "controller", ctrl_log))
         say(f"controller started: {' '.join(argv)} (ROS_DOMAIN_ID={domain}, DDS on loopback)")
+        if not wait_for(lambda: "subscribed to" in rec.output() or not rec.alive(), start_timeout) or not rec.alive():
+            raise ConfigurationError(f"the recorder did not start:\n{rec.output()[-1500:]}")
         if not wait_for(lambda: probe.command_publishers() > 0 or ctrl.poll() is not None, start_timeout) \
                 or ctrl.poll() is not None:
             what = (f"exited (code {ctrl.returncode}) before it had a publisher" if ctrl.poll() is not None
@@ -190,7 +195,6 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     run.faults = faults
     run = _trim(run, scenario.duration)
     values, results = judge(scenario, run, mech)
-    wall = time.monotonic() - t_wall0
     warnings = rejection_warnings(summary)
     invalid = None
     if lockstep:
@@ -200,14 +204,15 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         warnings += slow_run_warnings(rtf, params["real_time_factor"], summary)
     report = Report(scenario=scenario.name, controller=" ".join(argv), mode="lockstep" if lockstep else "real-time",
                     results=results, path=os.path.abspath(scenario_path), invalid=invalid,
-                    info={"duration_s": scenario.duration, "wall_time_s": round(wall, 2),
-                          "run_wall_time_s": round(t_run, 2), "overhead_s": round(wall - t_run, 2),
+                    info={"duration_s": scenario.duration, "run_wall_time_s": round(t_run, 2),
                           "real_time_factor": None if rtf is None else round(rtf, 3), "commands": commands,
                           "plant_exit_code": plant_code, "recorder_exit_code": rec_code,
                           **{f"plant_{k}" if not k.startswith("lockstep") else k: v for k, v in summary.items()},
                           "ros_domain_id": domain, "bag": os.path.abspath(bag), "warnings": warnings})
-    write_report(report, out_dir, run, scenario, mech)
-    report.info["report_s"] = round(time.monotonic() - t_wall0 - wall, 2)
+    plot_run(run, scenario, mech, os.path.join(out_dir, "report.png"), title=report.summary().splitlines()[-1])
+    wall = time.monotonic() - t_wall0          # start to verdict: the files' writing is all that is left
+    report.info.update(wall_time_s=round(wall, 2), overhead_s=round(wall - t_run, 2))
+    write_report(report, out_dir)
     return report
 
 

@@ -36,7 +36,7 @@ the physics thread waits for the answer, and publishes ``joint_states`` and
 answers nothing (``lockstep_extra_commands``, counted when the next publication is armed,
 and checked: a malformed one is rejected and reported as any); a malformed command is no
 answer (the plant waits on for a valid one, up to the timeout). In lockstep, and with a
-``scenario``, the first step waits (at most 3 s) until every published topic has a
+``scenario``, the first step waits (at most ``start_wait``, 3 s) until every published topic has a
 subscriber and the commands a publisher: a scenario is recorded from its first step.
 
 The device never falls silent: running, watchdog, paused or faulted, the physics thread
@@ -86,9 +86,6 @@ LOCKSTEP_SETPOINT_LEAD = 2e-3
 #: A scenario's set-point is published when it changes, and unchanged once per this much
 #: simulated time [s] (for a controller that joins late).
 SETPOINT_REFRESH = 1.0
-#: Lockstep or a scenario: wall time [s] the first step waits for its topics' subscribers and a
-#: command publisher.
-MATCH_WAIT = 3.0
 #: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
 SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "model_limit_events", "commands_accepted",
                 "commands_rejected", "last_rejection", "watchdog_trips", "stretched_s", "lockstep_timeouts",
@@ -384,15 +381,14 @@ class PlantNode(Node):
         return encoders_out
 
     def _await_subscribers(self, stopping):
-        """Lockstep, or a scenario: the first step waits (at most :data:`MATCH_WAIT`) until
-        every state, sensor, set-point and clock topic has a subscriber and the commands a
-        publisher.
+        """Lockstep, or a scenario: the first step waits (at most ``start_wait``) until every
+        state, sensor, set-point and clock topic has a subscriber and the commands a publisher.
         A recorder started before the plant matches its publishers a moment after they appear
         (2.4 s later on a loaded machine, in an outside trial: a real-time scenario run then
         lost its step), and a scenario must be recorded from its first step."""
         pubs = [self.pub_joints, self.pub_gt_joints, self.pub_erls, self.pub_elastic, self.pub_setpoint,
                 self.pub_encoders, self.pub_strain, *self.pub_accel.values(), self.pub_clock]
-        end = time.perf_counter() + MATCH_WAIT
+        end = time.perf_counter() + self.params["start_wait"]
         while not stopping.is_set() and time.perf_counter() < end:
             if all(p.get_subscription_count() > 0 for p in pubs if p is not None) \
                     and self.count_publishers(self.command_topic) > 0:
@@ -432,7 +428,9 @@ class PlantNode(Node):
             left = deadline - time.perf_counter()
             if left <= 0:
                 self.lockstep_timeouts += 1
-                self.lockstep_missed += self._answered
+                # (after a scenario's end the harness stops the controller first)
+                self.lockstep_missed += self._answered and (
+                    self.player is None or self.plant.t <= self.player.scenario.duration + 1e-9)
                 break
             with handle, self.context.handle:
                 wait_set.clear_entities()
