@@ -30,14 +30,15 @@ publication (the first command after it; one command per ``joint_states`` messag
 ``lockstep_answers:=sensors/encoders`` per encoders' reading: a controller on the rig's
 encoders), or after ``lockstep_timeout`` (counted in the diagnostics: ``lockstep_missed``
 those after the controller's first answer, when the discovery has matched); stamps are
-simulated time, ``/clock`` is published. A run is then deterministic: the same stamps and payloads every time. In lockstep
-the physics thread waits for the answer, and publishes ``joint_states`` and
-``ground_truth/erls`` first, ``/clock`` last; a command that arrives before a publication
+simulated time, ``/clock`` is published. A run is then deterministic: the same stamps and
+payloads every time. In lockstep the physics thread waits for the answer, and publishes
+``joint_states`` and ``ground_truth/erls`` first, ``/clock`` last; a command that arrives
+before a publication
 answers nothing (``lockstep_extra_commands``, counted when the next publication is armed,
 and checked: a malformed one is rejected and reported as any); a malformed command is no
 answer (the plant waits on for a valid one, up to the timeout). In lockstep, and with a
-``scenario``, the first step waits (at most ``start_wait``, 3 s) until every published topic has a
-subscriber and the commands a publisher: a scenario is recorded from its first step.
+``scenario``, the first step waits (at most ``start_wait``, 3 s) until every published topic
+has a subscriber and the commands a publisher: a scenario is recorded from its first step.
 
 The device never falls silent: running, watchdog, paused or faulted, the physics thread
 keeps simulated time going and publishes at the configured rates; a fault holds the
@@ -89,7 +90,8 @@ SETPOINT_REFRESH = 1.0
 #: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
 SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "model_limit_events", "commands_accepted",
                 "commands_rejected", "last_rejection", "watchdog_trips", "stretched_s", "lockstep_timeouts",
-                "lockstep_answers", "lockstep_missed", "lockstep_extra_commands", "lockstep_answer_us_p50", "lockstep_answer_us_p99", "step_us_p50")
+                "lockstep_answers", "lockstep_missed", "lockstep_extra_commands", "lockstep_answer_us_p50",
+                "lockstep_answer_us_p99", "step_us_p50")
 
 def _doubles(values):
     """``array('d')`` of ``values``: a message's float64 sequence takes it as is (a list is
