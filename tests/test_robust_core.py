@@ -30,7 +30,7 @@ def energy_history(elements, t_end, every=10):
     return np.array(rows)
 
 
-@pytest.mark.parametrize("elements, duration", [([8, 8, 8], 60.0), ([16, 16, 16], 30.0)],
+@pytest.mark.parametrize("elements, duration", [([8, 8, 8], 60.0), ([16, 16, 16], 60.0)],
                          ids=["8,8,8", "16,16,16"])
 def test_undamped_refined_mesh_runs_long_without_growth(elements, duration):
     # A conservative system after the pulse (t >= 0.2 s): kinetic + elastic energy constant.
