@@ -1,5 +1,6 @@
 """A plain rclpy PD on the crank's encoder (``sensors/encoders``), one command per reading: a
-controller written as a user would, outside the package, for the lockstep tests."""
+controller written as a user would, outside the package, for the lockstep tests. ``--nan``:
+every torque NaN (a broken controller)."""
 
 import sys
 
@@ -9,6 +10,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
 KP, KD = 0.5, 0.01
+NAN = "--nan" in sys.argv
 
 
 class EncoderPd(Node):
@@ -25,7 +27,7 @@ class EncoderPd(Node):
     def on_reading(self, msg):
         i = msg.name.index("crank_joint")
         u = KP * (self.setpoint - msg.position[i]) - KD * msg.velocity[i]
-        self.pub.publish(Float64MultiArray(data=[max(-2.0, min(2.0, u))]))
+        self.pub.publish(Float64MultiArray(data=[float("nan") if NAN else max(-2.0, min(2.0, u))]))
 
 
 def main():

@@ -104,6 +104,22 @@ def test_lockstep_on_the_encoders_answers_a_controller_of_the_encoders(flexmech_
     assert "--lockstep sensors/encoders" in wrong.invalid and "INVALID" in wrong.summary()
 
 
+def test_a_controller_whose_every_command_is_rejected_is_bad_input(tmp_path, domain_id):
+    """NaN torques in lockstep (an outside trial): a rejected command answers nothing, so the
+    plant would wait lockstep_timeout for every publication; the harness stops with exit 2 and
+    the plant's reason after --first-command-timeout."""
+    path = tmp_path / "rig_step.yaml"
+    path.write_text(yaml.safe_dump({"scenario": {**SHORT["scenario"], "sensors": "rig"}}))
+    r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller", "--scenario", str(path),
+                        "--controller", f"{ENCODER_PD} --nan", "--out", str(tmp_path / "o"),
+                        "--lockstep", "sensors/encoders", "--first-command-timeout", "3",
+                        "--domain-id", str(domain_id)],
+                       env=ros_env(domain_id), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "rejected every one" in r.stderr and "finite" in r.stderr, r.stderr
+    assert not subprocess.run(["pgrep", "-f", "encoder_pd.py --nan"], capture_output=True).stdout, \
+        "controller left running"
+
+
 def test_a_real_time_run_is_recorded_from_its_first_step(flexmech_scenario, short):
     """In real time (no lockstep) the plant of a scenario waits for its topics' subscribers
     before its first step: an outside trial's run had started stepping 2.4 s before the

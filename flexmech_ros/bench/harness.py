@@ -159,8 +159,15 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                     raise (ControllerError if name == "controller" else ConfigurationError)(
                         f"the {name} exited early (code {proc.returncode}) at simulated t = {probe.sim_time:.3f} s; "
                         f"its log:\n{_tail(log_path)}")
-            if probe.commands == 0 and time.monotonic() - t_start > first_command_timeout:
-                raise silent()
+            if probe.accepted == 0 and time.monotonic() - t_start > first_command_timeout:
+                if probe.commands == 0:
+                    raise silent()
+                # (in lockstep a rejected command answers nothing: the plant would wait
+                # lockstep_timeout for every publication)
+                raise ControllerError(
+                    f"the plant rejected every one of the controller's {probe.commands} commands within "
+                    f"{first_command_timeout:g} s of its first measurement, the last one: "
+                    f"{probe.last_rejection or '?'}; its log:\n{_tail(ctrl_log)}")
             now = time.monotonic()
             if now - last > 0.5:
                 last = now
@@ -332,7 +339,8 @@ class _Probe:
     def __init__(self, env):
         self.env = env
         self.sim_time = None
-        self.commands = 0
+        self.commands = self.accepted = 0
+        self.last_rejection = ""
         self.diag_sim_time = None
 
     def __enter__(self):
@@ -376,8 +384,9 @@ class _Probe:
         for st in msg.status:
             if st.name.endswith("plant_node: plant"):
                 values = {kv.key: kv.value for kv in st.values}
-                self.commands = max(self.commands, int(values.get("commands_accepted", 0))
-                                    + int(values.get("commands_rejected", 0)))
+                self.accepted = max(self.accepted, int(values.get("commands_accepted", 0)))
+                self.commands = max(self.commands, self.accepted + int(values.get("commands_rejected", 0)))
+                self.last_rejection = values.get("last_rejection", "") or self.last_rejection
                 self.diag_sim_time = float(values.get("sim_time_s", "nan"))
 
     def command_publishers(self):
