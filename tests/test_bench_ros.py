@@ -194,7 +194,7 @@ def test_a_bad_controller_fails_with_exit_1_and_the_failing_criteria_named(short
                        timeout=240)
     assert r.returncode == 1, r.stdout + r.stderr
     assert "FAIL  rise_time[crank_joint,step0]" in r.stdout and "FAILED:" in r.stdout, r.stdout
-    assert "criteria failed: rise_time[crank_joint,step0]" in r.stderr
+    assert "failed: rise_time[crank_joint,step0]" in r.stderr
     report = yaml.safe_load((out / "report.json").read_text())
     assert report["passed"] is False and [c["passed"] for c in report["criteria"]].count(False) >= 1
     junit = (out / "junit.xml").read_text()

@@ -197,7 +197,10 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     # lockstep run while discovery was slow), the plant's own figure over its life
     rtf = sim_run / t_run if sim_run > 0.1 * scenario.duration else summary.get("real_time_factor_total")
     if "commands_accepted" in summary:         # its count at its end (the diagnostics' may be older)
-        commands = summary["commands_accepted"] + summary.get("commands_rejected", 0)
+        # every command the plant received: applied, rejected, and in lockstep those that
+        # answered no publication
+        commands = summary["commands_accepted"] + (summary.get("commands_rejected") or 0) \
+            + (summary.get("lockstep_extra_commands") or 0)
     run = recorded_from_start(run_from_bag(bag, torque_limit=params["torque_limit"]), bag)
     run.faults = faults
     run = _trim(run, scenario.duration)
@@ -245,6 +248,7 @@ def lockstep_warnings(summary, answers):
     outside trial's controller on the encoders, with the plant waiting on ``joint_states``:
     390 timeouts in 8 s simulated, the loop unstable)."""
     missed, extra = summary.get("lockstep_missed") or 0, summary.get("lockstep_extra_commands") or 0
+    early = (summary.get("lockstep_timeouts") or 0) - missed
     other = [a for a in LOCKSTEP_ANSWERS if a != answers][0]
     invalid = None if not missed else (
         f"{missed} of the plant's {answers} publications went unanswered after the controller's first "
@@ -252,9 +256,13 @@ def lockstep_warnings(summary, answers):
         f"controller does not publish one command per {answers} message, so this was no lockstep run; "
         f"a controller that answers {other} runs with --lockstep {other}")
     warnings = [] if not extra else [
-        f"{extra} commands answered no publication (they came before the one they followed): the "
-        f"controller publishes more than one command per {answers} message, so which one answers "
-        "depends on timing, and the run may not repeat exactly"]
+        f"{extra} commands answered no publication (each came after the plant had its answer and "
+        f"before its next publication): the controller publishes more than one command per {answers} "
+        "message, so which one answers depends on timing, and the run may not repeat exactly"]
+    if early:
+        warnings.append(f"{early} publications went unanswered before the controller's first command "
+                        "(the plant stepped on after lockstep_timeout each: the discovery still matching "
+                        "the controller, or its commands rejected)")
     return invalid, warnings
 
 

@@ -72,5 +72,7 @@ def cmd_test_controller(args):
     if report.invalid:
         raise CliError(f"the run is invalid: {report.invalid}")
     if not report.passed:
-        raise RunFailed(f"{len(report.failed)} criteria failed: {', '.join(r.name for r in report.failed)}")
+        n = len(report.failed)
+        raise RunFailed(f"{n} {'criterion' if n == 1 else 'criteria'} failed: "
+                        f"{', '.join(r.name for r in report.failed)}")
     return 0
