@@ -24,6 +24,13 @@ def test_plant_from_a_mechanism_object():
     mech = load_mechanism(elements=[2, 2, 2])
     plant = Plant(mechanism=mech)
     assert [link.n_elements for link in plant.mech.links] == [2, 2, 2]
+    # the mechanism's own gravity and damping hold unless the Plant is given others (they were
+    # switched off by the Plant's defaults: found comparing a falling arm with Exudyn)
+    heavy = Plant(mechanism=load_mechanism(elements=[2, 2, 2], gravity=True, beta=1e-5), prebuild=False)
+    assert heavy.mech.gravity_on and heavy.mech.beta == 1e-5 and heavy.mech.alpha == 0.0
+    assert heavy.x[heavy.mech.n_q:].any(), "with gravity it starts in its static deflection"
+    light = Plant(mechanism=heavy.mech, gravity=False, beta=0.0, prebuild=False)
+    assert not light.mech.gravity_on and light.mech.beta == 0.0
     assert plant.joint_names == ["crank_joint", "coupler_joint", "rocker_joint"]
     try:
         Plant(mechanism=mech, config="x.yaml")

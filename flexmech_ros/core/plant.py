@@ -250,9 +250,10 @@ class Plant:
     progress : callable, optional
         ``progress(done, total)`` while the tables are built.
     elements : sequence of int, optional
-    gravity : bool
-    alpha, beta : float
-        Rayleigh damping [1/s], [s].
+    gravity : bool, optional
+        Switch gravity on or off; None (default): the mechanism's own setting (its YAML's).
+    alpha, beta : float, optional
+        Rayleigh damping [1/s], [s]; None (default): the mechanism's own.
     dt : float
         Physics step [s].
     initial_q : float
@@ -287,7 +288,7 @@ class Plant:
     """
 
     def __init__(self, *, model_kind="nonlinear", config=None, mechanism=None, elements=None,
-                 gravity=False, alpha=0.0, beta=0.0, dt=1e-3, initial_q=0.0, torque_limit=2.0,
+                 gravity=None, alpha=None, beta=None, dt=1e-3, initial_q=0.0, torque_limit=2.0,
                  command_timeout=0.1, damping_ratio=0.0, fault_max_rate=200.0, fault_max_deflection=0.05,
                  prebuild=True, progress=None, sensors=None, drive=None, payload=None, seed=0,
                  stiffness_scale=1.0):
@@ -333,7 +334,7 @@ class Plant:
         self.model_kind = model_kind
         self.initial_q = float(initial_q)
         u_e, _ = static_equilibrium(self.model, q0)
-        self.x0 = self.model.rest_state(q0, u_e if gravity else None)
+        self.x0 = self.model.rest_state(q0, u_e if mech.gravity_on else None)
         self.atlas = None
         integrator = self.tables = None
         if self._several:
