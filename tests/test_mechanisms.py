@@ -201,6 +201,23 @@ def test_geometric_stiffening_leaves_a_slow_motion_alone():
     assert np.abs(tips[1] - tips[0]).max() < 5e-3 * np.abs(tips[0]).max()
 
 
+def test_static_equilibrium_with_geometric_stiffening_under_gravity_converges():
+    # the fixed-point iteration on the geometric force diverged here (NaN): the plant then
+    # started from a non-finite state
+    from flexmech_ros.core.linearization import static_equilibrium
+
+    model = FlexibleModel(load_mechanism(os.path.join(config_dir(), "two_link_arm.yaml"), elements=[8, 8],
+                                         gravity=True, geometric_stiffening=True))
+    q = np.array([0.0, 0.0])
+    u, tau = static_equilibrium(model, q)
+    t = model.terms(q)
+    residual = t.g + model.geometric_force(t.r, t.S, u) - np.hstack([t.K, -t.B[:, :2]]) @ np.concatenate([u, tau])
+    assert np.max(np.abs(residual)) < 1e-9 * np.max(np.abs(t.g))
+    plain = static_equilibrium(FlexibleModel(load_mechanism(os.path.join(config_dir(), "two_link_arm.yaml"),
+                                                            elements=[8, 8], gravity=True)), q)
+    np.testing.assert_allclose(u, plain[0], rtol=0, atol=1e-2 * np.max(np.abs(u)))   # a small correction
+
+
 def test_geometric_forces_are_the_gradient_of_the_strain_energy():
     from flexmech_ros.core.mechanism import Mechanism
 

@@ -71,12 +71,32 @@ def static_equilibrium(model, q_e):
     t = model.terms(np.atleast_1d(q_e))
     A = np.hstack([t.K, -t.B[:, :n_in]])
     sol = np.linalg.solve(A, t.g)
-    # iterative refinement (the axial stiffness is large); with geometric stiffening, the same
-    # iteration converges on its force, which is quadratic in u
-    for _ in range(8 if model.geometric else 2):
-        rhs = t.g + model.geometric_force(t.r, t.S, sol[:model.n_u])
-        sol += np.linalg.solve(A, rhs - A @ sol)
-    return sol[:model.n_u], sol[model.n_u:]
+    nu = model.n_u
+
+    def residual(s):
+        return t.g + model.geometric_force(t.r, t.S, s[:nu]) - A @ s
+
+    # iterative refinement (the axial stiffness is large); with geometric stiffening, Newton on
+    # its force, quadratic in u, with a central-difference tangent (the fixed-point iteration
+    # on it diverged for a two-link arm under gravity: its stiffening outgrows K)
+    for _ in range(12 if model.geometric else 2):
+        r = residual(sol)
+        J = A.copy()
+        if model.geometric:
+            h = 1e-7 * max(1e-6, float(np.max(np.abs(sol[:nu]))))
+            for j in range(nu):
+                e = np.zeros(nu)
+                e[j] = h
+                J[:, j] -= (model.geometric_force(t.r, t.S, sol[:nu] + e)
+                            - model.geometric_force(t.r, t.S, sol[:nu] - e)) / (2 * h)
+        step = np.linalg.solve(J, r)
+        sol += step
+        if not model.geometric or np.max(np.abs(step)) <= 1e-14 * (1.0 + np.max(np.abs(sol))):
+            break
+    if not np.all(np.isfinite(sol)):
+        raise ConfigurationError(f"the static equilibrium at q = {np.atleast_1d(q_e).tolist()} did not "
+                                 "converge (geometric stiffening under gravity)")
+    return sol[:nu], sol[nu:]
 
 
 def output_map(model, st):
