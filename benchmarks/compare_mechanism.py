@@ -34,10 +34,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 PULSE = ((0.0, 0.1, 1.0), (0.1, 0.2, -1.0))
 
 
-def _plant(config, elements, dt=1e-3):
-    """The plant of ``config`` with ``elements`` per link, at rest at its reference configuration."""
+def _plant(config, elements, dt=1e-3, gravity=False):
+    """The plant of ``config`` with ``elements`` per link, at rest at its reference configuration
+    (with gravity: in its static deflection there, every input held)."""
     mech = load_mechanism(config)
-    mech = load_mechanism(config, elements=[elements] * len(mech.links))
+    mech = load_mechanism(config, elements=[elements] * len(mech.links), gravity=gravity)
     q0 = float(mech.reference_q[0]) if mech.n_q == 1 else 0.0   # several: the plant's start
     return Plant(mechanism=mech, command_timeout=1e3, torque_limit=100.0, dt=dt, initial_q=q0)
 
@@ -45,8 +46,8 @@ def _plant(config, elements, dt=1e-3):
 def description(plant, taus, pulse=PULSE):
     """The JSON model of :mod:`exudyn_mechanism` for ``plant``'s mechanism at its start."""
     mech, desc = plant.mech, plant.mech.description
-    if mech.gravity_on or mech.alpha or mech.beta:
-        raise SystemExit("the comparison is undamped and without gravity")
+    if mech.alpha or mech.beta:
+        raise SystemExit("the comparison is undamped")
     r = plant.kinematics(accelerations=False)["r"]
     joints = {name: {"position": [float(r[3 * nodes[0]]), float(r[3 * nodes[0] + 1])],
                      "ground": "ground" in mech.joints[name]} for name, nodes in mech.joint_nodes.items()}
@@ -70,6 +71,7 @@ def description(plant, taus, pulse=PULSE):
         "inputs": [{**link_end(i), "reaction": link_end(i["reaction"]) if i.get("reaction") else None}
                    for i in desc["inputs"]],
         "pulses": [[t0, t1, [sign * tau for tau in taus]] for t0, t1, sign in pulse],
+        "gravity": mech.g if mech.gravity_on else 0.0,
     }
 
 
@@ -117,13 +119,15 @@ def main(argv=None):
     p.add_argument("--torque", default="0.05,0.02", help="pulse amplitude per input [N m]")
     p.add_argument("--pulse", action="append", metavar="T0,T1,SCALE",
                    help="the torques TAU x SCALE on [T0, T1) s instead of the two pulses (repeatable)")
+    p.add_argument("--gravity", action="store_true",
+                   help="gravity (-y) on: both start in the static deflection with every input held")
     p.add_argument("--h", default="5e-6", help="Exudyn's step [s]")
     p.add_argument("--t-end", type=float, default=0.5)
     p.add_argument("--dt", type=float, default=1e-3, help="flexmech_ros's step [s] (divides 1 ms)")
     args = p.parse_args(argv)
     if args.elements % 2:
         raise SystemExit("--elements must be even (a node at midspan)")
-    plant = _plant(args.config, args.elements, args.dt)
+    plant = _plant(args.config, args.elements, args.dt, args.gravity)
     taus = [float(v) for v in args.torque.split(",")]
     if len(taus) != plant.mech.n_in:
         raise SystemExit(f"--torque needs {plant.mech.n_in} values, one per input")

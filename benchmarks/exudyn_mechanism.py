@@ -4,7 +4,9 @@
 Run it with a Python that has Exudyn (it is not a dependency of flexmech_ros; this script
 imports nothing of it). ``benchmarks/compare_mechanism.py`` writes the JSON from a mechanism
 YAML of flexmech_ros (the joints' positions at its reference configuration), runs this script
-and compares. The model (SI units, no gravity, no end stops, undamped):
+and compares. The model (SI units, no end stops, undamped; with ``gravity`` in the JSON,
+``g`` [m/s^2] along -y on the beams, the point masses and the moving rotors, and the run starts
+from the static deflection with every input's rotation held, released at t = 0):
 
 * each link a chain of planar ANCF cable elements (ObjectANCFCable2D: Euler-Bernoulli, axial and
   bending, no rotary inertia of the section) from its start joint to its end joint;
@@ -47,6 +49,12 @@ def build(mbs, exu, eii, np, model):
     def coord(node, i):
         return mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=node, coordinate=i))
 
+    g = model.get("gravity", 0.0)
+
+    def weigh(marker):
+        if g:
+            mbs.AddLoad(eii.LoadMassProportional(markerNumber=mbs.AddMarker(marker), loadVector=[0.0, -g, 0.0]))
+
     links, at_joint = {}, {name: [] for name in pos}
     for link in model["links"]:
         p0, p1, n_el = pos[link["from"]], pos[link["to"]], link["elements"]
@@ -56,9 +64,10 @@ def build(mbs, exu, eii, np, model):
             p0[0] + length * k / n_el * ex, p0[1] + length * k / n_el * ey, ex, ey]))
             for k in range(n_el + 1)]
         for k in range(n_el):
-            mbs.AddObject(eii.ObjectANCFCable2D(
+            element = mbs.AddObject(eii.ObjectANCFCable2D(
                 length=length / n_el, massPerLength=mat["mu"], bendingStiffness=mat["EJ"],
                 axialStiffness=mat["EA"], nodeNumbers=[nodes[k], nodes[k + 1]]))
+            weigh(eii.MarkerBodyMass(bodyNumber=element))
         links[link["name"]] = (nodes, (ex, ey))
         at_joint[link["from"]].append(nodes[0])
         at_joint[link["to"]].append(nodes[-1])
@@ -88,21 +97,36 @@ def build(mbs, exu, eii, np, model):
         p, (ex, ey) = pos[joint], links[ri["link"]][1]
         hub = mbs.AddNode(eii.NodeRigidBody2D(referenceCoordinates=[p[0], p[1], math.atan2(ey, ex)]))
         body = mbs.AddObject(eii.ObjectRigidBody2D(nodeNumber=hub, mass=mass, inertia=ri["inertia"]))
+        if not model["joints"][joint]["ground"]:
+            weigh(eii.MarkerBodyMass(bodyNumber=body))
         mbs.AddObject(eii.ObjectJointGeneric(
             markerNumbers=[mbs.AddMarker(eii.MarkerBodyRigid(bodyNumber=body)),
                            mbs.AddMarker(eii.MarkerNodeRigid(nodeNumber=node))],
             constrainedAxes=[1, 1, 0, 0, 0, 1]))
-        rotors[(ri["link"], ri["end"])] = coord(hub, 2)
+        rotors[(ri["link"], ri["end"])] = (coord(hub, 2), body)
     for joint, m in masses.items():
         node = at_joint[joint][0]
         mbs.AddObject(eii.ObjectGenericODE2(nodeNumbers=[node], massMatrix=np.diag([m, m, 0.0, 0.0])))
+        if g:
+            mbs.AddLoad(eii.LoadForceVector(markerNumber=mbs.AddMarker(eii.MarkerNodePosition(nodeNumber=node)),
+                                            loadVector=[0.0, -m * g, 0.0]))
+    holds = []                 # every input's rotation held (a static start under gravity)
+    for spec in model["inputs"] if g else []:
+        angle, body = rotors[(spec["link"], spec["end"])]
+        if spec.get("reaction"):
+            other = mbs.AddMarker(eii.MarkerNodeRigid(nodeNumber=end_node(spec["reaction"])))
+            holds.append(mbs.AddObject(eii.ObjectJointGeneric(
+                markerNumbers=[mbs.AddMarker(eii.MarkerBodyRigid(bodyNumber=body)), other],
+                constrainedAxes=[0, 0, 0, 0, 0, 1])))
+        else:
+            holds.append(mbs.AddObject(eii.ObjectConnectorCoordinate(markerNumbers=[coord(ground, 2), angle])))
 
     setters = []
 
     def torque_on(spec, sign):
         key = (spec["link"], spec["end"])
         if key in rotors:
-            load = mbs.AddLoad(eii.LoadCoordinate(markerNumber=rotors[key], load=0.0))
+            load = mbs.AddLoad(eii.LoadCoordinate(markerNumber=rotors[key][0], load=0.0))
             return lambda m, tau: m.SetLoadParameter(load, "load", sign * tau)
         marker = mbs.AddMarker(eii.MarkerNodeRigid(nodeNumber=end_node(spec)))
         load = mbs.AddLoad(eii.LoadTorqueVector(markerNumber=marker, loadVector=[0.0, 0.0, 0.0]))
@@ -125,7 +149,7 @@ def build(mbs, exu, eii, np, model):
             sensors[(link["name"], k)] = mbs.AddSensor(eii.SensorNode(
                 nodeNumber=nodes[k], storeInternal=True, writeToFile=False,
                 outputVariableType=exu.OutputVariableType.Coordinates))
-    return set_torques, sensors, links
+    return set_torques, sensors, links, holds
 
 
 def eigenfrequencies(mbs, exu, np, n):
@@ -156,7 +180,7 @@ def main(argv=None):
         model = json.load(fh)
     SC = exu.SystemContainer()
     mbs = SC.AddSystem()
-    set_torques, sensors, links = build(mbs, exu, eii, np, model)
+    set_torques, sensors, links, holds = build(mbs, exu, eii, np, model)
     mbs.Assemble()
     if args.eigen:
         print("natural frequencies at the reference configuration [Hz]:",
@@ -183,6 +207,10 @@ def main(argv=None):
     def torques(t):
         return next((taus for t0, t1, taus in pulses if t0 <= t < t1), [0.0] * n_in)
 
+    if holds:                                        # the held static deflection, then released
+        mbs.SolveStatic(s, updateInitialValues=True)       # (s: no solution file written)
+        for obj in holds:
+            mbs.SetObjectParameter(obj, "activeConnector", False)
     cuts = sorted({0.0, args.t_end} | {t for seg in pulses for t in seg[:2] if 0 < t < args.t_end})
     chunks, ok, t0 = {k: [] for k in sensors}, True, time.perf_counter()
     for t_a, t_b in zip(cuts[:-1], cuts[1:]):       # a restart at every jump of the torques
