@@ -139,7 +139,8 @@ def main(argv=None):
             json.dump(model, fh)
         run = subprocess.run([args.exudyn_python, os.path.join(HERE, "exudyn_mechanism.py"),
                               "--model", path, "--h", args.h, "--t-end", str(args.t_end),
-                              "--eigen", "6", "--out", out], capture_output=True, text=True)
+                              *(() if args.gravity else ("--eigen", "6")), "--out", out],
+                             capture_output=True, text=True)
         if run.returncode:
             raise SystemExit(f"exudyn_mechanism.py failed:\n{run.stdout}{run.stderr}")
         print(run.stdout.strip())
@@ -147,10 +148,11 @@ def main(argv=None):
             ref_cols = fh.readline().strip().split(",")
         ref = np.loadtxt(out, delimiter=",", skiprows=1)
     q = plant.mech.reference_q.tolist()
-    freqs = modes(q=q, config=args.config, elements=[args.elements] * len(plant.mech.links),
-                  count=6)["frequencies_hz"]
-    print("flexmech_ros natural frequencies at the reference configuration [Hz]:",
-          " ".join(f"{f:.4f}" for f in freqs))
+    if not args.gravity:             # (Exudyn's would be with the motors held)
+        freqs = modes(q=q, config=args.config, elements=[args.elements] * len(plant.mech.links),
+                      count=6)["frequencies_hz"]
+        print("flexmech_ros natural frequencies at the reference configuration [Hz]:",
+              " ".join(f"{f:.4f}" for f in freqs))
     cols, mine = ours(plant, taus, args.t_end, pulse)
     n = min(len(ref), len(mine))
     if not np.allclose(ref[:n, 0], mine[:n, 0], atol=1e-9):

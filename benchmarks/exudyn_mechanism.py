@@ -201,6 +201,7 @@ def main(argv=None):
     s.solution.file.write = False
     s.solution.sensors.writePeriod = args.out_dt
     s.show.statistics = s.show.computationTime = False
+    s.staticSolver.verboseMode = 0
     pulses = model["pulses"]
     n_in = len(model["inputs"])
 
