@@ -91,8 +91,8 @@ def static_equilibrium(model, q_e):
                             - model.geometric_force(t.r, t.S, sol[:nu] - e)) / (2 * h)
         step = np.linalg.solve(J, r)
         sol += step
-        if not model.geometric or np.max(np.abs(step)) <= 1e-14 * (1.0 + np.max(np.abs(sol))):
-            break
+        if model.geometric and np.max(np.abs(step)) <= 1e-14 * (1.0 + np.max(np.abs(sol))):
+            break                      # (without it: two refinements, as before)
     if not np.all(np.isfinite(sol)):
         raise ConfigurationError(f"the static equilibrium at q = {np.atleast_1d(q_e).tolist()} did not "
                                  "converge (geometric stiffening under gravity)")
