@@ -34,6 +34,7 @@ Example: python exudyn_mechanism.py --model arm.json --h 5e-6 --t-end 0.5 --eige
 import argparse
 import json
 import math
+import os
 import sys
 import time
 
@@ -190,7 +191,7 @@ def main(argv=None):
     s = exu.SimulationSettings()
     ti = s.timeIntegration
     ti.adaptiveStep = ti.automaticStepSize = False
-    ti.verboseMode = int(__import__("os").environ.get("EXU_VERBOSE", "0"))
+    ti.verboseMode = int(os.environ.get("EXU_VERBOSE", "0"))
     ti.generalizedAlpha.spectralRadius = args.rho
     ti.generalizedAlpha.computeInitialAccelerations = True
     # the error of a Newton iteration measured on its increment (residualMode 1): once the
