@@ -163,8 +163,10 @@ def test_each_channel_draws_its_own_stream_across_noise_blocks(compiled):
 
 
 def test_joint_readout_equals_the_selection_it_replaced():
+    # and the compiled readout (kernels.read_state's) equals it bit for bit
     mech = load_mechanism()
-    readout = JointReadout(mech)
+    readout, compiled = JointReadout(mech), JointReadout(mech)
+    assert kernels.available("nodal")
     js = mech.joint_states
     a = np.array([3 * j[1] + 2 for j in js])
     b = np.array([3 * j[2] + 2 if j[2] is not None else 3 * j[1] + 2 for j in js])
@@ -172,6 +174,7 @@ def test_joint_readout_equals_the_selection_it_replaced():
     off = np.array([j[3] for j in js])
     rng = np.random.default_rng(4)
     angles = np.cumsum(rng.normal(0.0, 1.0, (200, mech.n_full)), axis=0)   # turning, many turns
+    angles[50:60] = np.pi * np.arange(-5, 5)[:, None]          # on the turns' boundaries
     prev = None
     for k, nodal in enumerate(angles):
         rate = rng.normal(0.0, 5.0, mech.n_full)
@@ -186,6 +189,10 @@ def test_joint_readout_equals_the_selection_it_replaced():
         np.testing.assert_array_equal(pos, ref, err_msg=f"joint angles at sample {k}")
         np.testing.assert_array_equal(vel, np.where(rel, rate[b] - rate[a], rate[a]),
                                       err_msg=f"joint rates at sample {k}")
+        pv = np.empty((2, len(js)))
+        kernels._readout(nodal, rate, compiled.ri, compiled.rf, compiled.fresh, pv[0], pv[1])
+        compiled.fresh = False
+        np.testing.assert_array_equal(pv, [pos, vel], err_msg=f"compiled, at sample {k}")
 
 
 # -- the sensors' compiled step ------------------------------------------------------------
@@ -269,13 +276,61 @@ def test_plant_sensors_from_the_state_equal_numpy_and_the_kinematics_path(config
     slow.sensors = SensorSuite(section, slow.mech, slow.dt, seed=3, compiled=False)
     slow.restart()
     via_kin = Plant(command_timeout=1e3, sensors=config, seed=3)
+    monkeypatch.setattr(via_kin.sensors, "read_sense", _not_read)
     monkeypatch.setattr(via_kin.sensors, "sense", lambda *args: None)
     steps, events = 600, _events(names)
     got = _drive_plant(fast, steps, events)
     assert {r.kind for r in got} == {"encoders", "strain", "accel"}
     _readings_equal(got, _drive_plant(slow, steps, events), exact=False)
     _readings_equal(got, _drive_plant(via_kin, steps, events), exact=True)
-    assert len(kernels.sense_state.signatures) == 1, "one specialization: no compiling per step"
+    for kernel in (kernels.read_sense, kernels.read_state, kernels.sense_state):
+        assert len(kernel.signatures) == 1, "one specialization: no compiling per step"
+
+
+def _not_read(*args):
+    """:meth:`SensorSuite.read_sense` declining (the plant then reads with numpy and samples at
+    the step's end, :meth:`Plant._sense`)."""
+    return kernels.SENSE_NO_CELL, None
+
+
+def test_a_step_read_again_samples_its_last_state_once(monkeypatch):
+    # the sensors sample within the plant's read of its state; a step that changes the state
+    # after it (the energy balance's scaling, a fault's hold) reads it again and samples again,
+    # the first sample undone: the readings equal those sampled at the step's end, bit for
+    # bit, across a refill of the noise blocks (1024 samples) and the steps held by the fault
+    plants = [Plant(command_timeout=1e3, sensors=RIG, seed=5) for _ in range(3)]
+    monkeypatch.setattr(plants[1].sensors, "read_sense", _not_read)
+    plants[2].sensors = SensorSuite.from_yaml(RIG, plants[2].mech, plants[2].dt, seed=5,
+                                              compiled=False)
+    plants[2].restart()
+    for plant in plants:
+        def limits(plant=plant, real=plant._limit_violation):
+            k = plant.steps
+            if k % 97 == 0:                       # as _drop_energy: scaled, then read again
+                x = plant.sim.x.copy()
+                x[:plant._chart_model().n] *= 0.5
+                plant.sim.set_state(x, chart=plant.sim.chart)
+                plant._read()
+            return "a fault for the test" if k == 700 else real()
+        plant._limit_violation = limits
+    events = {720: lambda p: p.reset()}
+    got = [_drive_plant_through_faults(p, 1100, events) for p in plants]
+    assert sum(r.kind == "accel" for r in got[0]) > 2000
+    _readings_equal(got[0], got[1], exact=True)
+    _readings_equal(got[0], got[2], exact=False)
+
+
+def _drive_plant_through_faults(plant, steps, events):
+    out = []
+    for k in range(steps):
+        if k % 100 == 0:
+            plant.command([0.1 if (k // 100) % 2 == 0 else -0.1])
+        if k in events:
+            events[k](plant)
+        plant.step()
+        out += plant.take_readings()
+    assert plant.faults == 1
+    return out
 
 
 def test_compiled_suite_equals_numpy_with_gaps_non_finite_samples_and_resets():
@@ -313,14 +368,22 @@ def test_compiled_suite_equals_numpy_with_gaps_non_finite_samples_and_resets():
 
 
 def test_a_sensor_that_does_not_sample_makes_no_call_and_needs_no_accelerations(monkeypatch):
-    # not a timing: the compiled step is called only at the steps where a sensor samples or a
-    # sample is due, and it asks for the accelerations only where an accelerometer samples
+    # not a timing: the sensors' step runs within the plant's read only at the steps where a
+    # sensor samples or a sample is due, and it asks for the accelerations only where an
+    # accelerometer samples
     calls = []
-    real = kernels.sense_state
-    monkeypatch.setattr(kernels, "sense_state", lambda k, *a: calls.append(k) or real(k, *a))
     config = {"encoders": [], "strain_gauges": [{"link": "crank", "position": 0.02,
                                                  "rate": 250.0, "delay": 0.002}]}
     plant = Plant(command_timeout=1e3, sensors=config)
+    real = kernels.read_sense
+
+    def spy(*a):                          # a[12]: the step; misc[0]: the next one to sample at
+        if a[12] >= plant.sensors._misc[0]:
+            calls.append(a[12])
+        return real(*a)
+
+    monkeypatch.setattr(kernels, "read_sense", spy)
+    monkeypatch.setattr(kernels, "sense_state", None)     # not called from Python
     _drive_plant(plant, 40)
     assert calls == list(range(4, 41, 2)), "sampled at 4, 8, ..., released 2 steps later"
     suite = SensorSuite({"encoders": [], "accelerometers": [{"link": "rocker", "position": 0.1,

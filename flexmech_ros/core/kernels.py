@@ -15,9 +15,12 @@ Around the step, each a few dozen numpy calls' work in one call, with the numpy 
 beside it (taken when numba is absent or a cell is not filled; ``tests/test_fast_paths.py``
 holds the two equal): the nodal kinematics and the state derivative on a term table
 (:class:`TermKernels`, for :meth:`~flexmech_ros.core.tables.TermTable.nodal` and the plant's
-accelerations), and the sensors' step (:func:`sense_kin`, :func:`sense_state`: true values,
+accelerations), the sensors' step (:func:`sense_kin`, :func:`sense_state`: true values,
 noise, quantization, counts, queues, faults and release of every sensor that samples, in one
-call, :mod:`~flexmech_ros.core.sensors`). :func:`drive_step` is the motor drives' step, compiled
+call, :mod:`~flexmech_ros.core.sensors`), and a plant's read of its state after each step
+(:func:`read_state`: the nodal kinematics and the joints' angles and rates; :func:`read_sense`:
+the same and the sensors' step on it, which the plant can undo when the step changes the state
+again). :func:`drive_step` is the motor drives' step, compiled
 without ``fastmath``: Python's float arithmetic bit for bit (:mod:`~flexmech_ros.core.drive`).
 
 numba is imported, and the functions compiled (or loaded from numba's on-disk cache, next to
@@ -514,7 +517,8 @@ def sense_layout(header):
     accelerometers' element DOFs, ``misc`` (the next step to call), the queues' sample steps
     ``fstep`` (slots, groups) and the release records ``recs``. Floats: the channel floats
     ``cf``, the encoders' count rings ``history``, the gauges' and accelerometers' weights,
-    gravity in the element frame, the noise blocks, the queues' values ``fval``.
+    gravity in the element frame, the noise blocks, the queues' values ``fval``. Each buffer
+    ends with its ``undo`` section: a copy of what a step changes (:func:`sense_undo`).
     """
     G, N, NG, NA, H, COLS, C, B = (int(v) for v in header[:SENSE_HEADER])
     ints = [("gi", (G, 14)), ("ci", (N, 3)), ("gdofs", (NG, 6)), ("adofs", (NA, 6)),
@@ -522,6 +526,9 @@ def sense_layout(header):
     floats = [("cf", (N, 7, 3)), ("history", (N, H)), ("gweights", (NG, 3, 6)),
               ("aweights", (NA, 3, 4, 18)), ("gravity", (2, 2)), ("noise", (B, COLS)),
               ("fval", (C, N, 3))]
+    # what a step changes, kept by read_sense before it changes it (sense_undo)
+    ints.append(("int_undo", (G * 14 + 1 + C * G,)))
+    floats.append(("float_undo", (N * 21 + N * H + C * N * 3,)))
     return ints, floats
 
 
@@ -558,6 +565,35 @@ def _sense_unpack(ib, fb):
     o += B * COLS
     fval = fb[o:o + C * N * 3].reshape((C, N, 3))
     return gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval
+
+
+@_jit
+def sense_undo(ib, fb, save):
+    """Copy what a sensors' step changes (the integers ``gi``, ``misc``, ``fstep``; the floats
+    ``cf``, ``history``, ``fval``) into the buffers' ``undo`` sections (``save``), or back."""
+    G, N, NG, NA, H, COLS, C, B = ib[0], ib[1], ib[2], ib[3], ib[4], ib[5], ib[6], ib[7]
+    o_misc = SENSE_HEADER + G * 14 + N * 3 + NG * 6 + NA * 6
+    mi = o_misc + 1 + C * G + C * G * 4                 # the integers' undo section
+    a = N * 21 + N * H                                  # cf, history: the floats' start
+    fo = a + NG * 18 + NA * 216 + 4 + B * COLS          # fval
+    nv = C * N * 3
+    uf = fo + nv                                        # the floats' undo section
+    ni = G * 14
+    for i, j in ((SENSE_HEADER, mi), (o_misc, mi + ni)):
+        n = ni if i == SENSE_HEADER else 1 + C * G
+        if save:
+            for m in range(n):
+                ib[j + m] = ib[i + m]
+        else:
+            for m in range(n):
+                ib[i + m] = ib[j + m]
+    for i, j, n in ((0, uf, a), (fo, uf + a, nv)):
+        if save:
+            for m in range(n):
+                fb[j + m] = fb[i + m]
+        else:
+            for m in range(n):
+                fb[i + m] = fb[j + m]
 
 
 @_jit
@@ -731,6 +767,65 @@ def sense_state(k, jet, pos, vel, x, tau, disturbance, values, slopes, filled, g
             strain_truth(r, u, gdofs, gw, gt)
     return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
                        misc)
+
+
+@_jit_exact
+def _readout(b, bd, ri, rf, fresh, pos, vel):
+    """:meth:`~flexmech_ros.core.plant.JointReadout.read` in its arithmetic: joint ``j`` reads
+    ``b[ri[j, 1]] - b[ri[j, 0]]`` between links, ``b[ri[j, 0]]`` at a ground pin (``ri[j, 1] <
+    0``), plus its offset ``rf[0, j]``; the turn nearest the previous angle ``rf[1, j]`` (which
+    it updates), or ``fresh``: in ``[-pi, pi)``, a motor shaft (``ri[j, 2]``) its own angle."""
+    for j in range(ri.shape[0]):
+        ia, ib = ri[j, 0], ri[j, 1]
+        if ib >= 0:
+            raw = (b[ib] - b[ia]) + rf[0, j]
+            vel[j] = (bd[ib] - bd[ia]) + 0.0
+        else:
+            raw = b[ia] + rf[0, j]
+            vel[j] = bd[ia] + 0.0
+        if fresh:
+            p = raw if ri[j, 2] != 0 else np.remainder(raw + np.pi, 2 * np.pi) - np.pi
+        else:
+            prev = rf[1, j]
+            p = prev + np.remainder(raw - prev + np.pi, 2 * np.pi) - np.pi
+        pos[j] = p
+        rf[1, j] = p
+
+
+@_jit
+def read_state(x, values, slopes, filled, grid, dims, dofmap, ri, rf, fresh, jet, pv):
+    """What a plant reads of its state every step, in one call: the nodal kinematics
+    (:func:`nodal_kinematics`, rows ``r``, ``S``, ``dS/dq``, ``b``, ``b_dot`` into ``jet``) and
+    the joints' angles and rates into the rows of ``pv`` (:func:`_readout`). Returns
+    :data:`OK`, or 1 (nothing changed) when the cell of ``q`` is not filled."""
+    if nodal_kinematics(x, x, values, slopes, filled, grid, dims, dofmap, jet) != OK:
+        return 1
+    _readout(jet[3], jet[4], ri, rf, fresh, pv[0], pv[1])
+    return OK
+
+
+@_jit
+def read_sense(x, values, slopes, filled, grid, dims, dofmap, ri, rf, fresh, jet, pv, k, tau,
+               disturbance, ibuf, fbuf, out, redo):
+    """:func:`read_state`, then the sensors' step ``k`` on what it read (:func:`sense_state`),
+    after keeping what that changes (:func:`sense_undo`; ``redo``: first put back what the last
+    call changed, the step being read again). Returns :data:`SENSE_NO_CELL` (nothing changed)
+    when the cell of ``q`` is not filled; else as :func:`sense_state`, with nothing of the
+    sensors changed on a negative status, and 0 without a call when nothing samples or is due
+    at ``k`` (``misc[0]``, the next step to call, later)."""
+    if read_state(x, values, slopes, filled, grid, dims, dofmap, ri, rf, fresh, jet, pv) != OK:
+        return SENSE_NO_CELL
+    if redo:
+        sense_undo(ibuf, fbuf, False)
+    sense_undo(ibuf, fbuf, True)
+    G, N, NG, NA = ibuf[0], ibuf[1], ibuf[2], ibuf[3]
+    if k < ibuf[SENSE_HEADER + G * 14 + N * 3 + NG * 6 + NA * 6]:        # misc[0]
+        return 0
+    status = sense_state(k, jet, pv[0], pv[1], x, tau, disturbance, values, slopes, filled, grid,
+                         dims, dofmap, ibuf, fbuf, out)
+    if status < 0:
+        sense_undo(ibuf, fbuf, False)
+    return status
 
 
 # -- the exact configuration terms: ERLS kinematics and the reduced matrices --------------------
@@ -1251,6 +1346,8 @@ def _warm_zoh():
 
 def _warm_nodal():
     nodal_kinematics(np.zeros(2), np.zeros(2), *_dummy_cell(), np.zeros(1, np.int64), np.zeros((5, 1)))
+    read_state(np.zeros(2), *_dummy_cell(), np.zeros(1, np.int64), np.zeros((1, 3), np.int64),
+               np.zeros((2, 1)), True, np.zeros((5, 1)), np.zeros((2, 1)))
 
 
 def _dummy_cell():
@@ -1271,6 +1368,11 @@ def _warm_sensors():
     sense_kin(1, vec, vec, vec, vec, vec, vec, ibuf, np.zeros(4), np.zeros(0))
     sense_state(1, np.zeros((5, 1)), vec, vec, np.zeros(2), vec, vec, *cell[:3], cell[3], cell[4],
                 np.zeros(1, i8), ibuf, np.zeros(4), np.zeros(0))
+    ibuf = np.zeros(2 * (SENSE_HEADER + 1), i8)   # with its undo section
+    ibuf[H_BLOCK] = 1
+    read_sense(np.zeros(2), *cell, np.zeros(1, i8), np.zeros((1, 3), i8), np.zeros((2, 1)), True,
+               np.zeros((5, 1)), np.zeros((2, 1)), 1, vec, vec, ibuf, np.zeros(4), np.zeros(0),
+               False)
 
 
 def _warm_drive():
@@ -1386,7 +1488,7 @@ class TermKernels:
         self.geometric = model.geometric
         self.n_state = 2 * model.n
         self._bound = None
-        self._sense_tables = (None, None)
+        self._read_tables = (None, None)
 
     def _stores(self):
         """``(values, slopes, filled)`` of the table, or None (not compiled, nothing filled)."""
@@ -1401,15 +1503,20 @@ class TermKernels:
             b = self._bound = (values, slopes, np.frombuffer(t._filled, dtype=np.uint8), t._stores)
         return b
 
-    def sense_tables(self):
-        """The table arguments of :func:`sense_state` (values, slopes, filled, grid, dims,
-        dofmap), or None (not compiled, nothing filled, geometric stiffening)."""
-        b = None if self.geometric else self._stores()
+    def read_tables(self):
+        """The table arguments of :func:`read_state` (values, slopes, filled, grid, dims,
+        dofmap), or None (not compiled, nothing filled)."""
+        b = self._stores()
         if b is None:
             return None
-        if self._sense_tables[0] is not b:
-            self._sense_tables = (b, (b[0], b[1], b[2], self.grid, self.dims, self.dofmap))
-        return self._sense_tables[1]
+        if self._read_tables[0] is not b:
+            self._read_tables = (b, (b[0], b[1], b[2], self.grid, self.dims, self.dofmap))
+        return self._read_tables[1]
+
+    def sense_tables(self):
+        """The table arguments of :func:`sense_state` and :func:`read_sense` (those of
+        :meth:`read_tables`), or None (as there, or geometric stiffening: no state derivative)."""
+        return None if self.geometric else self.read_tables()
 
     def nodal(self, x, x_dot=None):
         """:func:`nodal_kinematics`: shape (5, n_full), or (6, n_full) with ``x_dot``; or None."""

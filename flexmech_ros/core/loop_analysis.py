@@ -748,7 +748,6 @@ def joint_pd_radius(model, *, kp, kd, q=None, rate=500.0, delay=0.001, dt_physic
     n = model.n
     st = model.kin.solve(q)
     readout = JointReadout(mech)
-    readout.read(st.r, np.zeros_like(st.r))                   # builds the joints' gather rows
     names = [js[0] for js in mech.joint_states]
     for name, joint in zip(mech.input_names, mech.motor_joints):   # each motor's measured joint
         if joint is None:

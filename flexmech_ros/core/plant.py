@@ -165,40 +165,49 @@ class JointReadout:
     A ground pin reads its link's absolute angle pointing away from the pin; a pin between
     links the angle of the second link listed at it relative to the first (see
     :meth:`Mechanism._parse_joint_states`). Call :meth:`read` often (every step): a reading
-    takes the turn nearest to the previous one.
+    takes the turn nearest to the previous one. A plant reads it compiled
+    (:func:`~flexmech_ros.core.kernels.read_state`, the same arithmetic) on ``ri``, ``rf`` and
+    ``fresh``, the state both share.
     """
 
     def __init__(self, mech):
         js = mech.joint_states
         self.names = [j[0] for j in js]
-        self._a = np.array([3 * a + 2 for _, a, _, _ in js], dtype=int)
-        self._b = np.array([3 * b + 2 if b is not None else 3 * a + 2 for _, a, b, _ in js], dtype=int)
-        self._rel = np.array([b is not None for _, _, b, _ in js], dtype=bool)
-        self._off = np.array([off for *_, off in js])
-        self._shaft = ~self._rel & (self._off == 0)
+        a = np.array([3 * a + 2 for _, a, _, _ in js], dtype=int)
+        b = np.array([3 * b + 2 if b is not None else 3 * a + 2 for _, a, b, _ in js], dtype=int)
+        rel = np.array([b is not None for _, _, b, _ in js], dtype=bool)
+        off = np.array([off for *_, off in js], dtype=float)
+        self._shaft = ~rel & (off == 0)
+        # every joint as one product (rows e_b - e_a between links, e_a at a ground pin)
+        rows = np.arange(len(a))
+        self._gather = np.zeros((len(rows), mech.n_full))
+        self._gather[rows, a] = np.where(rel, -1.0, 1.0)
+        self._gather[rows[rel], b[rel]] = 1.0
+        self._offset = np.where(rel, 0.0, off)
+        #: The same for :func:`~flexmech_ros.core.kernels.read_state`: per joint its DOFs (the
+        #: second -1 at a ground pin) and whether it is a motor shaft; the offsets and the
+        #: previous angles.
+        self.ri = np.ascontiguousarray(np.column_stack([a, np.where(rel, b, -1), self._shaft]),
+                                       dtype=np.int64).reshape(len(a), 3)
+        self.rf = np.zeros((2, len(a)))
+        self.rf[0] = self._offset
         self.reset()
 
     def reset(self):
-        self._prev = None
+        #: No reading since the reset: the next one starts the turns.
+        self.fresh = True
 
     def read(self, b, rate):
         """Joint angles [rad] and rates [rad/s] from nodal positions ``b`` and velocities ``rate``."""
-        if self._prev is None:
-            # every joint as one product (rows e_b - e_a between links, e_a at a ground pin),
-            # built with the first reading after a reset
-            rows = np.arange(len(self._a))
-            self._gather = np.zeros((len(rows), len(b)))
-            self._gather[rows, self._a] = np.where(self._rel, -1.0, 1.0)
-            self._gather[rows[self._rel], self._b[self._rel]] = 1.0
-            self._offset = np.where(self._rel, 0.0, self._off)
-            raw = self._gather.dot(b) + self._offset
+        raw = self._gather.dot(b) + self._offset
+        if self.fresh:
             pos = np.remainder(raw + np.pi, 2 * np.pi) - np.pi
             pos[self._shaft] = raw[self._shaft]         # a motor shaft starts at its own angle
+            self.fresh = False
         else:
-            prev = self._prev
-            raw = self._gather.dot(b) + self._offset
+            prev = self.rf[1]
             pos = prev + np.remainder(raw - prev + np.pi, 2 * np.pi) - np.pi
-        self._prev = pos
+        self.rf[1] = pos
         return pos, self._gather.dot(rate)
 
     def rates(self, rate):
@@ -402,6 +411,9 @@ class Plant:
         #: Readings of the sensors released by the steps so far, oldest first; the caller
         #: takes them (:meth:`take_readings`).
         self.readings = []
+        #: Within a step: its number, for the reads that sample the sensors; and the last
+        #: such read's ``(step, status, out)`` (:meth:`_read`).
+        self._sense_k = self._spec = None
         self.disturbance = np.zeros(mech.n_in)
         self.t = 0.0
         self.steps = 0
@@ -433,6 +445,8 @@ class Plant:
         """Validate and set the drive limits (usable while running)."""
         self.torque_limit = require_positive("torque_limit [N m]", torque_limit)
         self.command_timeout = require_positive("command_timeout [s]", command_timeout)
+        if hasattr(self, "commanded"):
+            self._saturate()
 
     # -- commands ----------------------------------------------------------------------------
     def check_command(self, values):
@@ -458,6 +472,7 @@ class Plant:
             With the reason; the previous command stays in force.
         """
         self.commanded = np.array(self.check_command(values))
+        self._saturate()
         self.last_command_t = self.t
         self.commands_accepted += 1
         if self.watchdog_active:
@@ -470,7 +485,13 @@ class Plant:
                 self.watchdog_active = True
                 self.watchdog_trips += 1
             return np.zeros(self.mech.n_in)
-        return np.clip(self.commanded, -self.torque_limit, self.torque_limit)
+        return self._saturated
+
+    def _saturate(self):
+        """The command within the torque limit, for :meth:`applied_torque` (a new array: the
+        steps' torques that hold the last one keep it)."""
+        lim = self.torque_limit
+        self._saturated = np.array([min(max(v, -lim), lim) for v in self.commanded.tolist()])
 
     # -- stepping ----------------------------------------------------------------------------
     @property
@@ -494,6 +515,7 @@ class Plant:
             self.model.kin.reset()
         n_in = self.mech.n_in
         self.commanded = np.zeros(n_in)
+        self._saturate()
         self.last_command_t = self.t
         self.watchdog_active = False
         self.watchdog_trips = getattr(self, "watchdog_trips", 0)
@@ -588,6 +610,8 @@ class Plant:
                 held = True
         self.steps += 1
         self.t = self.steps * self.dt
+        if self.sensors is not None:
+            self._sense_k = self.steps           # the reads from here on sample the sensors
         if not held:
             try:
                 self._read()
@@ -610,8 +634,12 @@ class Plant:
                 self._fault(reason)
                 held = True
         if self.sensors is not None:
+            spec, self._spec, self._sense_k = self._spec, None, None
             try:
-                self.readings.extend(self._sense())
+                if spec is not None and spec[0] == self.steps and spec[1] >= 0:
+                    self.readings.extend(self.sensors.commit(*spec))   # sampled by the last read
+                else:
+                    self.readings.extend(self._sense())
             except FlexmechError as exc:            # a sensor never stops the plant
                 self._fault(f"sensors: {exc}")
                 held = True
@@ -746,21 +774,25 @@ class Plant:
         """The sensors' readings at the end of the step: from the state in one compiled call
         (:meth:`~flexmech_ros.core.sensors.SensorSuite.sense`, nothing at a step where no sensor
         samples or releases), else from :meth:`kinematics`."""
-        jet, stops = self._jet, self.sim.stops
+        jet = self._jet
         if jet is None:                            # several coordinates: no table, no S
             b, bd, r = self._kin
             zero = np.zeros_like(r)
             jet, table = np.array((r, zero, zero, b, bd)), None
         else:
             table = None if self.atlas is None else self.atlas.systems[self.sim.chart].table.kernels
-        if stops is None:                          # the kernel adds them: nothing allocated
-            tau, disturbance = self.tau, self.disturbance
-        else:                                      # the model's inputs: the stops' follow
-            tau = np.concatenate([self.tau, stops.torque])
-            disturbance = np.concatenate([self.disturbance, np.zeros(len(stops.torque))])
-        out = self.sensors.sense(self.t, jet, self._pos, self._vel, self.sim.x, tau, disturbance,
+        out = self.sensors.sense(self.t, jet, self._pos, self._vel, self.sim.x, *self._sense_inputs(),
                                  table)
         return self.sensors.update(self.t, self.kinematics()) if out is None else out
+
+    def _sense_inputs(self):
+        """``(tau, disturbance)`` of the model's inputs over the last step, for the sensors'
+        accelerations: the motors', then the end stops' (the kernels add the two)."""
+        stops = self.sim.stops
+        if stops is None:                          # nothing allocated
+            return self.tau, self.disturbance
+        return (np.concatenate([self.tau, stops.torque]),
+                np.concatenate([self.disturbance, np.zeros(len(stops.torque))]))
 
     @property
     def motor_torque(self):
@@ -786,10 +818,47 @@ class Plant:
         return out
 
     def _read(self):
-        x = self.x
-        jet = self._jet = self._nodal_jet(x)
-        self._kin = self.sim.system.nodal_state(x) if jet is None else (jet[3], jet[4], jet[0])
-        self._pos, self._vel = self.readout.read(*self._kin[:2])
+        """Read the state: its nodal kinematics and the joints, in one compiled call
+        (:func:`~flexmech_ros.core.kernels.read_state`) when the chart's table can, else numpy.
+        Within a step of a plant with sensors (from the time's increment on) the same call
+        samples the sensors (:meth:`SensorSuite.read_sense`), as the step's end would (every
+        change of the state after it reads it again and samples again, the first sample
+        undone); the step's end releases them. A chart without a compiled table, the linear
+        model and geometric stiffening sample at the step's end (:meth:`_sense`)."""
+        x, k = self.x, self._sense_k
+        redo = self._spec is not None and self._spec[0] == k     # the step is read again
+        tk = self._term_kernels()
+        tables = None if tk is None else tk.read_tables()
+        if tables is not None:
+            jet, pv = np.empty((5, self.mech.n_full)), np.empty((2, len(self.joint_names)))
+            readout = self.readout
+            if k is not None and self.atlas is not None and self.sensors.compiled and \
+                    (sense := tk.sense_tables()) is not None:
+                status, out = self.sensors.read_sense(k, redo, x, sense, readout, jet, pv,
+                                                      *self._sense_inputs())
+                read = status != kernels.SENSE_NO_CELL
+                self._spec, redo = ((k, status, out) if read else None), redo and not read
+            else:
+                read = kernels.read_state(x, *tables, readout.ri, readout.rf, readout.fresh, jet,
+                                          pv) == kernels.OK
+            if read:
+                readout.fresh = False
+                self._jet, self._kin, self._pos, self._vel = jet, (jet[3], jet[4], jet[0]), pv[0], pv[1]
+        else:
+            read = False
+        if redo:                                   # sampled by a read this one replaces
+            self.sensors.undo()
+            self._spec = None
+        if not read:
+            jet = self._jet = self._nodal_jet(x)
+            self._kin = self.sim.system.nodal_state(x) if jet is None else (jet[3], jet[4], jet[0])
+            self._pos, self._vel = self.readout.read(*self._kin[:2])
+
+    def _term_kernels(self):
+        """The compiled evaluations on the present chart's term table, or None (no table)."""
+        if self.atlas is not None:
+            return self.atlas.systems[self.sim.chart].table.kernels
+        return None if self._several else self.table.kernels
 
     def _deflection_before(self):
         """The state before a diverged step, for its fault's reason."""

@@ -460,7 +460,8 @@ class SensorSuite:
             values[:len(at), rows] = old["fval"][at, rows]
             steps[:len(at), j] = old["fstep"][at, j]
         gi[:, kernels.G_HEAD] = 0
-        keep = {name: v.copy() for name, v in old.items() if name not in ("fval", "fstep", "recs")}
+        keep = {name: v.copy() for name, v in old.items()
+                if name not in ("fval", "fstep", "recs", "int_undo", "float_undo")}
         self._pack(tuple(header), {**keep, "gi": gi, "fval": values, "fstep": steps})
 
     def _sync(self, j):
@@ -642,6 +643,41 @@ class SensorSuite:
             status, out = self._again(kernels.sense_state, args, status, t)
             if status is None:
                 return None
+        self._step = k
+        self._next = self._misc.item(0)
+        return self._built(out, status) if status else []
+
+    def read_sense(self, k, redo, x, tables, readout, jet, pv, tau, disturbance):
+        """A plant's read of its state at step ``k`` and the sensors' step on it, in one
+        compiled call (:func:`~flexmech_ros.core.kernels.read_sense`): ``x``, ``tables``
+        (:meth:`~flexmech_ros.core.kernels.TermKernels.sense_tables`) and ``readout``
+        (:class:`~flexmech_ros.core.plant.JointReadout`) give the nodal kinematics into ``jet``
+        and the joints' angles and rates into ``pv`` (shape (2, n_joints)); the sensors sample
+        what :meth:`sense` would from them. Nothing is released yet: the step may be read
+        again (``redo``: this call first undoes the last one's) before :meth:`commit` (or
+        :meth:`undo`). Call it on a compiled suite only.
+
+        Returns
+        -------
+        (status, out)
+            :data:`~.kernels.SENSE_NO_CELL`: nothing read nor changed (the cell of ``q`` is not
+            filled); another negative status: read, the sensors unchanged (call :meth:`sense`
+            at the step's end); else the number of records to :meth:`commit`.
+        """
+        if self._next is None:                   # after a reset: the first step to call
+            self._misc[0] = self._first(k)
+        out = np.empty(self._out_size)
+        status = kernels.read_sense(x, *tables, readout.ri, readout.rf, readout.fresh, jet, pv, k,
+                                    tau, disturbance, self._ibuf, self._fbuf, out, redo)
+        return status, out
+
+    def undo(self):
+        """The sensors as before the last :meth:`read_sense`."""
+        kernels.sense_undo(self._ibuf, self._fbuf, False)
+
+    def commit(self, k, status, out):
+        """The Readings of the step ``k`` that :meth:`read_sense` sampled (``status`` >= 0 and
+        ``out`` as it returned them), as :meth:`sense` releases them."""
         self._step = k
         self._next = self._misc.item(0)
         return self._built(out, status) if status else []
