@@ -4,7 +4,9 @@
 Prints the cost of ``Plant.step`` plain, with the rig's sensors (config/rig.yaml), with the
 rig's sensors and drive, and of the stages those add, alone (``Plant.kinematics`` with
 accelerations, ``SensorSuite.update`` on those kinematics, ``SensorSuite.sense`` from the
-plant's state as ``Plant.step`` calls it, ``Drives.step``); then of ``Plant.step`` on the two
+plant's state as the end of ``Plant.step`` calls it when the read could not sample, the read
+of ``Plant.step`` without sensors, ``kernels.read_state``, and with them,
+``SensorSuite.read_sense`` and ``commit``, ``Drives.step``); then of ``Plant.step`` on the two
 mechanisms with two free coordinates, the two-link arm and the five-bar (the exact step: terms
 and modes at every step), each with a tenth of the steps. Every figure is the
 minimum over ``--repeats`` runs of ``--steps`` steps under a torque that flips sign every
@@ -19,8 +21,9 @@ import time
 
 import numpy as np
 
+from flexmech_ros.core import kernels
 from flexmech_ros.core.mechanism import config_dir
-from flexmech_ros.core.plant import Plant
+from flexmech_ros.core.plant import JointReadout, Plant
 from flexmech_ros.core.sensors import SensorSuite
 
 RIG = os.path.join(config_dir(), "rig.yaml")
@@ -77,6 +80,18 @@ def main(argv=None):
              plant.atlas.systems[plant.sim.chart].table.kernels)
     figures["SensorSuite.sense (rig, state)"] = _per_call(
         lambda k: suite.sense((k + 1) * plant.dt, *state), n, r, lambda: suite.reset(kin))
+    tables, readout = state[-1].read_tables(), JointReadout(plant.mech)
+    jet, pv = np.empty((5, plant.mech.n_full)), np.empty((2, len(readout.names)))
+    figures["kernels.read_state (the read)"] = _per_call(
+        lambda k: kernels.read_state(plant.x, *tables, readout.ri, readout.rf, False, jet, pv), n, r)
+
+    def read_sense(k):                        # as Plant.step: a refill of the noise at its end
+        status, out = suite.read_sense(k + 1, False, plant.x, tables, readout, jet, pv,
+                                       plant.tau, plant.disturbance)
+        if status < 0:
+            return suite.sense((k + 1) * plant.dt, jet, pv[0], pv[1], *state[3:])
+        return suite.commit(k + 1, status, out)
+    figures["read_sense + commit (rig)"] = _per_call(read_sense, n, r, lambda: suite.reset(kin))
     drives = plants["rig sensors + drive"].drives
     torque, rate, inertia = np.array([TORQUE]), np.array([1.0]), np.array([1e-3])
     figures["Drives.step (rig)"] = _per_call(lambda k: drives.step(torque, rate, inertia), n, r)

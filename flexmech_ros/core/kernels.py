@@ -568,6 +568,15 @@ def _sense_unpack(ib, fb):
 
 
 @_jit
+def _move(buf, i, j, n, forth):
+    """``buf[j:j + n] = buf[i:i + n]`` (``forth``), or back."""
+    if not forth:
+        i, j = j, i
+    for m in range(n):
+        buf[j + m] = buf[i + m]
+
+
+@_jit
 def sense_undo(ib, fb, save):
     """Copy what a sensors' step changes (the integers ``gi``, ``misc``, ``fstep``; the floats
     ``cf``, ``history``, ``fval``) into the buffers' ``undo`` sections (``save``), or back."""
@@ -579,21 +588,10 @@ def sense_undo(ib, fb, save):
     nv = C * N * 3
     uf = fo + nv                                        # the floats' undo section
     ni = G * 14
-    for i, j in ((SENSE_HEADER, mi), (o_misc, mi + ni)):
-        n = ni if i == SENSE_HEADER else 1 + C * G
-        if save:
-            for m in range(n):
-                ib[j + m] = ib[i + m]
-        else:
-            for m in range(n):
-                ib[i + m] = ib[j + m]
+    for i, j, n in ((SENSE_HEADER, mi, ni), (o_misc, mi + ni, 1 + C * G)):
+        _move(ib, i, j, n, save)
     for i, j, n in ((0, uf, a), (fo, uf + a, nv)):
-        if save:
-            for m in range(n):
-                fb[j + m] = fb[i + m]
-        else:
-            for m in range(n):
-                fb[i + m] = fb[j + m]
+        _move(fb, i, j, n, save)
 
 
 @_jit
