@@ -200,6 +200,33 @@ def test_evaluate():
         evaluate(criteria, {k: v for k, v in values.items() if not k.startswith("peak")})
 
 
+@pytest.mark.parametrize("pulse, start", [(None, T_STEP + T * math.log(50.0)),
+                                          (0.6, T_STEP + T * math.log(50.0)), (2.6, 2.62)],
+                         ids=["no pulse", "pulse in the rise", "pulse after"])
+def test_residual_vibration_is_judged_after_the_last_event(pulse, start):
+    # the later of the last pulse's end and the instant the step first reaches 98 % (an
+    # outside trial's pulse during the rise had the bench judge the rise as vibration)
+    from flexmech_ros.bench import load_scenario
+    from flexmech_ros.bench.judge import RunData, vibration_start
+
+    doc = {"scenario": {"name": "s", "duration": 4.0, "setpoints": {"crank_joint": {
+        "initial": 0.0, "segments": [{"type": "step", "time": T_STEP, "value": 1.0}]}},
+        "disturbances": [] if pulse is None else [
+            {"type": "torque_pulse", "time": pulse, "duration": 0.02, "torque": 0.3}],
+        "criteria": {"residual_vibration_rms": {"point": {"link": "coupler", "position": 0.2},
+                                                "max": 1e-4}}}}
+    scenario = load_scenario(doc)
+    t = np.linspace(0.0, 4.0, 40001)
+    run = RunData(t=t, joints={"crank_joint": first_order(t)}, effort={}, t_el=t,
+                  q=np.zeros((len(t), 1)), u=np.zeros((len(t), 1)), torque_limit=2.0)
+    assert vibration_start(scenario, run) == pytest.approx(start, abs=1e-4)
+    run.joints["crank_joint"] = 0.97 * first_order(t)
+    assert math.isnan(vibration_start(scenario, run)), "never reached: not judged (fails)"
+    result = evaluate(scenario.criteria, {scenario.criteria[0].key: 1e-5})[0]
+    assert result._replace(t_from=2.62).judged == "<= 0.0001 over t >= 2.62 s"
+    assert result.judged == "<= 0.0001"
+
+
 def test_every_metric_has_a_kind_unit_and_definition():
     assert set(METRICS) == {"rise_time", "overshoot", "settling_time", "steady_state_error", "iae",
                             "peak_torque", "time_in_saturation", "tracking_rms_error",

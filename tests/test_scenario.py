@@ -81,12 +81,14 @@ def test_parsed_values_and_defaults():
                                            "overshoot[crank_joint,step1]",
                                            "residual_vibration_rms[coupler@0.264]",
                                            "residual_vibration_peak[strain:crank_root]"]
-    # A vibration criterion judges from the last event unless told: here a step (None: from
-    # the instant the joint reaches 98 % of it); a ramp or a pulse last: from its end.
+    # A vibration criterion judges from its 'from', else (None) after the last event: the
+    # later of the last ramp's, sweep's or pulse's end (here the sweep's, at 6 s) and the
+    # instant the joint reaches 98 % of its last step (bench.judge.vibration_start)
     assert [c.t_from for c in s.criteria[2:]] == [None, 7.5]
-    no_last_step = edited(SEG, BASE["scenario"]["setpoints"]["crank_joint"]["segments"][:3])
-    no_last_step["scenario"]["criteria"]["overshoot"] = {"max": 10.0}
-    assert load_scenario(no_last_step).criteria[1].t_from == 6.0
+    assert s.events_end == 6.0
+    no_sweep = edited(SEG, [BASE["scenario"]["setpoints"]["crank_joint"]["segments"][i]
+                            for i in (0, 1, 3)])
+    assert load_scenario(no_sweep).events_end == 3.0, "the ramp's end: the pulses end at 2.015 s"
     plant = {"damping_ratio": 0.02, "elements": [2, 2, 2], "mechanism_config": "", "gravity": True}
     assert load_scenario(edited(("scenario", "plant"), plant)).plant == plant
 

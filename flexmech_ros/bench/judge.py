@@ -18,9 +18,10 @@ Definitions beyond :mod:`~flexmech_ros.bench.metrics`:
   node belongs to the element on the link's start side);
 - an **acceleration** criterion judges its accelerometer's ``a_y`` (across the link), a
   **strain** criterion its gauge's reading;
-- residual vibration is judged from the criterion's ``from``, else from the instant the
-  joint(s) first reach 98 % of the scenario's last step (the latest over the joints; NaN,
-  which fails, when one never does).
+- residual vibration is judged from the criterion's ``from``, else after the scenario's last
+  event (:func:`vibration_start`): the later of the end of its last ramp, sweep or torque pulse
+  and the instant the joints first reach 98 % of their last step (the latest over the joints;
+  NaN, which fails, when one never does).
 """
 
 from dataclasses import dataclass, field
@@ -96,8 +97,20 @@ def transverse_displacement(mech, link, position, q, u):
     return w
 
 
+def vibration_start(scenario, run, sp=None):
+    """The instant residual vibration is judged from when a criterion does not say (its
+    ``from``) [s]: the later of the end of the scenario's last ramp, sweep or torque pulse
+    (``Scenario.events_end``) and the instant the joints first reach :data:`REACH` of their
+    last step (the latest over the joints; NaN when one never does). A pulse during a step's
+    rise so leaves the rise out of the residual vibration (an outside trial's pulse at 0.5 s,
+    before its step reached 98 % at 0.78 s, had the rise judged as vibration)."""
+    reached = _settled_from(scenario, run, Setpoints(scenario) if sp is None else sp)
+    return reached if np.isnan(reached) else max(scenario.events_end, reached)
+
+
 def _settled_from(scenario, run, sp):
-    """The instant the joints first reach :data:`REACH` of their last step (the latest)."""
+    """The instant the joints first reach :data:`REACH` of their last step (the latest; 0
+    without a step)."""
     times = []
     for j in sp.joint_names:
         steps = sp.steps(j)
@@ -132,7 +145,7 @@ def measure(scenario, run, mech):
         else:
             t_from = c.t_from
             if t_from is None:
-                settled = _settled_from(scenario, run, sp) if settled is None else settled
+                settled = vibration_start(scenario, run, sp) if settled is None else settled
                 t_from = settled
             if np.isnan(t_from):
                 values[c.key] = float("nan")
@@ -162,7 +175,12 @@ def judge(scenario, run, mech):
     (overspeed, overdeflection, divergence: the machine would have tripped) fails the run."""
     values = measure(scenario, run, mech)
     values["plant_faults"] = len(run.faults)
-    results = metrics.evaluate(scenario.criteria, values)
+    results, start = metrics.evaluate(scenario.criteria, values), None
+    for i, c in enumerate(scenario.criteria):      # the vibration criteria's judged windows
+        if metrics.METRICS[c.metric].kind == "vibration":
+            if c.t_from is None and start is None:
+                start = vibration_start(scenario, run)
+            results[i] = results[i]._replace(t_from=start if c.t_from is None else c.t_from)
     results.append(metrics.Result("plant_faults", float(len(run.faults)),
                                   "== 0" + (f" ({run.faults[0]})" if run.faults else ""), not run.faults))
     return values, results

@@ -305,6 +305,16 @@ class Result(NamedTuple):
     value: float
     bound: str
     passed: bool
+    #: A vibration criterion's judged window: from this instant [s] to the run's end.
+    t_from: float | None = None
+
+    @property
+    def judged(self):
+        """The bound, with the judged window of a vibration criterion: ``<= 1e-06 over t >=
+        2.02 s``."""
+        if self.t_from is None or math.isnan(self.t_from):
+            return self.bound
+        return f"{self.bound} over t >= {self.t_from:.4g} s"
 
 
 def evaluate(criteria, values):

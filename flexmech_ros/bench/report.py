@@ -51,7 +51,7 @@ class Report:
         width = max(len(r.name) for r in self.results)
         for r in self.results:
             lines.append(f"  {'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  {_fmt(r.value):>11} "
-                         f"{_unit(r.name):<6} {r.bound}")
+                         f"{_unit(r.name):<6} {r.judged}")
         lines += [f"WARNING: {w}" for w in self.info.get("warnings", [])]
         n_fail = len(self.failed)
         verdict = "INVALID" if self.invalid else "PASSED" if not n_fail else "FAILED"
@@ -118,7 +118,7 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
     d = _json_value(report.as_dict())
     with open(os.path.join(out_dir, "report.json"), "w") as fh:
         json.dump(d, fh, indent=2, default=str, allow_nan=False)
-    rows = "\n".join(f"| {r.name} | {_fmt(r.value)} | {_unit(r.name)} | {r.bound} | "
+    rows = "\n".join(f"| {r.name} | {_fmt(r.value)} | {_unit(r.name)} | {r.judged} | "
                      f"{'pass' if r.passed else '**FAIL**'} |" for r in report.results)
     info = "\n".join(f"- {k}: {v}" for k, v in report.info.items() if not isinstance(v, (dict, list)))
     with open(os.path.join(out_dir, "report.md"), "w") as fh:
@@ -130,7 +130,7 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
                  + "".join(f"**Warning:** {w}\n\n" for w in report.info.get("warnings", [])) + f"{info}\n")
     cases = []
     for r in report.results:
-        body = "" if r.passed else (f"<failure message={quoteattr(f'{_fmt(r.value)} {_unit(r.name)}, bound {r.bound}')}>"
+        body = "" if r.passed else (f"<failure message={quoteattr(f'{_fmt(r.value)} {_unit(r.name)}, bound {r.judged}')}>"
                                     f"</failure>")
         cases.append(f'  <testcase classname={quoteattr("flexmech." + report.scenario)} name={quoteattr(r.name)} '
                      f'time="0">{body}</testcase>')

@@ -248,7 +248,7 @@ def _criterion_joint(where, spec, profiles):
     return joint
 
 
-def _parse_criterion(where, metric, spec, profiles, default_from, duration):
+def _parse_criterion(where, metric, spec, profiles, duration):
     kind = METRICS[metric].kind
     _check_keys(where, spec, SCHEMA[f"criteria.{kind}"])
     bounds = {k: _float(f"{where}.{k}", spec[k]) for k in ("min", "max") if k in spec}
@@ -273,7 +273,7 @@ def _parse_criterion(where, metric, spec, profiles, default_from, duration):
     if quantity not in QUANTITIES:
         raise ConfigurationError(f"{where}.quantity: unknown quantity {quantity!r} "
                                  f"(allowed: {', '.join(QUANTITIES)})")
-    t_from = spec.get("from", default_from)
+    t_from = spec.get("from")
     if t_from is not None:
         t_from = _at_least(f"{where}.from", t_from, 0.0, " [s]")
     if t_from is not None and not t_from < duration:
@@ -297,7 +297,7 @@ def _parse_criterion(where, metric, spec, profiles, default_from, duration):
     return Criterion(metric, quantity=quantity, sensor=sensor, t_from=t_from, **bounds)
 
 
-def _parse_criteria(spec, profiles, default_from, duration):
+def _parse_criteria(spec, profiles, duration):
     if not isinstance(spec, dict) or not spec:
         raise ConfigurationError(f"scenario.criteria must be a non-empty mapping metric name -> "
                                  f"bounds, got {spec!r}")
@@ -309,7 +309,7 @@ def _parse_criteria(spec, profiles, default_from, duration):
         entries = entries if isinstance(entries, list) else [entries]
         for i, entry in enumerate(entries):
             where = f"scenario.criteria.{metric}" + (f"[{i}]" if len(entries) > 1 else "")
-            c = _parse_criterion(where, metric, entry, profiles, default_from, duration)
+            c = _parse_criterion(where, metric, entry, profiles, duration)
             if c.key in criteria:
                 raise ConfigurationError(f"{where}: a second criterion on {c.key}")
             criteria[c.key] = c
@@ -337,10 +337,12 @@ class Scenario:
     disturbances : tuple of dict
         Torque pulses (``input`` None: the mechanism's only input) and sensor faults.
     criteria : tuple of Criterion
-        Distinct by :attr:`Criterion.key`; a vibration criterion's ``t_from`` defaults to the
-        latest end of a set-point segment or torque pulse (0 when none).
+        Distinct by :attr:`Criterion.key`; a vibration criterion's ``t_from`` is its ``from``,
+        else None: judged after the last event (:func:`~flexmech_ros.bench.judge.vibration_start`).
     path : str or None
         The file the scenario was read from.
+    events_end : float
+        The latest end of a set-point ramp or sweep or of a torque pulse [s] (0 when none).
     """
 
     name: str
@@ -354,6 +356,7 @@ class Scenario:
     disturbances: tuple
     criteria: tuple
     path: str | None = None
+    events_end: float = 0.0
 
     @property
     def joint_names(self):
@@ -527,17 +530,16 @@ def _parse(data, path):
     disturbances = tuple(_parse_disturbance(f"scenario.disturbances[{i}]", d, duration)
                          for i, d in enumerate(_list("scenario.disturbances",
                                                      spec.get("disturbances", []))))
-    # Residual vibration is judged, unless told, from the last event on: a segment's end or a
-    # pulse's, or (None) when that is a step, from the instant the joint first reaches 98 % of it.
-    ends = [(_span(seg)[1], seg["type"] == "step") for p in profiles.values() for seg in p["segments"]]
-    ends += [(d["time"] + d["duration"], False) for d in disturbances if d["type"] == "torque_pulse"]
-    last, is_step = max(ends, default=(0.0, False))
-    criteria = _parse_criteria(_required("scenario", spec, "criteria"), profiles,
-                               None if is_step else last, duration)
+    # Residual vibration is judged, unless told, after the last event: the end of the last ramp,
+    # sweep or torque pulse, and the instant the joints first reach 98 % of their last step
+    # (measured in the run: bench.judge.vibration_start), whichever is later.
+    ends = [_span(seg)[1] for p in profiles.values() for seg in p["segments"] if seg["type"] != "step"]
+    ends += [d["time"] + d["duration"] for d in disturbances if d["type"] == "torque_pulse"]
+    criteria = _parse_criteria(_required("scenario", spec, "criteria"), profiles, duration)
     return Scenario(name=name, description=description, duration=duration,
                     plant=_parse_plant(spec.get("plant", {})), setpoints=profiles,
                     payload=payload, disturbances=disturbances, criteria=criteria, path=path,
-                    **models)
+                    events_end=max(ends, default=0.0), **models)
 
 
 def resolve_path(spec, kind, *, base=None):
