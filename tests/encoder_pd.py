@@ -1,6 +1,7 @@
 """A plain rclpy PD on the crank's encoder (``sensors/encoders``), one command per reading: a
 controller written as a user would, outside the package, for the lockstep tests. ``--nan``:
-every torque NaN (a broken controller)."""
+every torque NaN (a broken controller); ``--stop-at T``: no command from the reading stamped
+``T`` [s] on (a controller that hangs)."""
 
 import sys
 
@@ -11,6 +12,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 
 KP, KD = 0.5, 0.01
 NAN = "--nan" in sys.argv
+STOP_AT = float(sys.argv[sys.argv.index("--stop-at") + 1]) if "--stop-at" in sys.argv else float("inf")
 
 
 class EncoderPd(Node):
@@ -25,6 +27,8 @@ class EncoderPd(Node):
         self.setpoint = msg.data
 
     def on_reading(self, msg):
+        if msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec >= STOP_AT:
+            return
         i = msg.name.index("crank_joint")
         u = KP * (self.setpoint - msg.position[i]) - KD * msg.velocity[i]
         self.pub.publish(Float64MultiArray(data=[float("nan") if NAN else max(-2.0, min(2.0, u))]))

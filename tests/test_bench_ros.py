@@ -133,6 +133,21 @@ def test_a_real_time_run_is_recorded_from_its_first_step(flexmech_scenario, shor
     assert stamps[0] == 0.0 and len(stamps) >= 450, (stamps[:3], len(stamps))
     rise = next(r for r in report.results if r.name.startswith("rise_time"))
     assert 0.0 < rise.value < 0.2, rise                     # the step at 0.2 s was seen
+    # the watchdog trips once the harness stops the controller, after the scenario: not its
+    assert report.info["plant_watchdog_trips_in_scenario"] == 0, report.info
+    assert not any("watchdog" in w for w in report.info["warnings"]), report.info["warnings"]
+
+
+def test_a_controller_that_stops_commanding_is_named_in_the_verdict(flexmech_scenario, tmp_path):
+    """A controller that hangs mid-run: the plant's watchdog zeroes the torque after
+    command_timeout, and the verdict warns of it (an outside trial's verdict had only a count,
+    which also held the trip after the scenario's end)."""
+    path = tmp_path / "rig_step.yaml"
+    path.write_text(yaml.safe_dump({"scenario": {**SHORT["scenario"], "sensors": "rig"}}))
+    report = flexmech_scenario(str(path), f"{ENCODER_PD} --stop-at 0.4", lockstep=False)
+    assert report.info["plant_watchdog_trips_in_scenario"] >= 1, report.info
+    assert any("watchdog zeroed the torque" in w and "during the scenario" in w
+               for w in report.info["warnings"]), report.info["warnings"]
 
 
 def test_the_pid_node_on_each_motor_of_the_arm_equals_the_offline_run(flexmech_scenario, tmp_path):
@@ -194,8 +209,13 @@ def test_a_bad_controller_fails_with_exit_1_and_the_failing_criteria_named(short
                        timeout=240)
     assert r.returncode == 1, r.stdout + r.stderr
     assert "FAIL  rise_time[crank_joint,step0]" in r.stdout and "FAILED:" in r.stdout, r.stdout
-    assert "failed: rise_time[crank_joint,step0]" in r.stderr
+    failed = r.stderr.split("failed: ", 1)[1].split("\n")[0].split(", ")
+    assert "rise_time[crank_joint,step0]" in failed, r.stderr
+    # so slow it never reaches 98 % of the step: its residual vibration is not judged, and fails
+    assert "residual_vibration_rms[coupler@0.264]" in failed
     report = yaml.safe_load((out / "report.json").read_text())
+    vib = next(c for c in report["criteria"] if c["name"].startswith("residual"))
+    assert vib["value"] is None and vib["t_from"] is None, vib
     assert report["passed"] is False and [c["passed"] for c in report["criteria"]].count(False) >= 1
     junit = (out / "junit.xml").read_text()
     assert junit.count("<testcase") == len(report["criteria"]) and "<failure" in junit

@@ -134,12 +134,13 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         say(f"controller started: {' '.join(argv)} (ROS_DOMAIN_ID={domain}, DDS on loopback)")
         if not wait_for(lambda: "subscribed to" in rec.output() or not rec.alive(), start_timeout) or not rec.alive():
             raise ConfigurationError(f"the recorder did not start:\n{rec.output()[-1500:]}")
+        t_ctrl = time.monotonic()
         if not wait_for(lambda: probe.command_publishers() > 0 or ctrl.poll() is not None, start_timeout) \
                 or ctrl.poll() is not None:
-            what = (f"exited (code {ctrl.returncode}) before it had a publisher" if ctrl.poll() is not None
-                    else "has no publisher")
-            raise ControllerError(f"the controller {what} on {probe.command_topic} within {start_timeout:g} s; "
-                                  f"its log ({ctrl_log}):\n{_tail(ctrl_log)}")
+            what = (f"exited (code {ctrl.returncode}) {time.monotonic() - t_ctrl:.1f} s after its start, "
+                    f"before it had a publisher on {probe.command_topic}" if ctrl.poll() is not None
+                    else f"has no publisher on {probe.command_topic} within {start_timeout:g} s")
+            raise ControllerError(f"the controller {what}; its log ({ctrl_log}):\n{_tail(ctrl_log)}")
         plant = group.start("plant_node", plant_params)
         if not wait_for(lambda: probe.sim_time is not None or not plant.alive(), start_timeout) or not plant.alive():
             raise ConfigurationError(f"the plant did not start:\n{plant.output()[-1500:]}")
@@ -205,7 +206,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     run.faults = faults
     run = _trim(run, scenario.duration)
     values, results = judge(scenario, run, mech)
-    warnings = rejection_warnings(summary)
+    warnings = rejection_warnings(summary) + watchdog_warnings(summary, params["command_timeout"])
     invalid = None
     if lockstep:
         invalid, more = lockstep_warnings(summary, answers)
@@ -216,6 +217,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                     results=results, path=os.path.abspath(scenario_path), invalid=invalid,
                     info={"duration_s": scenario.duration, "run_wall_time_s": round(t_run, 2),
                           "real_time_factor": None if rtf is None else round(rtf, 3), "commands": commands,
+                          "plant_parameters": plant_params,
+                          "elements": {lk.name: lk.n_elements for lk in mech.links},
                           "plant_exit_code": plant_code, "recorder_exit_code": rec_code,
                           **{f"plant_{k}" if not k.startswith("lockstep") else k: v for k, v in summary.items()},
                           "ros_domain_id": domain, "bag": os.path.abspath(bag), "warnings": warnings})
@@ -273,6 +276,17 @@ def rejection_warnings(summary):
         return []
     return [f"the plant rejected {rejected} of the controller's {rejected + accepted} commands, the last "
             f"one: {summary.get('last_rejection') or '?'}"]
+
+
+def watchdog_warnings(summary, timeout):
+    """The plant's watchdog zeroed the torque during the scenario, after the controller's first
+    command (``summary``: the plant's exit summary; the trips after the scenario's end come from
+    the harness stopping the controller first, and are not the controller's)."""
+    trips = summary.get("watchdog_trips_in_scenario") or 0
+    if not trips:
+        return []
+    return [f"the plant's watchdog zeroed the torque {trips} time(s) during the scenario: the controller "
+            f"sent no command for command_timeout ({timeout:g} s)"]
 
 
 def slow_run_warnings(rtf, requested, summary):

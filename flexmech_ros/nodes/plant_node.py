@@ -89,7 +89,8 @@ LOCKSTEP_SETPOINT_LEAD = 2e-3
 SETPOINT_REFRESH = 1.0
 #: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
 SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "model_limit_events", "commands_accepted",
-                "commands_rejected", "last_rejection", "watchdog_trips", "stretched_s", "lockstep_timeouts",
+                "commands_rejected", "last_rejection", "watchdog_trips", "watchdog_trips_in_scenario",
+                "stretched_s", "lockstep_timeouts",
                 "lockstep_answers", "lockstep_missed", "lockstep_extra_commands", "lockstep_answer_us_p50",
                 "lockstep_answer_us_p99", "step_us_p50")
 
@@ -171,6 +172,10 @@ class PlantNode(Node):
         self.lockstep_missed = 0
         self._answered = False
         self.lockstep_extra_commands = 0
+        #: Watchdog trips within a scenario after the controller's first command (those after
+        #: its end come from the harness stopping the controller first).
+        self.watchdog_trips_in_scenario = 0
+        self._trips_seen = 0
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/start", self._on_start)
         self._elastic_names = [f"node{i + 1}_{c}" for i in range(self.plant.mech.n_nodes)
@@ -361,6 +366,11 @@ class PlantNode(Node):
                 self.player.before_step()
             integrated = plant.step()
             readings = plant.take_readings()
+        if plant.watchdog_trips != self._trips_seen:
+            if self.player is not None and plant.commands_accepted > 0 \
+                    and plant.t <= self.player.scenario.duration + 1e-9:
+                self.watchdog_trips_in_scenario += plant.watchdog_trips - self._trips_seen
+            self._trips_seen = plant.watchdog_trips
         if integrated:                       # a held step (faulted, paused) costs nothing to time
             self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
             self._n_timed += 1
@@ -699,6 +709,7 @@ class PlantNode(Node):
             "last_rejection": self._last_rejection,
             "wrong_type_publishers": ", ".join(self.wrong_type),
             "watchdog_trips": plant.watchdog_trips,
+            "watchdog_trips_in_scenario": self.watchdog_trips_in_scenario if self.player else None,
             "watchdog_active": plant.watchdog_active,
             "applied_torque_nm": float(np.abs(plant.tau).max()),
             "faults": plant.faults,
