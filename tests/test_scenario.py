@@ -228,6 +228,14 @@ def test_bad_scenarios_are_rejected_by_name(path, value, message):
     assert message in str(exc.value)
 
 
+def test_every_unknown_key_of_a_mapping_is_named():
+    doc = copy.deepcopy(BASE)
+    doc["scenario"].update(durration=4.0, setpoint={})
+    with pytest.raises(ConfigurationError, match=r"scenario: unknown keys 'durration', 'setpoint' "
+                                                 r"\(allowed: name,"):
+        load_scenario(doc)
+
+
 def test_file_errors_name_the_file(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("scenario:\n  name: x\n  duration: 1.0\n  setpoint: {}\n")

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import ConfigurationError
-from ..core.mechanism import config_dir, read_yaml
+from ..core.mechanism import check_keys, config_dir, read_yaml
 from .metrics import METRICS, Criterion
 
 __all__ = ["SCHEMA", "Scenario", "Setpoints", "load_scenario", "resolve_path"]
@@ -66,16 +66,6 @@ QUANTITIES = ("displacement", "strain", "acceleration")
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
 #: Numbers YAML 1.1 reads as strings: an exponent without a dot or a sign (1e-3, 1.0e3).
 _EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
-
-
-def _check_keys(where, value, allowed):
-    if not isinstance(value, dict):
-        raise ConfigurationError(f"{where} must be a mapping, "
-                                 f"got {type(value).__name__} {value!r}")
-    unknown = [k for k in value if k not in allowed]
-    if unknown:
-        raise ConfigurationError(f"{where}: unknown key {unknown[0]!r} "
-                                 f"(allowed: {', '.join(allowed)})")
 
 
 def _required(where, spec, key):
@@ -124,7 +114,7 @@ def _typed(where, spec, types):
     if kind not in types:
         raise ConfigurationError(f"{where}.type: unknown type {kind!r} "
                                  f"(allowed: {', '.join(types)})")
-    _check_keys(where, spec, SCHEMA[kind])
+    check_keys(where, spec, SCHEMA[kind])
     return kind
 
 
@@ -166,7 +156,7 @@ def _parse_setpoints(spec, duration):
     for joint, profile in spec.items():
         where = f"scenario.setpoints.{joint}"
         _string(f"scenario.setpoints: joint name {joint!r}", joint)
-        _check_keys(where, profile, SCHEMA["setpoints.*"])
+        check_keys(where, profile, SCHEMA["setpoints.*"])
         initial = _float(f"{where}.initial", profile.get("initial", 0.0), " [rad]")
         held, segments = initial, []
         for i, seg_spec in enumerate(_list(f"{where}.segments", profile.get("segments", []))):
@@ -250,7 +240,7 @@ def _criterion_joint(where, spec, profiles):
 
 def _parse_criterion(where, metric, spec, profiles, duration):
     kind = METRICS[metric].kind
-    _check_keys(where, spec, SCHEMA[f"criteria.{kind}"])
+    check_keys(where, spec, SCHEMA[f"criteria.{kind}"])
     bounds = {k: _float(f"{where}.{k}", spec[k]) for k in ("min", "max") if k in spec}
     if not bounds:
         raise ConfigurationError(f"{where}: needs a bound, 'max' and/or 'min'")
@@ -285,7 +275,7 @@ def _parse_criterion(where, metric, spec, profiles, duration):
                                      "not at a 'sensor'")
         at = f"{where}.point"
         point = _required(where, spec, "point")
-        _check_keys(at, point, SCHEMA["point"])
+        check_keys(at, point, SCHEMA["point"])
         link = _string(f"{at}.link", _required(at, point, "link"))
         position = _at_least(f"{at}.position", _required(at, point, "position"), 0.0, " [m]")
         return Criterion(metric, quantity=quantity, link=link, position=position, t_from=t_from,
@@ -505,7 +495,7 @@ def _parse(data, path):
     if extra:
         raise ConfigurationError(f"unknown top-level key {extra[0]!r} (allowed: scenario)")
     spec = data["scenario"]
-    _check_keys("scenario", spec, SCHEMA["scenario"])
+    check_keys("scenario", spec, SCHEMA["scenario"])
     name = _string("scenario.name", _required("scenario", spec, "name"), _NAME)
     description = spec.get("description", "")
     if not isinstance(description, str):
@@ -521,7 +511,7 @@ def _parse(data, path):
                                      f"YAML path), got {models[key]!r}")
     payload = spec.get("payload")
     if payload is not None:
-        _check_keys("scenario.payload", payload, SCHEMA["payload"])
+        check_keys("scenario.payload", payload, SCHEMA["payload"])
         payload = {"joint": _string("scenario.payload.joint",
                                     _required("scenario.payload", payload, "joint")),
                    "mass": _at_least("scenario.payload.mass",

@@ -44,26 +44,30 @@ SCHEMA = {
 }
 
 
-def _check_keys(where, value, allowed):
+def check_keys(where, value, allowed):
+    """``value`` is a mapping of ``allowed`` keys only, else :class:`ConfigurationError` naming
+    ``where`` and every unknown key."""
     if not isinstance(value, dict):
         raise ConfigurationError(f"{where} must be a mapping, got {type(value).__name__} {value!r}")
     unknown = [k for k in value if k not in allowed]
     if unknown:
-        raise ConfigurationError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(allowed)})")
+        what = "key" if len(unknown) == 1 else "keys"
+        raise ConfigurationError(f"{where}: unknown {what} {', '.join(map(repr, unknown))} "
+                                 f"(allowed: {', '.join(allowed)})")
 
 
 def validate_keys(desc):
     """Reject unknown keys anywhere in a description, naming the key's path and the allowed names."""
-    _check_keys("mechanism", desc, SCHEMA["mechanism"])
+    check_keys("mechanism", desc, SCHEMA["mechanism"])
     for key in ("material", "gravity", "damping"):
         if desc.get(key) is not None:
-            _check_keys(f"mechanism.{key}", desc[key], SCHEMA[key])
+            check_keys(f"mechanism.{key}", desc[key], SCHEMA[key])
     joints = desc.get("joints")
     if isinstance(joints, dict):
         for name, spec in joints.items():
-            _check_keys(f"mechanism.joints.{name}", spec or {}, SCHEMA["joints.*"])
+            check_keys(f"mechanism.joints.{name}", spec or {}, SCHEMA["joints.*"])
             if (spec or {}).get("stop") is not None:
-                _check_keys(f"mechanism.joints.{name}.stop", spec["stop"], SCHEMA["joints.*.stop"])
+                check_keys(f"mechanism.joints.{name}.stop", spec["stop"], SCHEMA["joints.*.stop"])
     for key in ("links", "free_coordinates", "erls_zero", "point_masses", "rotary_inertias", "inputs"):
         items = desc.get(key)
         if items is None:
@@ -71,9 +75,9 @@ def validate_keys(desc):
         if not isinstance(items, list):
             raise ConfigurationError(f"mechanism.{key} must be a list, got {type(items).__name__}")
         for i, item in enumerate(items):
-            _check_keys(f"mechanism.{key}[{i}]", item, SCHEMA[f"{key}[]"])
+            check_keys(f"mechanism.{key}[{i}]", item, SCHEMA[f"{key}[]"])
             if key == "inputs" and item.get("reaction") is not None:
-                _check_keys(f"mechanism.inputs[{i}].reaction", item["reaction"],
+                check_keys(f"mechanism.inputs[{i}].reaction", item["reaction"],
                             SCHEMA["inputs[].reaction"])
 
 

@@ -40,7 +40,7 @@ from . import kernels
 from .beam import hermite_derivatives, shape_functions
 from .errors import (ConfigurationError, FlexmechError, NonFiniteError, require_nonnegative,
                      require_positive)
-from .mechanism import _check_keys, read_yaml
+from .mechanism import check_keys, read_yaml
 from .sampling import (NOISE_BLOCK, TOL, Channel, ChannelGroup, grouped, per_component,
                        real_number, whole_number)
 
@@ -110,7 +110,7 @@ def _items(config, key):
     if not isinstance(items, list):
         raise ConfigurationError(f"sensors.{key} must be a list, got {type(items).__name__}")
     for i, item in enumerate(items):
-        _check_keys(f"sensors.{key}[{i}]", item, SCHEMA[f"{key}[]"])
+        check_keys(f"sensors.{key}[{i}]", item, SCHEMA[f"{key}[]"])
     return [(f"sensors.{key}[{i}]", item) for i, item in enumerate(items)]
 
 
@@ -206,7 +206,7 @@ class StrainGauge(_OnLink):
                                      "bridge output [V]; neither: strain [-])")
         self.sensitivity, self.unit = 1.0, "strain"
         if bridge is not None:
-            _check_keys(f"{where}.bridge", bridge, SCHEMA["strain_gauges[].bridge"])
+            check_keys(f"{where}.bridge", bridge, SCHEMA["strain_gauges[].bridge"])
             if bridge.get("type", "quarter") != "quarter":
                 raise ConfigurationError(f"{where}.bridge.type: only 'quarter' is modelled, "
                                          f"got {bridge['type']!r}")
@@ -234,7 +234,7 @@ class Accelerometer(_OnLink):
             raise ConfigurationError(f"{where}.gyro must be true, false or a mapping, "
                                      f"got {gyro!r}")
         if isinstance(gyro, dict):
-            _check_keys(f"{where}.gyro", gyro, SCHEMA["accelerometers[].gyro"])
+            check_keys(f"{where}.gyro", gyro, SCHEMA["accelerometers[].gyro"])
         self.gyro = gyro is not False
         super().__init__(where, spec, dt, mech, f"accel{index}")
         self.quantization[:2] = require_nonnegative(f"{where}.quantization",
@@ -321,7 +321,7 @@ class SensorSuite:
         self.compiled = compiled and kernels.available("sensors")
         self.dt = require_positive("physics step dt [s]", dt)
         cfg = {} if config is None else config
-        _check_keys("sensors", cfg, SCHEMA["sensors"])
+        check_keys("sensors", cfg, SCHEMA["sensors"])
         joints = [js[0] for js in mech.joint_states]
         motors = [js[0] for js in mech.joint_states if {js[1], js[2]} & set(mech.input_nodes)]
         enc = _items(cfg, "encoders") if "encoders" in cfg else [
@@ -492,10 +492,10 @@ class SensorSuite:
             raise ConfigurationError(f"{path}: {exc}") from None
 
     def _half_heights(self, links):
-        _check_keys("sensors.links", links, [link.name for link in self.mech.links])
+        check_keys("sensors.links", links, [link.name for link in self.mech.links])
         out = {}
         for name, spec in links.items():
-            _check_keys(f"sensors.links.{name}", spec, SCHEMA["links.*"])
+            check_keys(f"sensors.links.{name}", spec, SCHEMA["links.*"])
             if "half_height" in spec:
                 out[name] = require_positive(f"sensors.links.{name}.half_height [m]",
                                              spec["half_height"])
