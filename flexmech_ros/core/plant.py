@@ -488,8 +488,8 @@ class Plant:
         return self._saturated
 
     def _saturate(self):
-        """The command within the torque limit, for :meth:`applied_torque` (a new array: the
-        steps' torques that hold the last one keep it)."""
+        """The command within the torque limit, for :meth:`applied_torque`: a new array at each
+        command or limit, so a torque handed out for earlier steps never changes."""
         lim = self.torque_limit
         self._saturated = np.array([min(max(v, -lim), lim) for v in self.commanded.tolist()])
 

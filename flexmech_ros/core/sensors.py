@@ -305,7 +305,8 @@ class SensorSuite:
         gravity is enabled, else zero.
     compiled : bool
         Step the sensors with one compiled call (:func:`~flexmech_ros.core.kernels.sense_kin`,
-        or :func:`~flexmech_ros.core.kernels.sense_state` from a plant's state, :meth:`sense`)
+        or :func:`~flexmech_ros.core.kernels.sense_state` from a plant's state, :meth:`sense`,
+        or within the plant's read of its state, :meth:`read_sense`)
         when numba is installed: at a step where no sensor samples and no sample is due it
         makes no call at all, and it computes the true values only of the kinds that sample
         (the same arithmetic, to rounding, and the same noise); False: numpy.
@@ -653,9 +654,9 @@ class SensorSuite:
         (:meth:`~flexmech_ros.core.kernels.TermKernels.sense_tables`) and ``readout``
         (:class:`~flexmech_ros.core.plant.JointReadout`) give the nodal kinematics into ``jet``
         and the joints' angles and rates into ``pv`` (shape (2, n_joints)); the sensors sample
-        what :meth:`sense` would from them. Nothing is released yet: the step may be read
-        again (``redo``: this call first undoes the last one's) before :meth:`commit` (or
-        :meth:`undo`). Call it on a compiled suite only.
+        what :meth:`sense` would from them. :meth:`commit` makes the Readings of what it
+        released; until then the step may be read again (``redo``: this call first undoes the
+        last one's), or the call undone (:meth:`undo`). Call it on a compiled suite only.
 
         Returns
         -------
