@@ -220,12 +220,19 @@ def test_two_namespaced_plants_and_one_recorder(env, probe, tmp_path):
         assert f'link name="{ns}/crank"' in desc[ns] and f'link name="{ns}/world"' in desc[ns], "frames apart"
 
 
-def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, tmp_path):
+def test_a_stalled_recorder_loses_none_of_the_plants_messages(env, probe, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics")
     bag = str(tmp_path / "stall")
     with NodeGroup(env, log_dir=str(tmp_path)) as group:
         rec, _ = start_recorded_plant(group, bag)
         pid = group.start("pid_controller_node", {"step_size": 0.02})
         assert wait_for(lambda: "controlling" in pid.output(), 60), pid.output()
+        # the recorder takes the PID's commands before it stalls (in a loaded CI run it had not
+        # matched their publisher yet: the commands of the stall were never its to lose)
+        assert probe.wait_for(lambda: int(_status(diag, "/recorder_node: recorder")[1].get(
+            "count /effort_controller/commands", 0)) > 0, 30), rec.output()
         time.sleep(1.0)
         rec.signal(signal.SIGSTOP)
         time.sleep(5.0)
