@@ -146,8 +146,11 @@ def test_a_controller_that_stops_commanding_is_named_in_the_verdict(flexmech_sce
     path.write_text(yaml.safe_dump({"scenario": {**SHORT["scenario"], "sensors": "rig"}}))
     report = flexmech_scenario(str(path), f"{ENCODER_PD} --stop-at 0.4", lockstep=False)
     assert report.info["plant_watchdog_trips_in_scenario"] >= 1, report.info
-    assert any("watchdog zeroed the torque" in w and "during the scenario" in w
+    assert any("watchdog zeroed the torque" in w and "during the scenario, first at t = " in w
                for w in report.info["warnings"]), report.info["warnings"]
+    assert 0.0 < report.info["plant_watchdog_first_trip_s"] <= 0.6, "0.1 s after its last command"
+    assert "WARNING: the plant's watchdog" in open(os.path.join(os.path.dirname(report.info["bag"]),
+                                                                "junit.xml")).read()
 
 
 def test_the_pid_node_on_each_motor_of_the_arm_equals_the_offline_run(flexmech_scenario, tmp_path):

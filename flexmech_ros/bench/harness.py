@@ -285,8 +285,10 @@ def watchdog_warnings(summary, timeout):
     trips = summary.get("watchdog_trips_in_scenario") or 0
     if not trips:
         return []
-    return [f"the plant's watchdog zeroed the torque {trips} time(s) during the scenario: the controller "
-            f"sent no command for command_timeout ({timeout:g} s)"]
+    first = summary.get("watchdog_first_trip_s")
+    return [f"the plant's watchdog zeroed the torque {trips} time(s) during the scenario"
+            + ("" if first is None else f", first at t = {first:.3f} s")
+            + f": the controller sent no command for command_timeout ({timeout:g} s)"]
 
 
 def slow_run_warnings(rtf, requested, summary):

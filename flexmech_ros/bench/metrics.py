@@ -312,8 +312,10 @@ class Result(NamedTuple):
     def judged(self):
         """The bound, with the judged window of a vibration criterion: ``<= 1e-06 over t >=
         2.02 s``."""
-        if self.t_from is None or math.isnan(self.t_from):
+        if self.t_from is None:
             return self.bound
+        if math.isnan(self.t_from):
+            return f"{self.bound}, not judged: the motor never reached 98 % of its last step"
         return f"{self.bound} over t >= {self.t_from:.4g} s"
 
 

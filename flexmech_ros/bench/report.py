@@ -5,7 +5,7 @@ import json
 import math
 import os
 from dataclasses import asdict, dataclass, field
-from xml.sax.saxutils import quoteattr
+from xml.sax.saxutils import escape, quoteattr
 
 from .metrics import METRICS
 
@@ -50,8 +50,9 @@ class Report:
         lines = [f"scenario {self.scenario} ({self.mode}), controller: {self.controller}"]
         width = max(len(r.name) for r in self.results)
         for r in self.results:
+            unit = "" if _fmt(r.value) == "not reached" else _unit(r.name)
             lines.append(f"  {'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  {_fmt(r.value):>11} "
-                         f"{_unit(r.name):<6} {r.judged}")
+                         f"{unit:<6} {r.judged}")
         lines += [f"WARNING: {w}" for w in self.info.get("warnings", [])]
         n_fail = len(self.failed)
         verdict = "INVALID" if self.invalid else "PASSED" if not n_fail else "FAILED"
@@ -98,6 +99,12 @@ def _fmt(v):
     return f"{v:.4g}"
 
 
+def _measured(r):
+    """A result's value with its unit (none when it was not reached)."""
+    value = _fmt(r.value)
+    return value if value == "not reached" else f"{value} {_unit(r.name)}"
+
+
 def _json_value(v):
     """``v`` with every non-finite float (a metric that could not be measured) as None, so
     that the file is strict JSON."""
@@ -130,17 +137,20 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
                  + "".join(f"**Warning:** {w}\n\n" for w in report.info.get("warnings", [])) + f"{info}\n")
     cases = []
     for r in report.results:
-        body = "" if r.passed else (f"<failure message={quoteattr(f'{_fmt(r.value)} {_unit(r.name)}, bound {r.judged}')}>"
+        body = "" if r.passed else (f"<failure message={quoteattr(f'{_measured(r)}, bound {r.judged}')}>"
                                     f"</failure>")
         cases.append(f'  <testcase classname={quoteattr("flexmech." + report.scenario)} name={quoteattr(r.name)} '
                      f'time="0">{body}</testcase>')
     if report.invalid:                           # the run itself: an error of the suite
         cases.append(f'  <testcase classname={quoteattr("flexmech." + report.scenario)} name="run" time="0">'
                      f'<error message={quoteattr(report.invalid)}></error></testcase>')
+    warnings = report.info.get("warnings", [])
+    out = "" if not warnings else ("\n  <system-out>" + escape("\n".join(f"WARNING: {w}" for w in warnings))
+                                   + "</system-out>")
     with open(os.path.join(out_dir, "junit.xml"), "w") as fh:
         fh.write(f'<?xml version="1.0" encoding="utf-8"?>\n<testsuite name={quoteattr("flexmech." + report.scenario)} '
                  f'tests="{len(cases)}" failures="{len(report.failed)}" errors="{int(bool(report.invalid))}">\n'
-                 + "\n".join(cases) + "\n</testsuite>\n")
+                 + "\n".join(cases) + out + "\n</testsuite>\n")
     if run is not None:
         plot_run(run, scenario, mech, os.path.join(out_dir, "report.png"),
                  title=report.summary().splitlines()[-1])

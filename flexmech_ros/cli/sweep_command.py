@@ -106,7 +106,9 @@ def cmd_sweep(args):
     c = s["counts"]
     print(f"sweep: {c['runs']} runs ({c['grid_points']} grid points x {s['monte_carlo'] or 1}), "
           f"{c['passed']} passed every criterion, {c['failed']} failed; {result.elapsed:.1f} s, "
-          f"{result.runs_per_s:.2f} runs/s on {result.workers} {result.engine} worker(s)"
+          f"{result.runs_per_s:.2f} runs/s "
+          + ("in this process (serial)" if result.engine == "serial"
+             else f"on {result.workers} {result.engine} worker(s)")
           + (f" (start-up {result.startup:.1f} s)" if result.startup >= 0.05 else ""))
     for key, v in s["criteria"].items():
         print(f"  {key} {v['bound']}: {v['passed']}/{c['runs']} pass")

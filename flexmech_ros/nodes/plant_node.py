@@ -90,7 +90,7 @@ SETPOINT_REFRESH = 1.0
 #: Diagnostics printed at exit (``plant_node summary: {...}`` on stderr).
 SUMMARY_KEYS = ("sim_time_s", "real_time_factor_total", "faults", "fault", "model_limit_events", "commands_accepted",
                 "commands_rejected", "last_rejection", "watchdog_trips", "watchdog_trips_in_scenario",
-                "stretched_s", "lockstep_timeouts",
+                "watchdog_first_trip_s", "stretched_s", "lockstep_timeouts",
                 "lockstep_answers", "lockstep_missed", "lockstep_extra_commands", "lockstep_answer_us_p50",
                 "lockstep_answer_us_p99", "step_us_p50")
 
@@ -175,7 +175,7 @@ class PlantNode(Node):
         #: Watchdog trips within a scenario after the controller's first command (those after
         #: its end come from the harness stopping the controller first).
         self.watchdog_trips_in_scenario = 0
-        self._trips_seen = 0
+        self._trips_seen, self._first_trip_t = 0, None
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/start", self._on_start)
         self._elastic_names = [f"node{i + 1}_{c}" for i in range(self.plant.mech.n_nodes)
@@ -370,6 +370,8 @@ class PlantNode(Node):
             if self.player is not None and plant.commands_accepted > 0 \
                     and plant.t <= self.player.scenario.duration + 1e-9:
                 self.watchdog_trips_in_scenario += plant.watchdog_trips - self._trips_seen
+                if self._first_trip_t is None:
+                    self._first_trip_t = plant.t
             self._trips_seen = plant.watchdog_trips
         if integrated:                       # a held step (faulted, paused) costs nothing to time
             self._step_us[self._n_timed % self._step_us.size] = (time.perf_counter() - t0) * 1e6
@@ -710,6 +712,7 @@ class PlantNode(Node):
             "wrong_type_publishers": ", ".join(self.wrong_type),
             "watchdog_trips": plant.watchdog_trips,
             "watchdog_trips_in_scenario": self.watchdog_trips_in_scenario if self.player else None,
+            "watchdog_first_trip_s": self._first_trip_t,
             "watchdog_active": plant.watchdog_active,
             "applied_torque_nm": float(np.abs(plant.tau).max()),
             "faults": plant.faults,

@@ -1,0 +1,30 @@
+"""The pytest plugin's choice of ROS_DOMAIN_ID (no ROS started here)."""
+
+import pytest
+
+from flexmech_ros.testing import domain_ids, free_domain_id
+
+
+def test_domain_ids_of_a_spec_and_what_is_wrong():
+    assert domain_ids("150-152") == [150, 151, 152]
+    assert domain_ids("7, 9,20-21,9") == [7, 9, 20, 21]
+    for spec, words in (("150-", "not an id"), ("a", "not an id"), ("159-150", "low to high"),
+                        ("230-240", "within 0-232")):
+        with pytest.raises(ValueError, match=words):
+            domain_ids(spec)
+
+
+def test_a_free_domain_comes_from_the_spec_or_the_environment_and_is_held(monkeypatch):
+    first, lock = free_domain_id("150-151")
+    try:
+        second, lock2 = free_domain_id("150-151")
+        assert {first, second} == {150, 151}, "one test's domain is not another's"
+        with pytest.raises(RuntimeError, match="no free ROS_DOMAIN_ID in 150-151"):
+            free_domain_id("150-151")
+        lock2.close()
+        monkeypatch.setenv("FLEXMECH_DOMAIN_IDS", "151")
+        again, lock2 = free_domain_id()
+        assert again == 151
+        lock2.close()
+    finally:
+        lock.close()
