@@ -15,16 +15,17 @@ def test_domain_ids_of_a_spec_and_what_is_wrong():
 
 
 def test_a_free_domain_comes_from_the_spec_or_the_environment_and_is_held(monkeypatch):
-    first, lock = free_domain_id("150-151")
+    # ids at the top of ROS's range, away from the other tests' (20-99) and the default (1-101)
+    first, lock = free_domain_id("231-232")
     try:
-        second, lock2 = free_domain_id("150-151")
-        assert {first, second} == {150, 151}, "one test's domain is not another's"
-        with pytest.raises(RuntimeError, match="no free ROS_DOMAIN_ID in 150-151"):
-            free_domain_id("150-151")
-        lock2.close()
-        monkeypatch.setenv("FLEXMECH_DOMAIN_IDS", "151")
+        second, lock2 = free_domain_id("231-232")
+        assert {first, second} == {231, 232}, "one test's domain is not another's"
+        with pytest.raises(RuntimeError, match="no free ROS_DOMAIN_ID in 231-232"):
+            free_domain_id("231-232")
+        lock2.close()                                     # frees the second
+        monkeypatch.setenv("FLEXMECH_DOMAIN_IDS", str(second))
         again, lock2 = free_domain_id()
-        assert again == 151
+        assert again == second
         lock2.close()
     finally:
         lock.close()
