@@ -66,15 +66,15 @@ def domain_ids(spec):
     return ids
 
 
-def free_domain_id(spec=None):
-    """A ROS_DOMAIN_ID of ``spec`` (:func:`domain_ids`; None: ``FLEXMECH_DOMAIN_IDS``, else
-    :data:`DEFAULT_DOMAIN_IDS`) that no other process of this machine's tests holds (a lock
-    file): ``(id, the lock's open file)``."""
+def free_domain_id(configured=None):
+    """A ROS_DOMAIN_ID that no other process of this machine's tests holds (a lock file):
+    ``(id, the lock's open file)``; of ``FLEXMECH_DOMAIN_IDS``, else of ``configured`` (the ini
+    option's spec), else of :data:`DEFAULT_DOMAIN_IDS` (specs: :func:`domain_ids`)."""
     import fcntl
     import random
     import tempfile
 
-    spec = spec or os.environ.get("FLEXMECH_DOMAIN_IDS") or DEFAULT_DOMAIN_IDS
+    spec = os.environ.get("FLEXMECH_DOMAIN_IDS") or configured or DEFAULT_DOMAIN_IDS
     ids = domain_ids(spec)
     random.shuffle(ids)
     for d in ids:
@@ -93,8 +93,7 @@ def flexmech_scenario(tmp_path, request):
     """``run(scenario, controller, *, lockstep=True, plant=None) -> Report`` (see the module)."""
     from .bench.harness import run_controller
 
-    domain, lock = free_domain_id(os.environ.get("FLEXMECH_DOMAIN_IDS")
-                                  or request.config.getini("flexmech_domain_ids") or None)
+    domain, lock = free_domain_id(request.config.getini("flexmech_domain_ids") or None)
     count = [0]
 
     def run(scenario, controller, *, lockstep=True, plant=None):

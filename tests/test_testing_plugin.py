@@ -16,6 +16,7 @@ def test_domain_ids_of_a_spec_and_what_is_wrong():
 
 def test_a_free_domain_comes_from_the_spec_or_the_environment_and_is_held(monkeypatch):
     # ids at the top of ROS's range, away from the other tests' (20-99) and the default (1-101)
+    monkeypatch.delenv("FLEXMECH_DOMAIN_IDS", raising=False)     # it would win over the spec
     first, lock = free_domain_id("231-232")
     try:
         second, lock2 = free_domain_id("231-232")

@@ -50,9 +50,8 @@ class Report:
         lines = [f"scenario {self.scenario} ({self.mode}), controller: {self.controller}"]
         width = max(len(r.name) for r in self.results)
         for r in self.results:
-            unit = "" if _fmt(r.value) == "not reached" else _unit(r.name)
             lines.append(f"  {'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  {_fmt(r.value):>11} "
-                         f"{unit:<6} {r.judged}")
+                         f"{_shown_unit(r):<6} {r.judged}")
         lines += [f"WARNING: {w}" for w in self.info.get("warnings", [])]
         n_fail = len(self.failed)
         verdict = "INVALID" if self.invalid else "PASSED" if not n_fail else "FAILED"
@@ -99,10 +98,14 @@ def _fmt(v):
     return f"{v:.4g}"
 
 
+def _shown_unit(r):
+    """The unit shown after a result's value: none when it was not reached."""
+    return "" if _fmt(r.value) == "not reached" else _unit(r.name)
+
+
 def _measured(r):
-    """A result's value with its unit (none when it was not reached)."""
-    value = _fmt(r.value)
-    return value if value == "not reached" else f"{value} {_unit(r.name)}"
+    """A result's value with its unit."""
+    return f"{_fmt(r.value)} {_shown_unit(r)}".rstrip()
 
 
 def _json_value(v):

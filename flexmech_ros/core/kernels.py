@@ -577,11 +577,17 @@ def _move(buf, i, j, n, forth):
 
 
 @_jit
+def _misc_offset(ib):
+    """Where ``misc`` starts in the sensors' integer buffer (:func:`sense_layout`)."""
+    return SENSE_HEADER + ib[0] * 14 + ib[1] * 3 + ib[2] * 6 + ib[3] * 6
+
+
+@_jit
 def sense_undo(ib, fb, save):
     """Copy what a sensors' step changes (the integers ``gi``, ``misc``, ``fstep``; the floats
     ``cf``, ``history``, ``fval``) into the buffers' ``undo`` sections (``save``), or back."""
     G, N, NG, NA, H, COLS, C, B = ib[0], ib[1], ib[2], ib[3], ib[4], ib[5], ib[6], ib[7]
-    o_misc = SENSE_HEADER + G * 14 + N * 3 + NG * 6 + NA * 6
+    o_misc = _misc_offset(ib)
     mi = o_misc + 1 + C * G + C * G * 4                 # the integers' undo section
     a = N * 21 + N * H                                  # cf, history: the floats' start
     fo = a + NG * 18 + NA * 216 + 4 + B * COLS          # fval
@@ -816,8 +822,7 @@ def read_sense(x, values, slopes, filled, grid, dims, dofmap, ri, rf, fresh, jet
     if redo:
         sense_undo(ibuf, fbuf, False)
     sense_undo(ibuf, fbuf, True)
-    G, N, NG, NA = ibuf[0], ibuf[1], ibuf[2], ibuf[3]
-    if k < ibuf[SENSE_HEADER + G * 14 + N * 3 + NG * 6 + NA * 6]:        # misc[0]
+    if k < ibuf[_misc_offset(ibuf)]:                        # misc[0]: the next step to call
         return 0
     status = sense_state(k, jet, pv[0], pv[1], x, tau, disturbance, values, slopes, filled, grid,
                          dims, dofmap, ibuf, fbuf, out)

@@ -81,8 +81,9 @@ def static_equilibrium(model, q_e):
     # on it diverged for a two-link arm under gravity: its stiffening outgrows K)
     for _ in range(12 if model.geometric else 2):
         r = residual(sol)
-        J = A.copy()
+        J = A
         if model.geometric:
+            J = A.copy()
             h = 1e-7 * max(1e-6, float(np.max(np.abs(sol[:nu]))))
             for j in range(nu):
                 e = np.zeros(nu)

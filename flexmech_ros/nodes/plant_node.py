@@ -367,8 +367,7 @@ class PlantNode(Node):
             integrated = plant.step()
             readings = plant.take_readings()
         if plant.watchdog_trips != self._trips_seen:
-            if self.player is not None and plant.commands_accepted > 0 \
-                    and plant.t <= self.player.scenario.duration + 1e-9:
+            if self.player is not None and plant.commands_accepted > 0 and self._in_scenario():
                 self.watchdog_trips_in_scenario += plant.watchdog_trips - self._trips_seen
                 if self._first_trip_t is None:
                     self._first_trip_t = plant.t
@@ -393,6 +392,11 @@ class PlantNode(Node):
             self._last_marker = plant.t
             self._publish_markers()
         return encoders_out
+
+    def _in_scenario(self):
+        """Whether the plant's time is within its scenario (after its end the harness stops the
+        controller first: what then goes unanswered is not the controller's)."""
+        return self.plant.t <= self.player.scenario.duration + 1e-9
 
     def _await_subscribers(self, stopping):
         """Lockstep, or a scenario: the first step waits (at most ``start_wait``) until every
@@ -443,8 +447,7 @@ class PlantNode(Node):
             if left <= 0:
                 self.lockstep_timeouts += 1
                 # (after a scenario's end the harness stops the controller first)
-                self.lockstep_missed += self._answered and (
-                    self.player is None or self.plant.t <= self.player.scenario.duration + 1e-9)
+                self.lockstep_missed += self._answered and (self.player is None or self._in_scenario())
                 break
             with handle, self.context.handle:
                 wait_set.clear_entities()
