@@ -116,6 +116,11 @@ class PlantNode(Node):
         super().__init__("plant_node", **kwargs)
         self.params = Parameters(self, PARAMETERS, apply=self._apply)
         p = dict(self.params.values)
+        # (a first start after the install compiles the model's kernels, silently otherwise: an
+        # outside trial's two-link arm printed nothing for 39 s and was nearly killed)
+        self.get_logger().info(
+            f"building the plant of {p['mechanism_config'] or 'the paper four-bar'}: the first start "
+            "after an install compiles its kernels (up to a minute), later starts load them")
         self.plant = plant_from_parameters(p)
         self.player = None
         if p["scenario"]:
