@@ -22,7 +22,7 @@ setup(
                 "rosbags", "zstandard"],
         "plots": ["matplotlib"],
         "sweep": ["dask[distributed]"],
-        "test": ["pytest", "rosbags", "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces",
+        "test": ["pytest", "pytest-xdist", "rosbags", "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces",
                  "mcap", "zstandard", "matplotlib", "colcon-core", "colcon-ros",
                  "colcon-python-setup-py", "yourdfpy", "dask[distributed]"],
     },
