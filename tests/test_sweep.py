@@ -93,6 +93,41 @@ def test_grid_values_are_typed_by_their_target(text, name, values, kind):
     assert (ctrl if kind == "controller" else plant)[name].kind == kind
 
 
+class _Reads(dict):
+    """A parameters mapping that notes every name read."""
+
+    read = set()
+
+    def __getitem__(self, name):
+        self.read.add(name)
+        return super().__getitem__(name)
+
+    def get(self, name, default=None):
+        self.read.add(name)
+        return super().get(name, default)
+
+
+def test_a_sweep_takes_the_plant_parameters_an_offline_run_reads(tiny, monkeypatch):
+    # what an offline run (plant built, scenario played, metrics) reads of the plant's
+    # parameters, beyond the node's cross-checks of them, is OFFLINE_PARAMETERS: the rest are
+    # the node's, and a sweep rejects them (the drive and the payload read too)
+    from flexmech_ros import parameters
+    from flexmech_ros.bench import offline
+    from flexmech_ros.bench.scenario import load_scenario
+
+    real = offline.scenario_parameters
+    monkeypatch.setattr(offline, "scenario_parameters", lambda *a: _Reads(real(*a)))
+    monkeypatch.setattr(parameters, "check_plant_parameters", lambda p: None)
+    _Reads.read = set()
+    run_offline(load_scenario(tiny), PidController(),
+                plant_overrides={"drive": "rig", "payload_joint": "C", "payload_mass": 0.1})
+    assert _Reads.read <= set(sweep.OFFLINE_PARAMETERS), _Reads.read - set(sweep.OFFLINE_PARAMETERS)
+    assert {"publish_rate", "sensors", "drive", "sensor_seed", "payload_mass"} <= _Reads.read
+    _, plant = sweep.parameter_targets()
+    assert list(plant) == list(sweep.OFFLINE_PARAMETERS)
+    assert set(plant) <= set(parameters.PLANT_PARAMETERS)
+
+
 def test_keywords_without_a_default_take_the_narrowest_type():
     grid = sweep.parse_grid(["gain=2,2.5", "label=true,abc"], controller=UntypedController)
     assert grid == {"gain": [2, 2.5], "label": [True, "abc"]}
@@ -107,13 +142,15 @@ def test_keywords_without_a_default_take_the_narrowest_type():
     (["kp=fast"], "value 'fast' for kp (controller keyword, default 5.0) rejected: expected a "
                   "number"),
     (["kp=nan"], "expected a finite number"),
-    (["state_history=1.5"], "value '1.5' for state_history (plant parameter: an integer"),
+    (["sensor_seed=1.5"], "value '1.5' for sensor_seed (plant parameter: an integer"),
+    (["lockstep=true,false"], "sweep parameter 'lockstep' is a parameter of the ROS plant node "
+                              "only: an offline run does not read it, every run would be the same"),
     (["gravity=yes"], "expected true or false"),
     (["elements=1:x"], "':'-separated integers"),
     (["kp"], "--grid 'kp': expected NAME=VALUE"),
     (["kp=1", "kp=2"], "--grid kp given twice"),
-], ids=["unknown", "empty-item", "no-values", "not-a-number", "nan", "not-an-int", "not-a-bool",
-        "bad-list", "no-equals", "twice"])
+], ids=["unknown", "empty-item", "no-values", "not-a-number", "nan", "not-an-int", "node-only",
+        "not-a-bool", "bad-list", "no-equals", "twice"])
 def test_bad_grids_are_rejected_by_name(items, message):
     with pytest.raises(ConfigurationError) as err:
         sweep.parse_grid(items)

@@ -6,8 +6,8 @@ Monte Carlo index ``k`` of grid point ``g``. Every run is :func:`~.offline.run_o
 the scenario with a new ``controller(**keywords)`` and plant parameters over the scenario's.
 
 - **Routing.** A grid or fixed name is a keyword of the controller class's constructor or a
-  plant parameter (:data:`~flexmech_ros.parameters.PLANT_PARAMETERS`); neither or both is an
-  error. Texts (:func:`parse_grid`, :func:`parse_fixed`) convert by the target's type: the
+  plant parameter an offline run reads (:data:`OFFLINE_PARAMETERS`); neither or both is an
+  error, and so is a parameter of the ROS node only (a sweep over it would repeat one run). Texts (:func:`parse_grid`, :func:`parse_fixed`) convert by the target's type: the
   plant parameter's default, the keyword's default value (without one: an integer, else a
   number, else ``true``/``false``, else a string); list-valued plant parameters take
   ``:``-separated items (``elements=1:2:2,2:4:4``).
@@ -43,16 +43,24 @@ from .metrics import METRICS
 from .offline import controller_class, run_offline, scenario_plant
 from .scenario import Scenario, load_scenario
 
-__all__ = ["DEFAULT_CONTROLLER", "RunSpec", "Sweep", "SweepError", "SweepResult", "Target",
-           "check_out_dir", "columns", "connect", "expand", "local_cluster", "parameter_targets",
-           "parse_fixed", "parse_grid", "plan", "run_one", "run_sweep",
-           "write_results"]
+__all__ = ["DEFAULT_CONTROLLER", "OFFLINE_PARAMETERS", "RunSpec", "Sweep", "SweepError",
+           "SweepResult", "Target", "check_out_dir", "columns", "connect", "expand",
+           "local_cluster", "parameter_targets", "parse_fixed", "parse_grid", "plan", "run_one",
+           "run_sweep", "write_results"]
 
 DEFAULT_CONTROLLER = "flexmech_ros.bench.offline:PidController"
 #: Largest sensors' noise seed (the plant parameter's range).
 MAX_SENSOR_SEED = PLANT_PARAMETERS["sensor_seed"].hi
 #: Plants each worker thread keeps (the most recently used).
 PLANT_CACHE_SIZE = 4
+#: The plant parameters (:data:`~flexmech_ros.parameters.PLANT_PARAMETERS`) an offline run
+#: reads, the plant's a sweep takes. The others are the ROS node's alone: its other topics'
+#: rates, QoS depths, pacing, ``/clock``, lockstep, the markers, the scenario it plays.
+OFFLINE_PARAMETERS = ("physics_dt", "publish_rate", "model", "mechanism_config", "elements",
+                      "gravity", "damping_ratio", "rayleigh_alpha", "rayleigh_beta", "initial_q",
+                      "torque_limit", "command_timeout", "fault_max_rate", "fault_max_deflection",
+                      "sensors", "drive", "stiffness_scale", "sensor_seed", "payload_joint",
+                      "payload_mass")
 #: Columns of ``results.csv`` that no grid name may take.
 RESERVED = ("run", "mc_index", "passed", "wall_time_s")
 #: Grid values up to this many are the plots' ticks.
@@ -221,7 +229,8 @@ def _controller(controller):
 
 
 def parameter_targets(controller=DEFAULT_CONTROLLER):
-    """Every name a sweep takes: the controller's constructor keywords and the plant's parameters.
+    """Every name a sweep takes: the controller's constructor keywords and the plant's
+    parameters an offline run reads (:data:`OFFLINE_PARAMETERS`).
 
     Returns
     -------
@@ -236,7 +245,7 @@ def parameter_targets(controller=DEFAULT_CONTROLLER):
     kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
     ctrl = {n: Target("controller", None if p.default is inspect.Parameter.empty else p.default)
             for n, p in sig.parameters.items() if p.kind in kinds}
-    return ctrl, {n: Target("plant", p.default) for n, p in PLANT_PARAMETERS.items()}
+    return ctrl, {n: Target("plant", PLANT_PARAMETERS[n].default) for n in OFFLINE_PARAMETERS}
 
 
 def _route(name, controller):
@@ -246,6 +255,10 @@ def _route(name, controller):
     if name in ctrl and name in plant:
         raise ConfigurationError(f"sweep parameter {name!r} is both a keyword of the controller "
                                  f"and a plant parameter: ambiguous ({names})")
+    if name not in ctrl and name in PLANT_PARAMETERS and name not in plant:
+        raise ConfigurationError(f"sweep parameter {name!r} is a parameter of the ROS plant node "
+                                 "only: an offline run does not read it, every run would be the "
+                                 f"same ({names})")
     if name not in ctrl and name not in plant:
         raise ConfigurationError(f"unknown sweep parameter {name!r}: neither a keyword of the "
                                  f"controller nor a plant parameter ({names})")

@@ -24,8 +24,8 @@ def add_parser(sub):
     p.add_argument("--controller", default=sweep.DEFAULT_CONTROLLER,
                    help="controller class, package.module:Class (default: %(default)s)")
     p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,...",
-                   help="values of a controller keyword or a plant parameter (repeatable: the "
-                        "cartesian product), e.g. --grid kp=5,10,20 "
+                   help="values of a controller keyword or a plant parameter an offline run "
+                        "reads (repeatable: the cartesian product), e.g. --grid kp=5,10,20 "
                         "--grid stiffness_scale=0.9,1.1")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="a controller keyword or plant parameter for every run (repeatable)")
