@@ -69,8 +69,12 @@ def test_lockstep_is_bit_identical_twice_and_equals_the_offline_run(flexmech_sce
     state = "/pid_controller_node/controller_state"
     ca, cb = ta.pop(state), tb.pop(state)
     assert min(len(ca), len(cb)) >= 499
-    common = [m for m in ca if m in set(cb)]
-    assert len(common) >= 499 and common == [m for m in cb if m in set(ca)], "commands differ"
+    common, other = [m for m in ca if m in set(cb)], [m for m in cb if m in set(ca)]
+    first = next((i for i, (m, n) in enumerate(zip(common, other)) if m != n), None)
+    assert len(common) >= 499 and common == other, (
+        f"commands differ: {len(common)} common of {len(ca)} and {len(cb)}, lockstep timeouts "
+        f"{a.info['lockstep_timeouts']} and {b.info['lockstep_timeouts']}, first difference at "
+        f"{first}: {None if first is None else (common[first], other[first])}")
     for topic in ta:
         assert ta[topic] == tb[topic], f"{topic} differs between two lockstep runs"
     # the offline loop is the lockstep loop: the same physics steps, the same commands
