@@ -82,16 +82,16 @@ def test_ros_time_stamps_any_qos_and_a_wrong_type_publisher_named(env, probe, do
     summary = json.loads(line.split(": ", 1)[1], parse_constant=lambda c: pytest.fail(f"{c} in {line}"))
     assert summary["lockstep_answer_us_p50"] is None and summary["sim_time_s"] > 1.0, summary
     assert math.isfinite(float(d["real_time_factor"]))
-    if float(d["stretched_s"]) > 0:
-        pytest.skip(f"the machine is overloaded (the plant stretched time by {d['stretched_s']} s): "
-                    "stamps cannot track now()")
-    # while the plant keeps up: publication - stamp (the plant's own figure) and receipt - stamp
-    # ROS time close to now() (not simulated time from 0); generous: a slow machine lags ms
-    assert float(d["stamp_lag_us_p99"]) < 50_000, d
+    # publication - stamp (the plant's own figure) and receipt - stamp: ROS time close to now()
+    # (not simulated time from 0); generous: a slow machine lags ms, and an overloaded one (the
+    # tests run in parallel) stretches time: the stamps then lag now() by the time it dropped
+    stretched = float(d["stretched_s"])
+    assert float(d["stamp_lag_us_p99"]) < 50_000 + 1e6 * stretched, d
     # (a semantic check: simulated time from 0 would be off by decades; the speed itself is
     # `flexmech ros-bench`'s. 10 ms here failed once on a loaded CI machine: 12.2 ms p50.)
     lag = np.array(lag[100:])
-    assert np.percentile(lag, 50) < 0.1, f"stamps track now(): p50 {np.percentile(lag, 50) * 1e3:.2f} ms"
+    assert np.percentile(lag, 50) < 0.1 + stretched, \
+        f"stamps track now(): p50 {np.percentile(lag, 50) * 1e3:.2f} ms, time stretched {stretched} s"
 
 
 def test_typed_parameters_with_ranges_at_runtime_and_startup(env, probe):
