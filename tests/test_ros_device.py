@@ -121,6 +121,28 @@ def test_typed_parameters_with_ranges_at_runtime_and_startup(env, probe):
         assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, (arg, r.stderr)
 
 
+# which sections of a parameter file rclpy gave a node, measured (Jazzy): node 'nodex' at the
+# root, in /ns, in /a/b, and renamed 'other'
+SECTIONS = {"nodex": {"/nodex"}, "/nodex": {"/nodex"}, "/**": {"/nodex", "/ns/nodex", "/a/b/nodex", "/other"},
+            "/ns/nodex": {"/ns/nodex"}, "/ns/*": {"/ns/nodex"}, "ns/nodex": {"/ns/nodex"},
+            "/**/nodex": {"/nodex", "/ns/nodex", "/a/b/nodex"}, "/*/nodex": {"/ns/nodex"}}
+
+
+def test_a_parameter_file_without_a_section_for_the_node_is_named(tmp_path):
+    from flexmech_ros.nodes.common import _applies, params_files_without_section
+
+    for section, nodes in SECTIONS.items():
+        for fqn in ("/nodex", "/ns/nodex", "/a/b/nodex", "/other"):
+            assert _applies(section, fqn) == (fqn in nodes), (section, fqn)
+    typo, good = tmp_path / "typo.yaml", tmp_path / "good.yaml"
+    typo.write_text("plant_nodee:\n  ros__parameters: {torque_limit: 1.0}\n")
+    good.write_text("/**:\n  ros__parameters: {use_sim_time: false}\n")
+    argv = ["plant_node", "--params-file", str(good), "--ros-args", "--params-file", str(typo),
+            "-p", "gravity:=true", "--params-file", str(good), "--", "--params-file", str(typo)]
+    assert params_files_without_section(argv, "/plant_node") == [(str(typo), ["plant_nodee"])]
+    assert params_files_without_section(argv[:4], "/plant_node") == []
+
+
 def test_parameter_descriptors_carry_the_ranges():
     from flexmech_ros.nodes.plant_node import PARAMETERS
 

@@ -1,6 +1,7 @@
 """What the three nodes share: the Jazzy ``main`` pattern and time stamps."""
 
 import math
+import re
 import sys
 import threading
 import time
@@ -316,6 +317,47 @@ def _spin_then_drain(node):
             seen, last_change = node.activity(), time.monotonic()
 
 
+def _params_files(argv):
+    """The files of ``--params-file`` in the ROS arguments (``--ros-args ... [--]``) of ``argv``."""
+    files, ros, it = [], False, iter(argv)
+    for arg in it:
+        if arg == "--ros-args":
+            ros = True
+        elif arg == "--":
+            ros = False
+        elif ros and arg == "--params-file":
+            files.append(next(it, None))
+    return [f for f in files if f]
+
+
+def _applies(section, fqn):
+    """Whether a parameter file's ``section`` (a node name) applies to the node ``fqn``, as rcl
+    matches them: a name without a leading ``/`` is from the root, ``*`` stands for one name
+    and ``/**`` for any number of them (none included)."""
+    if not section.startswith("/"):
+        section = "/" + section
+    pattern = re.escape(section).replace("/\\*\\*", "(/[^/]+)*").replace("\\*", "[^/]+")
+    return re.fullmatch(pattern, fqn) is not None
+
+
+def params_files_without_section(argv, fqn):
+    """``[(file, sections)]``: the ``--params-file`` files of ``argv`` none of whose sections
+    applies to the node ``fqn`` (rclpy then sets none of their parameters, silently: a mistyped
+    node name or namespace)."""
+    import yaml
+
+    out = []
+    for path in _params_files(argv):
+        try:
+            with open(path, encoding="utf-8") as fh:
+                sections = [str(k) for k in (yaml.safe_load(fh) or {})]
+        except (OSError, yaml.YAMLError, TypeError):
+            continue                         # rcl read it; what it could not, it rejected
+        if not any(_applies(k, fqn) for k in sections):
+            out.append((path, sections))
+    return out
+
+
 def run_node(factory, name, args=None, drain=False):
     """``rclpy.init``, spin the node made by ``factory()``, clean up; returns the exit code.
 
@@ -339,6 +381,13 @@ def run_node(factory, name, args=None, drain=False):
     code = 0
     try:
         node = factory()
+        fqn = node.get_fully_qualified_name()
+        for path, sections in params_files_without_section(args if args is not None else sys.argv, fqn):
+            node.get_logger().warning(
+                f"parameter file {path}: no section applies to this node, {fqn} (its sections: "
+                f"{', '.join(sections) or 'none'}): none of its parameters is set here. A section "
+                f"is the node's full name, its name alone at the root namespace, or a pattern "
+                f"with * (one name) and /** (any)")
         if drain:
             _spin_then_drain(node)
         else:
