@@ -236,6 +236,40 @@ def test_every_unknown_key_of_a_mapping_is_named():
         load_scenario(doc)
 
 
+def test_every_unknown_key_at_every_level_is_named_in_one_error():
+    # one error for a file's typos at every level (they are ignored while it reads on), with
+    # the error that stopped the reading last; a mechanism and the sensors alike
+    from flexmech_ros.core.mechanism import Mechanism, load_mechanism
+    from flexmech_ros.core.sensors import SensorSuite
+
+    doc = copy.deepcopy(BASE)
+    doc["scenario"]["durration"] = 4.0
+    doc["scenario"]["criteria"] = {"overshoot": {"max": 20.0, "maximum": 20.0},
+                                 "rise_time": {"max": 1.0, "mni": 0.0}}
+    with pytest.raises(ConfigurationError) as exc:
+        load_scenario(doc)
+    assert str(exc.value).split("; ") == [
+        "scenario: unknown key 'durration' (allowed: name, description, duration, plant, sensors, "
+        "drive, setpoints, payload, disturbances, criteria)",
+        "scenario.criteria.overshoot: unknown key 'maximum' (allowed: joint, step, max, min)",
+        "scenario.criteria.rise_time: unknown key 'mni' (allowed: joint, step, max, min)"]
+    doc["scenario"]["duration"] = -1.0
+    with pytest.raises(ConfigurationError) as exc:
+        load_scenario(doc)
+    assert str(exc.value).startswith("scenario: unknown key 'durration'") and "duration" in \
+        str(exc.value).split("; ")[-1], "the error that stopped the reading, after the unknown keys"
+    desc = copy.deepcopy(load_mechanism().description)
+    desc["colour"] = "red"
+    desc["material"]["E"] = 2e11
+    with pytest.raises(ConfigurationError, match=r"mechanism: unknown key 'colour' .*; "
+                                                 r"mechanism.material: unknown key 'E' "):
+        Mechanism(desc)
+    with pytest.raises(ConfigurationError, match=r"sensors: unknown key 'encoder' .*; "
+                                                 r"sensors.strain_gauges\[0\]: unknown key 'pos' "):
+        SensorSuite({"encoder": [], "strain_gauges": [{"name": "g", "link": "crank", "position": 0.01,
+                                                       "pos": 0.02}]}, load_mechanism(), 1e-3)
+
+
 def test_file_errors_name_the_file(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("scenario:\n  name: x\n  duration: 1.0\n  setpoint: {}\n")

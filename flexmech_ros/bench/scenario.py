@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import ConfigurationError
-from ..core.mechanism import check_keys, config_dir, read_yaml
+from ..core.mechanism import check_keys, config_dir, every_unknown_key, read_yaml
 from .metrics import METRICS, Criterion
 
 __all__ = ["SCHEMA", "Scenario", "Setpoints", "load_scenario", "resolve_path"]
@@ -479,11 +479,13 @@ def load_scenario(source):
         names the file and the key's path.
     """
     if not isinstance(source, (str, os.PathLike)):
-        return _parse(source, None)
+        with every_unknown_key():
+            return _parse(source, None)
     path = os.fspath(source)
     data = read_yaml(path, "scenario")
     try:
-        return _parse(data, path)
+        with every_unknown_key():
+            return _parse(data, path)
     except ConfigurationError as exc:
         raise ConfigurationError(f"{path}: {exc}") from None
 

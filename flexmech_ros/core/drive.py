@@ -31,6 +31,7 @@ import numpy as np
 
 from . import kernels
 from .errors import ConfigurationError
+from .mechanism import check_keys
 
 #: Keys of one drive, with their defaults (the ideal source) and meaning.
 DRIVE_KEYS = {
@@ -44,11 +45,7 @@ DRIVE_KEYS = {
 
 
 def _drive_params(where, spec):
-    if not isinstance(spec, dict):
-        raise ConfigurationError(f"{where} must be a mapping, got {type(spec).__name__} {spec!r}")
-    unknown = [k for k in spec if k not in DRIVE_KEYS]
-    if unknown:
-        raise ConfigurationError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(DRIVE_KEYS)})")
+    check_keys(where, spec, DRIVE_KEYS)
     out = {}
     for key, (default, meaning) in DRIVE_KEYS.items():
         v = spec.get(key, default)

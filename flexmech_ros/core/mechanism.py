@@ -13,6 +13,8 @@ The description is a plain dict (usually from YAML, see
 numbering used by kinematics and dynamics.
 """
 
+import contextlib
+import contextvars
 import copy
 import os
 import sys
@@ -44,20 +46,49 @@ SCHEMA = {
 }
 
 
+#: The unknown keys noted within :func:`every_unknown_key` (None: outside, they raise).
+_UNKNOWN = contextvars.ContextVar("flexmech_unknown_keys", default=None)
+
+
 def check_keys(where, value, allowed):
     """``value`` is a mapping of ``allowed`` keys only, else :class:`ConfigurationError` naming
-    ``where`` and every unknown key."""
+    ``where`` and every unknown key (within :func:`every_unknown_key`: noted, the unknown keys
+    ignored, and raised with the others at its end)."""
     if not isinstance(value, dict):
         raise ConfigurationError(f"{where} must be a mapping, got {type(value).__name__} {value!r}")
     unknown = [k for k in value if k not in allowed]
     if unknown:
         what = "key" if len(unknown) == 1 else "keys"
-        raise ConfigurationError(f"{where}: unknown {what} {', '.join(map(repr, unknown))} "
-                                 f"(allowed: {', '.join(allowed)})")
+        message = f"{where}: unknown {what} {', '.join(map(repr, unknown))} (allowed: {', '.join(allowed)})"
+        noted = _UNKNOWN.get()
+        if noted is None:
+            raise ConfigurationError(message)
+        noted.append(message)
 
 
+@contextlib.contextmanager
+def every_unknown_key():
+    """Within it :func:`check_keys` notes unknown keys and the reading goes on past them; at its
+    end one :class:`ConfigurationError` names them all, at every level of the file (with the
+    error that stopped the reading, if one did), not one level per attempt."""
+    noted = []
+    token = _UNKNOWN.set(noted)
+    try:
+        yield
+    except ConfigurationError as exc:
+        if noted:
+            raise ConfigurationError("; ".join([*noted, str(exc)])) from None
+        raise
+    finally:
+        _UNKNOWN.reset(token)
+    if noted:
+        raise ConfigurationError("; ".join(noted))
+
+
+@every_unknown_key()
 def validate_keys(desc):
-    """Reject unknown keys anywhere in a description, naming the key's path and the allowed names."""
+    """Reject unknown keys anywhere in a description, naming each one's path and the allowed
+    names (all of them in one error)."""
     check_keys("mechanism", desc, SCHEMA["mechanism"])
     for key in ("material", "gravity", "damping"):
         if desc.get(key) is not None:

@@ -40,7 +40,7 @@ from . import kernels
 from .beam import hermite_derivatives, shape_functions
 from .errors import (ConfigurationError, FlexmechError, NonFiniteError, require_nonnegative,
                      require_positive)
-from .mechanism import check_keys, read_yaml
+from .mechanism import check_keys, every_unknown_key, read_yaml
 from .sampling import (NOISE_BLOCK, TOL, Channel, ChannelGroup, grouped, per_component,
                        real_number, whole_number)
 
@@ -322,17 +322,18 @@ class SensorSuite:
         self.compiled = compiled and kernels.available("sensors")
         self.dt = require_positive("physics step dt [s]", dt)
         cfg = {} if config is None else config
-        check_keys("sensors", cfg, SCHEMA["sensors"])
-        joints = [js[0] for js in mech.joint_states]
-        motors = [js[0] for js in mech.joint_states if {js[1], js[2]} & set(mech.input_nodes)]
-        enc = _items(cfg, "encoders") if "encoders" in cfg else [
-            (f"motor joint {name}", {"joint": name}) for name in motors]
-        self.encoders = [Encoder(w, s, dt, joints) for w, s in enc]
-        heights = self._half_heights(cfg.get("links") or {})
-        self.gauges = [StrainGauge(w, s, dt, mech, i, heights)
-                       for i, (w, s) in enumerate(_items(cfg, "strain_gauges"))]
-        self.accelerometers = [Accelerometer(w, s, dt, mech, i)
-                               for i, (w, s) in enumerate(_items(cfg, "accelerometers"))]
+        with every_unknown_key():
+            check_keys("sensors", cfg, SCHEMA["sensors"])
+            joints = [js[0] for js in mech.joint_states]
+            motors = [js[0] for js in mech.joint_states if {js[1], js[2]} & set(mech.input_nodes)]
+            enc = _items(cfg, "encoders") if "encoders" in cfg else [
+                (f"motor joint {name}", {"joint": name}) for name in motors]
+            self.encoders = [Encoder(w, s, dt, joints) for w, s in enc]
+            heights = self._half_heights(cfg.get("links") or {})
+            self.gauges = [StrainGauge(w, s, dt, mech, i, heights)
+                           for i, (w, s) in enumerate(_items(cfg, "strain_gauges"))]
+            self.accelerometers = [Accelerometer(w, s, dt, mech, i)
+                                   for i, (w, s) in enumerate(_items(cfg, "accelerometers"))]
         names = [s.name for s in self.encoders + self.gauges + self.accelerometers]
         twice = sorted({n for n in names if names.count(n) > 1})
         if twice:
