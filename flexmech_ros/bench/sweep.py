@@ -7,7 +7,8 @@ the scenario with a new ``controller(**keywords)`` and plant parameters over the
 
 - **Routing.** A grid or fixed name is a keyword of the controller class's constructor or a
   plant parameter an offline run reads (:data:`OFFLINE_PARAMETERS`); neither or both is an
-  error, and so is a parameter of the ROS node only (a sweep over it would repeat one run). Texts (:func:`parse_grid`, :func:`parse_fixed`) convert by the target's type: the
+  error, and so is a parameter of the ROS node only (a sweep over it would repeat one run).
+  Texts (:func:`parse_grid`, :func:`parse_fixed`) convert by the target's type: the
   plant parameter's default, the keyword's default value (without one: an integer, else a
   number, else ``true``/``false``, else a string); list-valued plant parameters take
   ``:``-separated items (``elements=1:2:2,2:4:4``).
