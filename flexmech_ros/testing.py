@@ -66,10 +66,11 @@ def domain_ids(spec):
     return ids
 
 
-def free_domain_id(configured=None):
+def free_domain_id(configured=None, avoid=()):
     """A ROS_DOMAIN_ID that no other process of this machine's tests holds (a lock file):
     ``(id, the lock's open file)``; of ``FLEXMECH_DOMAIN_IDS``, else of ``configured`` (the ini
-    option's spec), else of :data:`DEFAULT_DOMAIN_IDS` (specs: :func:`domain_ids`)."""
+    option's spec), else of :data:`DEFAULT_DOMAIN_IDS` (specs: :func:`domain_ids`); those in
+    ``avoid`` (e.g. the caller's last ones) only when no other is free."""
     import fcntl
     import random
     import tempfile
@@ -77,6 +78,7 @@ def free_domain_id(configured=None):
     spec = os.environ.get("FLEXMECH_DOMAIN_IDS") or configured or DEFAULT_DOMAIN_IDS
     ids = domain_ids(spec)
     random.shuffle(ids)
+    ids.sort(key=lambda d: d in avoid)            # stable: random within each part
     for d in ids:
         fh = open(os.path.join(tempfile.gettempdir(), f"flexmech-domain-{d}.lock"), "w")
         try:

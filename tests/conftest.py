@@ -1,11 +1,10 @@
 """Test configuration: DDS confined to loopback before anything can import rclpy.
 
-Each test session gets its own ROS_DOMAIN_ID base (from the process id), and
-cross-process tests take their own domain from :func:`domain_id`.
+Cross-process tests take a domain of their own from :func:`domain_id`, under a lock file.
 """
 
 import atexit
-import itertools
+import collections
 import os
 import shutil
 import tempfile
@@ -22,10 +21,19 @@ os.environ.pop("ROS_LOCALHOST_ONLY", None)
 os.environ["FLEXMECH_CACHE_DIR"] = tempfile.mkdtemp(prefix="flexmech_test_cache_")
 atexit.register(shutil.rmtree, os.environ["FLEXMECH_CACHE_DIR"], True)
 
-_domains = itertools.count((os.getpid() * 7) % 60)
+#: The domains this process's last tests held (a new test takes another while it can).
+_recent = collections.deque(maxlen=20)
 
 
 @pytest.fixture
 def domain_id():
-    """A ROS_DOMAIN_ID of this test alone (0..101, never reused within the run)."""
-    return 20 + next(_domains) % 80
+    """A ROS_DOMAIN_ID of this test alone: held under a lock file while the test runs, so that
+    tests in parallel (``pytest -n``, other sessions, the plugin's runs) never share one
+    (:func:`flexmech_ros.testing.free_domain_id`); not one of this process's last 20 while
+    another is free."""
+    from flexmech_ros.testing import free_domain_id
+
+    d, lock = free_domain_id(avoid=set(_recent))
+    _recent.append(d)
+    yield d
+    lock.close()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from flexmech_ros.launch import ros_env
+from flexmech_ros.launch import ros_env, wait_for
 
 pytest.importorskip("rclpy")
 pytestmark = pytest.mark.ros
@@ -227,6 +227,39 @@ def test_a_bad_controller_fails_with_exit_1_and_the_failing_criteria_named(short
     junit = (out / "junit.xml").read_text()
     assert junit.count("<testcase") == len(report["criteria"]) and "<failure" in junit
     assert (out / "report.png").stat().st_size > 10_000 and (out / "run" / "metadata.yaml").exists()
+
+
+def test_a_terminated_harness_stops_every_process_it_started(tmp_path, domain_id):
+    # SIGTERM (a CI job cancelled, a batch killed) ends test-controller as Ctrl-C does: the
+    # plant, the recorder and the controller are stopped on the way out, exit 128 + 15
+    import threading
+
+    import psutil
+
+    path = tmp_path / "long.yaml"
+    path.write_text(yaml.safe_dump({"scenario": {**SHORT["scenario"], "duration": 60.0}}))
+    harness = subprocess.Popen([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller",
+                                "--scenario", str(path), "--controller", PID, "--out", str(tmp_path / "o"),
+                                "--domain-id", str(domain_id)], env=ros_env(domain_id),
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out, started = [], []
+    threading.Thread(target=lambda: out.extend(harness.stdout), daemon=True).start()
+    try:
+        assert wait_for(lambda: any("plant running" in line for line in out), 120), "".join(out)
+        started = psutil.Process(harness.pid).children(recursive=True)
+        assert len(started) >= 3, started                   # plant, recorder, controller
+        harness.terminate()
+        assert harness.wait(60) == 128 + 15, "".join(out)
+        _, alive = psutil.wait_procs(started, timeout=5)
+        assert not alive, f"left running: {alive}"
+        assert any("terminated (SIGTERM)" in line for line in out), "".join(out)
+    finally:
+        for p in [harness, *started]:              # what the harness did not stop
+            try:
+                p.kill()
+            except (OSError, psutil.Error):
+                pass
+        harness.wait(10)
 
 
 @pytest.mark.parametrize("controller, message", [

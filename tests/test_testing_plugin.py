@@ -15,10 +15,18 @@ def test_domain_ids_of_a_spec_and_what_is_wrong():
 
 
 def test_a_free_domain_comes_from_the_spec_or_the_environment_and_is_held(monkeypatch):
-    # ids at the top of ROS's range, away from the other tests' (20-99) and the default (1-101)
+    # ids at the top of ROS's range, away from the default (1-101) the other tests take
     monkeypatch.delenv("FLEXMECH_DOMAIN_IDS", raising=False)     # it would win over the spec
+    for _ in range(5):                     # a domain to avoid (the caller's last) comes last
+        d, held = free_domain_id("231-232", avoid={231})
+        held.close()
+        assert d == 232
     first, lock = free_domain_id("231-232")
     try:
+        other = 231 + 232 - first
+        d, held = free_domain_id("231-232", avoid={other})
+        held.close()
+        assert d == other, "an avoided domain is taken when no other is free"
         second, lock2 = free_domain_id("231-232")
         assert {first, second} == {231, 232}, "one test's domain is not another's"
         with pytest.raises(RuntimeError, match="no free ROS_DOMAIN_ID in 231-232"):

@@ -6,7 +6,9 @@ code 2.
 """
 
 import argparse
+import signal
 import sys
+import threading
 
 from ..core.errors import FlexmechError
 from .common import EXIT_BAD_INPUT, CliError, RunFailed
@@ -119,10 +121,31 @@ def build_parser():
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised as an interrupt: the processes a command started are stopped
+    on the way out (their ``with`` blocks), as for Ctrl-C."""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _terminated(signum, frame):
+    for sig in TERMINATING:                   # once: the stopping is not cut short by another
+        signal.signal(sig, signal.SIG_IGN)
+    raise Terminated(signum)
+
+
+#: Signals that end a command as Ctrl-C does (exit code 128 + the signal's number).
+TERMINATING = (signal.SIGTERM, signal.SIGHUP)
+
+
 def main(argv=None):
     """Entry point of the ``flexmech`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    before = {sig: signal.signal(sig, _terminated) for sig in TERMINATING} \
+        if threading.current_thread() is threading.main_thread() else {}
     try:
         return int(args.func(args) or 0)
     except RunFailed as exc:
@@ -131,9 +154,16 @@ def main(argv=None):
     except (CliError, FlexmechError, ValueError, OSError) as exc:
         print(f"flexmech: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Terminated as exc:
+        print(f"flexmech: terminated ({signal.Signals(exc.signum).name}): the processes it started "
+              "are stopped", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("flexmech: interrupted", file=sys.stderr)
         return 130
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":
