@@ -4,6 +4,7 @@ import os
 
 import numpy as np
 import pytest
+import yaml
 
 from flexmech_ros.bench.judge import transverse_displacement
 from flexmech_ros.bench.offline import PidController, controller_class, run_offline, scenario_plant
@@ -19,6 +20,24 @@ def _scenario(duration=0.6, **extra):
                         "criteria": {"rise_time": {"max": 1.0}}}}
     doc["scenario"].update(extra)
     return load_scenario(doc)
+
+
+def test_a_gauge_criterion_reports_its_gauges_unit(tmp_path):
+    # a gauge on a bridge reads volts, one without strain (an outside trial saw "-|V")
+    from flexmech_ros.bench import Report
+
+    bare = tmp_path / "bare.yaml"
+    bare.write_text(yaml.safe_dump({"sensors": {"strain_gauges": [
+        {"name": "coupler_mid_gauge", "link": "coupler", "position": 0.264}]}}))
+    crit = {"residual_vibration_rms": {"quantity": "strain", "sensor": "coupler_mid_gauge", "from": 0.3,
+                                       "max": 1.0}}
+    for sensors, unit in (("rig", "V"), (str(bare), "-")):
+        s = _scenario(sensors=sensors, criteria=crit)
+        results = run_offline(s, PidController())[2]
+        assert results[0].unit == unit, results[0]
+        report = Report("t", "ctl", "offline", results)
+        assert report.as_dict()["criteria"][0]["unit"] == unit
+        assert f" {unit} " in report.summary().splitlines()[1], report.summary()
 
 
 @pytest.mark.parametrize("q", [0.0, 0.9])

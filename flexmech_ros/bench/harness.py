@@ -205,6 +205,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     run = recorded_from_start(run_from_bag(bag, torque_limit=params["torque_limit"]), bag)
     run.faults = faults
     run = _trim(run, scenario.duration)
+    run.units = _gauge_units(params, mech)
     values, results = judge(scenario, run, mech)
     warnings = rejection_warnings(summary) + watchdog_warnings(summary, params["command_timeout"])
     invalid = None
@@ -324,6 +325,18 @@ def _trim(run, duration):
                                q=run.q[keep_el], u=run.u[keep_el],
                                sensors={k: (t[t <= duration + 1e-9], v[t <= duration + 1e-9])
                                         for k, (t, v) in run.sensors.items()})
+
+
+def _gauge_units(params, mech):
+    """The gauges' units of the plant parameters ``params`` (its ``sensors``), as
+    :func:`~.judge.gauge_units`."""
+    from ..core.sensors import SensorSuite
+    from ..parameters import _rig_file
+    from .judge import gauge_units
+
+    path = _rig_file(params["sensors"], "sensors")
+    return {} if path is None else gauge_units(
+        SensorSuite.from_yaml(path, mech, params["physics_dt"], compiled=False))
 
 
 def _stop(proc, timeout=10.0):

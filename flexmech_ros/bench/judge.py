@@ -56,6 +56,8 @@ class RunData:
         The plant's torque saturation [N m] (time in saturation).
     faults : list of str
         The faults the plant latched during the run (each fails the run).
+    units : dict gauge name -> its reading's unit, ``'strain'`` or ``'V'`` (a bridge's
+        output), for the report (:func:`gauge_units`)
     """
 
     t: np.ndarray
@@ -67,6 +69,13 @@ class RunData:
     torque_limit: float
     sensors: dict = field(default_factory=dict)
     faults: list = field(default_factory=list)
+    units: dict = field(default_factory=dict)
+
+
+def gauge_units(sensors):
+    """``{gauge name: 'strain' or 'V'}`` of a :class:`~flexmech_ros.core.sensors.SensorSuite`
+    (None: no sensors)."""
+    return {} if sensors is None else {g.name: g.unit for g in sensors.gauges}
 
 
 def transverse_displacement(mech, link, position, q, u):
@@ -180,7 +189,9 @@ def judge(scenario, run, mech):
         if metrics.METRICS[c.metric].kind == "vibration":
             if c.t_from is None and start is None:
                 start = vibration_start(scenario, run)
-            results[i] = results[i]._replace(t_from=start if c.t_from is None else c.t_from)
+            unit = run.units.get(c.sensor) if c.quantity == "strain" else None
+            results[i] = results[i]._replace(t_from=start if c.t_from is None else c.t_from,
+                                             unit={"strain": "-", "V": "V"}.get(unit))
     results.append(metrics.Result("plant_faults", float(len(run.faults)),
                                   "== 0" + (f" ({run.faults[0]})" if run.faults else ""), not run.faults))
     return values, results

@@ -307,6 +307,8 @@ class Result(NamedTuple):
     passed: bool
     #: A vibration criterion's judged window: from this instant [s] to the run's end.
     t_from: float | None = None
+    #: The value's unit when the criterion's key does not tell it (a gauge's: ``-`` or ``V``).
+    unit: str | None = None
 
     @property
     def judged(self):

@@ -24,7 +24,7 @@ from ..core.errors import ConfigurationError
 from ..topics import stamp_parts
 from ..core.pid import DEFAULT_GAINS, MotorPids, per_motor
 from ..parameters import PLANT_PARAMETERS, check_parameters, plant_from_parameters
-from .judge import RunData, judge
+from .judge import RunData, gauge_units, judge
 from .player import ScenarioPlayer
 
 
@@ -231,7 +231,8 @@ def run_offline(scenario, controller, *, plant_overrides=None, plant=None):
     eff = np.array([r[2] for r in rows])
     run = RunData(t=t, joints={j: pos[:, i] for i, j in enumerate(motors)},
                   effort={j: eff[:, i] for i, j in enumerate(motors)}, t_el=t, q=q, u=u,
-                  torque_limit=p["torque_limit"], sensors=_sensor_series(released), faults=faults)
+                  torque_limit=p["torque_limit"], sensors=_sensor_series(released), faults=faults,
+                  units=gauge_units(plant.sensors))
     values, results = judge(scenario, run, plant.mech)
     return run, values, results
 

@@ -65,7 +65,7 @@ class Report:
         return {"scenario": self.scenario, "scenario_file": self.path, "controller": self.controller,
                 "mode": self.mode, "passed": self.passed, "invalid": self.invalid,
                 "criteria": [dict(asdict(r) if hasattr(r, "__dataclass_fields__") else r._asdict(),
-                                  unit=_unit(r.name), definition=_definition(r.name)) for r in self.results],
+                                  unit=_unit(r), definition=_definition(r.name)) for r in self.results],
                 **self.info}
 
 
@@ -73,8 +73,12 @@ def _metric(name):
     return name.split("[", 1)[0]
 
 
-def _unit(name):
-    """The unit of a criterion's value, by its key (see :attr:`Criterion.key`)."""
+def _unit(r):
+    """The unit of a result's value: its own (a gauge's), else by its key (see
+    :attr:`Criterion.key`)."""
+    name = r.name
+    if r.unit:
+        return r.unit
     m = METRICS.get(_metric(name))
     if m is None:
         return "-"
@@ -100,7 +104,7 @@ def _fmt(v):
 
 def _shown_unit(r):
     """The unit shown after a result's value: none when it was not reached."""
-    return "" if _fmt(r.value) == "not reached" else _unit(r.name)
+    return "" if _fmt(r.value) == "not reached" else _unit(r)
 
 
 def _measured(r):
@@ -128,7 +132,7 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
     d = _json_value(report.as_dict())
     with open(os.path.join(out_dir, "report.json"), "w") as fh:
         json.dump(d, fh, indent=2, default=str, allow_nan=False)
-    rows = "\n".join(f"| {r.name} | {_fmt(r.value)} | {_unit(r.name)} | {r.judged} | "
+    rows = "\n".join(f"| {r.name} | {_fmt(r.value)} | {_unit(r)} | {r.judged} | "
                      f"{'pass' if r.passed else '**FAIL**'} |" for r in report.results)
     info = "\n".join(f"- {k}: {v}" for k, v in report.info.items() if not isinstance(v, (dict, list)))
     with open(os.path.join(out_dir, "report.md"), "w") as fh:
