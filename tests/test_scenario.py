@@ -159,6 +159,10 @@ BAD = [
      "scenario.setpoints.crank_joint.segments[1]: unknown key 'vale' "
      "(allowed: type, start, end, value)"),
     ("scenario-key", ("scenario", "extra"), 1, "scenario: unknown key 'extra' (allowed: name,"),
+    ("plant-key", ("scenario", "plant"), {"dampin_ratio": 0.1},
+     "scenario.plant: unknown key 'dampin_ratio' (allowed: physics_dt,"),
+    ("plant-bench-key", ("scenario", "plant"), {"lockstep": True},
+     "scenario.plant.lockstep: the bench sets it (its --lockstep option); remove it"),
     ("top-level-key", ("mechanism",), {}, "unknown top-level key 'mechanism' (allowed: scenario)"),
     ("name", ("scenario", "name"), "step 0.3", "scenario.name must be a string matching"),
     ("duration", ("scenario", "duration"), -4.0, "scenario.duration must be > 0 [s], got -4.0"),

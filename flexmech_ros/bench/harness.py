@@ -131,7 +131,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         ctrl = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True)
         group.procs.append(_Adopted(ctrl, "controller", ctrl_log))
-        say(f"controller started: {' '.join(argv)} (ROS_DOMAIN_ID={domain}, DDS on loopback)")
+        say(f"controller started: {shlex.join(argv)} (ROS_DOMAIN_ID={domain}, DDS on loopback)")
         if not wait_for(lambda: "subscribed to" in rec.output() or not rec.alive(), start_timeout) or not rec.alive():
             raise ConfigurationError(f"the recorder did not start:\n{rec.output()[-1500:]}")
         t_ctrl = time.monotonic()
@@ -214,7 +214,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         warnings += more
     else:
         warnings += slow_run_warnings(rtf, params["real_time_factor"], summary)
-    report = Report(scenario=scenario.name, controller=" ".join(argv), mode="lockstep" if lockstep else "real-time",
+    report = Report(scenario=scenario.name, controller=shlex.join(argv), mode="lockstep" if lockstep else "real-time",
                     results=results, path=os.path.abspath(scenario_path), invalid=invalid,
                     info={"duration_s": scenario.duration, "run_wall_time_s": round(t_run, 2),
                           "real_time_factor": None if rtf is None else round(rtf, 3), "commands": commands,

@@ -179,12 +179,26 @@ def _parse_setpoints(spec, duration):
     return profiles
 
 
+#: Plant parameters the bench sets itself (``flexmech test-controller`` and its options): a
+#: scenario's ``plant:`` may not.
+BENCH_PARAMETERS = {"publish_clock": "always true: the run is on simulated time",
+                    "scenario": "the scenario itself",
+                    "lockstep": "its --lockstep option", "lockstep_answers": "its --lockstep option",
+                    "start_wait": "its --start-timeout option"}
+
+
 def _parse_plant(spec):
+    from ..parameters import PLANT_PARAMETERS
+
     if not isinstance(spec, dict):
         raise ConfigurationError(f"scenario.plant must be a mapping parameter name -> value, "
                                  f"got {type(spec).__name__} {spec!r}")
+    check_keys("scenario.plant", spec, PLANT_PARAMETERS)
     for name, value in spec.items():
         _string(f"scenario.plant: parameter name {name!r}", name)
+        if name in BENCH_PARAMETERS:
+            raise ConfigurationError(f"scenario.plant.{name}: the bench sets it "
+                                     f"({BENCH_PARAMETERS[name]}); remove it from the scenario")
         for v in value if isinstance(value, list) else [value]:
             if not isinstance(v, (bool, int, float, str)):
                 raise ConfigurationError(f"scenario.plant.{name} must be a scalar or a list of "
