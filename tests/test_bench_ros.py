@@ -106,6 +106,11 @@ def test_lockstep_on_the_encoders_answers_a_controller_of_the_encoders(flexmech_
     wrong = flexmech_scenario(str(path), ENCODER_PD, plant={"lockstep_timeout": 0.02})
     assert wrong.invalid and not wrong.passed and wrong.info["lockstep_missed"] > 0
     assert "--lockstep sensors/encoders" in wrong.invalid and "INVALID" in wrong.summary()
+    # with the plant's default timeout (1 s per publication) the harness stops such a run after
+    # a few: an outside trial's 7 s scenario had reached 3.3 s simulated in 150 s
+    wrong = flexmech_scenario(str(path), ENCODER_PD)
+    assert "--lockstep sensors/encoders" in wrong.invalid and "the harness stopped the run at" in wrong.invalid
+    assert wrong.info["run_wall_time_s"] < 30, wrong.info["run_wall_time_s"]
 
 
 def test_a_controller_whose_every_command_is_rejected_is_bad_input(tmp_path, domain_id):

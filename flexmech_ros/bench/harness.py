@@ -44,6 +44,9 @@ RECORDING_START = 0.05
 #: What a controller answers in lockstep, one command each: the plant's parameter
 #: ``lockstep_answers`` (the first: its default).
 LOCKSTEP_ANSWERS = ("joint_states", "sensors/encoders")
+#: A lockstep run stops after this many publications unanswered after the controller's first
+#: command (each cost the plant a ``lockstep_timeout``): the run is no lockstep run already.
+LOCKSTEP_STOP_MISSED = 3
 
 
 class ControllerError(ConfigurationError):
@@ -152,8 +155,11 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                                    f"its log:\n{_tail(ctrl_log)}")
 
         say("plant running; scenario started")
-        last = 0.0
+        last, stopped = 0.0, None
         while probe.sim_time is None or probe.sim_time < scenario.duration + 0.01:
+            if lockstep and probe.missed >= LOCKSTEP_STOP_MISSED:
+                stopped = probe.sim_time or 0.0
+                break
             for name, proc in (("controller", ctrl), ("plant", plant.proc), ("recorder", rec.proc)):
                 if proc.poll() is not None:
                     log_path = ctrl_log if name == "controller" else os.path.join(out_dir, f"{name}_node.log")
@@ -206,12 +212,15 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     run.faults = faults
     run = _trim(run, scenario.duration)
     run.units = _gauge_units(params, mech)
-    values, results = judge(scenario, run, mech)
+    values, results = judge(scenario, run, mech, measured=stopped is None)
     warnings = rejection_warnings(summary) + watchdog_warnings(summary, params["command_timeout"])
     invalid = None
     if lockstep:
         invalid, more = lockstep_warnings(summary, answers)
         warnings += more
+        if stopped is not None:
+            invalid = (f"{invalid or 'publications went unanswered'}; the harness stopped the run at "
+                       f"t = {stopped:.2f} s simulated, after {probe.missed} of them")
     else:
         warnings += slow_run_warnings(rtf, params["real_time_factor"], summary)
     report = Report(scenario=scenario.name, controller=shlex.join(argv), mode="lockstep" if lockstep else "real-time",
@@ -379,6 +388,7 @@ class _Probe:
         self.commands = self.accepted = 0
         self.last_rejection = ""
         self.diag_sim_time = None
+        self.missed = 0                        # lockstep publications unanswered (the plant's)
 
     def __enter__(self):
         import threading
@@ -425,6 +435,7 @@ class _Probe:
                 self.commands = max(self.commands, self.accepted + int(values.get("commands_rejected", 0)))
                 self.last_rejection = values.get("last_rejection", "") or self.last_rejection
                 self.diag_sim_time = float(values.get("sim_time_s", "nan"))
+                self.missed = max(self.missed, int(float(values.get("lockstep_missed") or 0)))
 
     def command_publishers(self):
         return sum(1 for i in self.node.get_publishers_info_by_topic(self.command_topic)

@@ -178,15 +178,17 @@ def measure(scenario, run, mech):
     return values
 
 
-def judge(scenario, run, mech):
+def judge(scenario, run, mech, measured=True):
     """``(values, results)``: :func:`measure`, then :func:`~flexmech_ros.bench.metrics.evaluate`,
     and last the criterion every run has, ``plant_faults == 0``: a fault the plant latched
-    (overspeed, overdeflection, divergence: the machine would have tripped) fails the run."""
-    values = measure(scenario, run, mech)
+    (overspeed, overdeflection, divergence: the machine would have tripped) fails the run.
+    Not ``measured`` (a run stopped before its end): every criterion's value NaN, failed."""
+    values = measure(scenario, run, mech) if measured else \
+        {c.key: float("nan") for c in scenario.criteria}
     values["plant_faults"] = len(run.faults)
     results, start = metrics.evaluate(scenario.criteria, values), None
     for i, c in enumerate(scenario.criteria):      # the vibration criteria's judged windows
-        if metrics.METRICS[c.metric].kind == "vibration":
+        if measured and metrics.METRICS[c.metric].kind == "vibration":
             if c.t_from is None and start is None:
                 start = vibration_start(scenario, run)
             unit = run.units.get(c.sensor) if c.quantity == "strain" else None

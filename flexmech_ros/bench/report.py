@@ -54,11 +54,12 @@ class Report:
                          f"{_shown_unit(r):<6} {r.judged}")
         lines += [f"WARNING: {w}" for w in self.info.get("warnings", [])]
         n_fail = len(self.failed)
-        verdict = "INVALID" if self.invalid else "PASSED" if not n_fail else "FAILED"
-        lines.append(f"{verdict}: {len(self.results) - n_fail} of "
-                     f"{len(self.results)} criteria met" + (f"; failed: {', '.join(r.name for r in self.failed)}"
-                                                             if n_fail else "")
-                     + (f"; the run is invalid: {self.invalid}" if self.invalid else ""))
+        met = f"{len(self.results) - n_fail} of {len(self.results)} criteria met" + (
+            f"; failed: {', '.join(r.name for r in self.failed)}" if n_fail else "")
+        if self.invalid:                  # its criteria are no verdict on the controller
+            lines.append(f"INVALID: {self.invalid} (no verdict; on this run {met})")
+        else:
+            lines.append(f"{'PASSED' if not n_fail else 'FAILED'}: {met}")
         return "\n".join(lines)
 
     def as_dict(self):
