@@ -150,8 +150,12 @@ class PlantNode(Node):
         self._setpoint_sent = 0.0
         if self.player is not None:
             one = len(self.player.joint_names) == 1
-            self.pub_setpoint = (self.create_publisher(Float64, topics.SETPOINT, 10) if one else
-                                 self.create_publisher(Float64MultiArray, topics.SETPOINTS, 10))
+            # transient local: a subscriber matched late (a recorder while discovery still
+            # matches it; the first step waits for one subscriber, the controller may be it)
+            # still gets the last set-points, as a latched topic
+            qos = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.pub_setpoint = (self.create_publisher(Float64, topics.SETPOINT, qos) if one else
+                                 self.create_publisher(Float64MultiArray, topics.SETPOINTS, qos))
             #: One dimension: the motors, in the command's order, named in its label.
             self._setpoint_layout = topics.setpoint_layout(self.player.joint_names)
         self.pub_markers = self.create_publisher(MarkerArray, "mechanism_markers", 10)
