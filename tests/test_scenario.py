@@ -272,6 +272,10 @@ def test_every_unknown_key_at_every_level_is_named_in_one_error():
                                                  r"sensors.strain_gauges\[0\]: unknown key 'pos' "):
         SensorSuite({"encoder": [], "strain_gauges": [{"name": "g", "link": "crank", "position": 0.01,
                                                        "pos": 0.02}]}, load_mechanism(), 1e-3)
+    from flexmech_ros.core.drive import Drives
+
+    with pytest.raises(ConfigurationError, match=r"drive.a: unknown key 'x' .*; drive.b: unknown key 'y' "):
+        Drives({"a": {"x": 1.0}, "b": {"y": 2.0}}, ["a", "b"], 1e-3)
 
 
 def test_file_errors_name_the_file(tmp_path):

@@ -31,7 +31,7 @@ import numpy as np
 
 from . import kernels
 from .errors import ConfigurationError
-from .mechanism import check_keys
+from .mechanism import check_keys, every_unknown_key
 
 #: Keys of one drive, with their defaults (the ideal source) and meaning.
 DRIVE_KEYS = {
@@ -79,11 +79,12 @@ class Drives:
         config = config or {}
         if not isinstance(config, dict):
             raise ConfigurationError(f"drive must be a mapping, got {type(config).__name__} {config!r}")
-        if config and all(k in self.names for k in config):
-            per = {name: _drive_params(f"drive.{name}", config.get(name, {})) for name in self.names}
-        else:
-            one = _drive_params("drive", config)
-            per = {name: one for name in self.names}
+        with every_unknown_key():
+            if config and all(k in self.names for k in config):
+                per = {name: _drive_params(f"drive.{name}", config.get(name, {})) for name in self.names}
+            else:
+                one = _drive_params("drive", config)
+                per = {name: one for name in self.names}
         col = {key: np.array([per[n][key] for n in self.names]) for key in DRIVE_KEYS}
         self.k_t, self.i_max = col["torque_constant"], col["current_limit"]
         self.coulomb, self.viscous = col["coulomb_friction"], col["viscous_friction"]
