@@ -104,13 +104,20 @@ def test_lockstep_on_the_encoders_answers_a_controller_of_the_encoders(flexmech_
     for topic in ta:
         assert ta[topic] == tb[topic], f"{topic} differs between two lockstep runs"
     wrong = flexmech_scenario(str(path), ENCODER_PD, plant={"lockstep_timeout": 0.02})
-    assert wrong.invalid and not wrong.passed and wrong.info["lockstep_missed"] > 0
-    assert "--lockstep sensors/encoders" in wrong.invalid and "INVALID" in wrong.summary()
-    # with the plant's default timeout (1 s per publication) the harness stops such a run after
-    # a few: an outside trial's 7 s scenario had reached 3.3 s simulated in 150 s
-    wrong = flexmech_scenario(str(path), ENCODER_PD)
-    assert "--lockstep sensors/encoders" in wrong.invalid and "the harness stopped the run at" in wrong.invalid
-    assert wrong.info["run_wall_time_s"] < 30, wrong.info["run_wall_time_s"]
+    # which command answers which publication then depends on timing: invalid (publications
+    # unanswered), or at least the warning that commands answered none (a CI run under a heavy
+    # load had no publication unanswered)
+    extra = [w for w in wrong.info["warnings"] if "answered no publication" in w]
+    assert (wrong.invalid and wrong.info["lockstep_missed"] > 0) or extra, wrong.summary()
+    if wrong.invalid:
+        assert "--lockstep sensors/encoders" in wrong.invalid and "INVALID" in wrong.summary()
+    # a controller that stops answering, with the plant's default timeout (1 s per publication):
+    # the harness stops the run after 3 (an outside trial's wrong-lockstep run had reached 3.3 s
+    # of its 7 s scenario in 150 s)
+    hung = flexmech_scenario(str(path), f"{ENCODER_PD} --stop-at 0.2", lockstep="sensors/encoders")
+    assert "the harness stopped the run at" in hung.invalid and hung.info["lockstep_missed"] >= 3, hung.invalid
+    assert hung.info["run_wall_time_s"] < 30 and not hung.passed, hung.info["run_wall_time_s"]
+    assert "INVALID" in hung.summary() and "no verdict" in hung.summary()
 
 
 def test_a_controller_whose_every_command_is_rejected_is_bad_input(tmp_path, domain_id):

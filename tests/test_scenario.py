@@ -254,9 +254,11 @@ def test_every_unknown_key_at_every_level_is_named_in_one_error():
         load_scenario(doc)
     assert str(exc.value).split("; ") == [
         "scenario: unknown key 'durration' (allowed: name, description, duration, plant, sensors, "
-        "drive, setpoints, payload, disturbances, criteria)",
-        "scenario.criteria.overshoot: unknown key 'maximum' (allowed: joint, step, max, min)",
-        "scenario.criteria.rise_time: unknown key 'mni' (allowed: joint, step, max, min)"]
+        "drive, setpoints, payload, disturbances, criteria) - did you mean 'duration'?",
+        "scenario.criteria.overshoot: unknown key 'maximum' (allowed: joint, step, max, min) - did "
+        "you mean 'max'?",
+        "scenario.criteria.rise_time: unknown key 'mni' (allowed: joint, step, max, min) - did you "
+        "mean 'min'?"]
     doc["scenario"]["duration"] = -1.0
     with pytest.raises(ConfigurationError) as exc:
         load_scenario(doc)

@@ -32,6 +32,9 @@ from .report import Report, plot_run, write_report
 #: Wall time [s] the controller has to create its command publisher, the plant to publish
 #: its first state, and the controller to send its first command after that.
 START_TIMEOUT = 60.0
+#: Wall time [s] for the plant to build (its tables; a first start compiles its kernels) before
+#: ``start_timeout`` counts its start.
+PLANT_BUILD_TIMEOUT = 300.0
 FIRST_COMMAND_TIMEOUT = 10.0
 #: How often the harness takes its messages [s].
 PROBE_PERIOD = 0.02
@@ -145,6 +148,10 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                     else f"has no publisher on {probe.command_topic} within {start_timeout:g} s")
             raise ControllerError(f"the controller {what}; its log ({ctrl_log}):\n{_tail(ctrl_log)}")
         plant = group.start("plant_node", plant_params)
+        # the plant's build is not the start timeout's: a first start after an install compiles
+        # its kernels (a minute; more on a loaded machine, where a CI run's plant took longer)
+        wait_for(lambda: probe.sim_time is not None or not plant.alive()
+                 or any(f"plant {s}" in plant.output() for s in ("running", "paused")), PLANT_BUILD_TIMEOUT)
         if not wait_for(lambda: probe.sim_time is not None or not plant.alive(), start_timeout) or not plant.alive():
             raise ConfigurationError(f"the plant did not start:\n{plant.output()[-1500:]}")
         t_start = time.monotonic()

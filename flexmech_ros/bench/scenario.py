@@ -193,7 +193,8 @@ def _parse_plant(spec):
     if not isinstance(spec, dict):
         raise ConfigurationError(f"scenario.plant must be a mapping parameter name -> value, "
                                  f"got {type(spec).__name__} {spec!r}")
-    check_keys("scenario.plant", spec, PLANT_PARAMETERS)
+    check_keys("scenario.plant", {k: v for k, v in spec.items() if k not in BENCH_PARAMETERS},
+               [k for k in PLANT_PARAMETERS if k not in BENCH_PARAMETERS])
     for name, value in spec.items():
         _string(f"scenario.plant: parameter name {name!r}", name)
         if name in BENCH_PARAMETERS:
@@ -285,8 +286,9 @@ def _parse_criterion(where, metric, spec, profiles, duration):
                                  f"duration {duration:g} s")
     if quantity == "displacement":
         if "sensor" in spec:
-            raise ConfigurationError(f"{where}: a displacement is judged at a 'point', "
-                                     "not at a 'sensor'")
+            raise ConfigurationError(f"{where}: a displacement (the default quantity) is judged at "
+                                     "a 'point', not at a 'sensor'; a sensor's readings are judged "
+                                     "with quantity: strain or acceleration")
         at = f"{where}.point"
         point = _required(where, spec, "point")
         check_keys(at, point, SCHEMA["point"])

@@ -159,7 +159,7 @@ def main(argv=None):
               "are stopped", file=sys.stderr)
         return 128 + exc.signum
     except KeyboardInterrupt:
-        print("flexmech: interrupted", file=sys.stderr)
+        print("flexmech: interrupted: the processes it started are stopped", file=sys.stderr)
         return 130
     finally:
         for sig, handler in before.items():

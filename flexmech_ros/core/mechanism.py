@@ -16,6 +16,7 @@ numbering used by kinematics and dynamics.
 import contextlib
 import contextvars
 import copy
+import difflib
 import os
 import sys
 
@@ -59,7 +60,11 @@ def check_keys(where, value, allowed):
     unknown = [k for k in value if k not in allowed]
     if unknown:
         what = "key" if len(unknown) == 1 else "keys"
-        message = f"{where}: unknown {what} {', '.join(map(repr, unknown))} (allowed: {', '.join(allowed)})"
+        near = [(k, m[0]) for k in unknown
+                if (m := difflib.get_close_matches(str(k), [str(a) for a in allowed], n=1))]
+        hint = "" if not near else " - did you mean " + (
+            repr(near[0][1]) if len(unknown) == 1 else ", ".join(f"{m!r} for {k!r}" for k, m in near)) + "?"
+        message = f"{where}: unknown {what} {', '.join(map(repr, unknown))} (allowed: {', '.join(allowed)}){hint}"
         noted = _UNKNOWN.get()
         if noted is None:
             raise ConfigurationError(message)
