@@ -56,8 +56,8 @@ class RunData:
         The plant's torque saturation [N m] (time in saturation).
     faults : list of str
         The faults the plant latched during the run (each fails the run).
-    units : dict gauge name -> its reading's unit, ``'strain'`` or ``'V'`` (a bridge's
-        output), for the report (:func:`gauge_units`)
+    units : dict gauge name -> its reading's unit as the report shows it, ``'-'`` (strain) or
+        ``'V'`` (a bridge's output) (:func:`gauge_units`)
     """
 
     t: np.ndarray
@@ -73,9 +73,10 @@ class RunData:
 
 
 def gauge_units(sensors):
-    """``{gauge name: 'strain' or 'V'}`` of a :class:`~flexmech_ros.core.sensors.SensorSuite`
+    """``{gauge name: '-' (strain) or 'V'}`` of a :class:`~flexmech_ros.core.sensors.SensorSuite`
     (None: no sensors)."""
-    return {} if sensors is None else {g.name: g.unit for g in sensors.gauges}
+    return {} if sensors is None else {g.name: "-" if g.unit == "strain" else g.unit
+                                       for g in sensors.gauges}
 
 
 def transverse_displacement(mech, link, position, q, u):
@@ -191,9 +192,8 @@ def judge(scenario, run, mech, measured=True):
         if measured and metrics.METRICS[c.metric].kind == "vibration":
             if c.t_from is None and start is None:
                 start = vibration_start(scenario, run)
-            unit = run.units.get(c.sensor) if c.quantity == "strain" else None
             results[i] = results[i]._replace(t_from=start if c.t_from is None else c.t_from,
-                                             unit={"strain": "-", "V": "V"}.get(unit))
+                                             unit=run.units.get(c.sensor) if c.quantity == "strain" else None)
     results.append(metrics.Result("plant_faults", float(len(run.faults)),
                                   "== 0" + (f" ({run.faults[0]})" if run.faults else ""), not run.faults))
     return values, results

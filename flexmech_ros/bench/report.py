@@ -77,9 +77,9 @@ def _metric(name):
 def _unit(r):
     """The unit of a result's value: its own (a gauge's), else by its key (see
     :attr:`Criterion.key`)."""
-    name = r.name
     if r.unit:
         return r.unit
+    name = r.name
     m = METRICS.get(_metric(name))
     if m is None:
         return "-"
