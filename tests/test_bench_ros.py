@@ -65,7 +65,8 @@ def test_lockstep_is_bit_identical_twice_and_equals_the_offline_run(flexmech_sce
     # a timeout or two while discovery matches the controller to the plant's first messages (at
     # rest, zero torque either way); none after it: the topics below are identical
     assert a.info["lockstep_timeouts"] <= 3 and b.info["lockstep_timeouts"] <= 3
-    # the controller's publisher may match the recorder a moment after its first message
+    # the harness starts the plant once the recorder has matched the controller's publishers (a CI
+    # run under load lost 36 controller states before it did)
     state = "/pid_controller_node/controller_state"
     ca, cb = ta.pop(state), tb.pop(state)
     assert min(len(ca), len(cb)) >= 499

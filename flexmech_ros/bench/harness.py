@@ -127,6 +127,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     if lockstep and answers != LOCKSTEP_ANSWERS[0]:
         plant_params["lockstep_answers"] = answers
     ctrl_log = os.path.join(out_dir, "controller.log")
+    start_warnings = []
     with NodeGroup(env, log_dir=out_dir) as group, open(ctrl_log, "w") as log, _Probe(env) as probe:
         # the recorder and the controller start together, the plant once the controller has
         # its publisher (this probe then matches the plant's topics before its first step: the
@@ -147,6 +148,13 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                     f"before it had a publisher on {probe.command_topic}" if ctrl.poll() is not None
                     else f"has no publisher on {probe.command_topic} within {start_timeout:g} s")
             raise ControllerError(f"the controller {what}; its log ({ctrl_log}):\n{_tail(ctrl_log)}")
+        # the controller's topics recorded from its first message: a CI run under load lost a
+        # lockstep run's first 36 controller states (the recorder matched their publisher late)
+        if not wait_for(lambda: not probe.unrecorded_publishers(), start_timeout):
+            start_warnings.append(f"the recorder had not matched the publishers on "
+                                  f"{', '.join(probe.unrecorded_publishers())} "
+                                  f"{start_timeout:g} s after the controller's start: the bag may miss their "
+                                  f"first messages")
         plant = group.start("plant_node", plant_params)
         # the plant's build is not the start timeout's: a first start after an install compiles
         # its kernels (a minute; more on a loaded machine, where a CI run's plant took longer)
@@ -220,7 +228,7 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     run = _trim(run, scenario.duration)
     run.units = _gauge_units(params, mech)
     values, results = judge(scenario, run, mech, measured=stopped is None)
-    warnings = rejection_warnings(summary) + watchdog_warnings(summary, params["command_timeout"])
+    warnings = start_warnings + rejection_warnings(summary) + watchdog_warnings(summary, params["command_timeout"])
     invalid = None
     if lockstep:
         invalid, more = lockstep_warnings(summary, answers)
@@ -382,7 +390,8 @@ class _Adopted:
 
 class _Probe:
     """An rclpy node in the harness: the graph (the controller's publisher), simulated time
-    (``/clock``) and the plant's count of commands (``/diagnostics``).
+    (``/clock``), the plant's count of commands and the publishers the recorder has matched
+    (``/diagnostics``).
 
     It takes its messages every :data:`PROBE_PERIOD` only, from keep-last-1 queues: the run's
     1 kHz of clock ticks and commands must not cost the machine a callback each (the plant and
@@ -396,6 +405,7 @@ class _Probe:
         self.last_rejection = ""
         self.diag_sim_time = None
         self.missed = 0                        # lockstep publications unanswered (the plant's)
+        self.recorder_matched = None           # topic -> publishers the recorder has matched
 
     def __enter__(self):
         import threading
@@ -443,6 +453,17 @@ class _Probe:
                 self.last_rejection = values.get("last_rejection", "") or self.last_rejection
                 self.diag_sim_time = float(values.get("sim_time_s", "nan"))
                 self.missed = max(self.missed, int(float(values.get("lockstep_missed") or 0)))
+            elif st.name.endswith("recorder_node: recorder"):
+                self.recorder_matched = {kv.key[len("publishers "):]: int(kv.value) for kv in st.values
+                                         if kv.key.startswith("publishers ")}
+
+    def unrecorded_publishers(self):
+        """The topics the recorder records (its last ``/diagnostics``) with publishers in the
+        graph it has not matched yet (all of them: it has sent none)."""
+        if self.recorder_matched is None:
+            return ["every topic"]
+        return [t for t, n in sorted(self.recorder_matched.items())
+                if len(self.node.get_publishers_info_by_topic(t)) > n]
 
     def command_publishers(self):
         return sum(1 for i in self.node.get_publishers_info_by_topic(self.command_topic)

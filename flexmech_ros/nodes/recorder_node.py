@@ -12,7 +12,8 @@ and type hash, ``publish_time`` from the message's own stamp where it has one.
 
 Nothing is lost silently: gaps in the publishers' sequence numbers (from the message
 info) are counted per topic, logged, published on ``/diagnostics`` and printed in the
-summary at exit. Its UDP sockets get large receive buffers (:func:`enlarge_receive_buffers`). A full disk ends the recorder with one error line and exit code 1, the
+summary at exit. ``/diagnostics`` also gives, per topic, the publishers the recorder has matched
+(at once when they change: a test bench starts its plant once the controller's are). Its UDP sockets get large receive buffers (:func:`enlarge_receive_buffers`). A full disk ends the recorder with one error line and exit code 1, the
 bag closed and readable up to its last complete chunk, with its metadata.
 """
 
@@ -203,6 +204,8 @@ class RecorderNode(Node):
         self.gaps = {}
         self._stamped = {}
         self.full = None
+        #: topic -> publishers its subscription has matched (sent on ``/diagnostics`` as they change)
+        self.matched = {}
         self.create_timer(0.2, self._discover)
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(p["flush_period"], self._flush, clock=steady)
@@ -233,6 +236,15 @@ class RecorderNode(Node):
                 self.get_logger().info(f"{topic}: a best-effort publisher appeared; recording it best effort")
                 self._unsubscribe(topic)
                 self._subscribe(topic, self.types[topic])
+        matched = {t: self._matched(t) for t, sub in self.subs.items() if sub is not None}
+        if matched != self.matched:
+            self.matched = matched
+            self._publish_diagnostics()           # at once: a test bench waits for it to start a run
+
+    def _matched(self, topic):
+        handle = self.subs[topic][0][0]
+        with handle:
+            return handle.get_publisher_count()
 
     def _subscribe(self, topic, type_name):
         try:
@@ -330,7 +342,8 @@ class RecorderNode(Node):
             st.level, st.message = DiagnosticStatus.OK, "recording"
         with self._lock:
             st.values = [KeyValue(key=f"count {k}", value=str(v)) for k, v in self.writer.counts.items()] + [
-                KeyValue(key=f"lost {k}", value=str(g.missing)) for k, g in self.gaps.items()]
+                KeyValue(key=f"lost {k}", value=str(g.missing)) for k, g in self.gaps.items()] + [
+                KeyValue(key=f"publishers {k}", value=str(n)) for k, n in self.matched.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(arr)
