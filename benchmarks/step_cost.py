@@ -2,7 +2,8 @@
 """Per-step cost of the real-time plant on the paper's four-bar, in microseconds.
 
 Prints the cost of ``Plant.step`` plain, with the rig's sensors (config/rig.yaml), with the
-rig's sensors and drive, and of the stages those add, alone (``Plant.kinematics`` with
+rig's sensors and drive (each step's readings taken as the plant node takes them,
+``Plant.take_released``), with the rig's sensors taken as Readings (``take_readings``), and of the stages those add, alone (``Plant.kinematics`` with
 accelerations, ``SensorSuite.update`` on those kinematics, ``SensorSuite.sense`` from the
 plant's state as the end of ``Plant.step`` calls it when the read could not sample, the read
 of ``Plant.step`` without sensors, ``kernels.read_state``, and with them,
@@ -44,12 +45,16 @@ def _per_call(fn, steps, repeats, before=None):
     return 1e6 * best
 
 
-def _stepping(plant, n_in=1):
+def _stepping(plant, n_in=1, take="take_released"):
+    """A step of ``plant``, and its readings taken (``take_released``: as the plant node does
+    every step; ``take_readings``: as Readings)."""
+    taken = getattr(plant, take)
+
     def step(k):
         if k % FLIP == 0:
             plant.command([TORQUE if (k // FLIP) % 2 == 0 else -TORQUE] * n_in)
         plant.step()
-        plant.take_readings()                 # as the plant node does every step
+        taken()
     return step
 
 
@@ -62,11 +67,12 @@ def main(argv=None):
     plants = {"plain": Plant(command_timeout=1e3),
               "rig sensors": Plant(command_timeout=1e3, sensors=RIG),
               "rig sensors + drive": Plant(command_timeout=1e3, sensors=RIG, drive=RIG)}
-    figures = {f"Plant.step, {label}": np.inf for label in plants}
+    runs = [(f"Plant.step, {label}", plant, "take_released") for label, plant in plants.items()]
+    runs.append(("Plant.step, rig sensors, as Readings", plants["rig sensors"], "take_readings"))
+    figures = {key: np.inf for key, _, _ in runs}
     for _ in range(r):                        # interleaved: a shared machine's load hits all alike
-        for label, plant in plants.items():
-            key = f"Plant.step, {label}"
-            figures[key] = min(figures[key], _per_call(_stepping(plant), n, 1, plant.reset))
+        for key, plant, take in runs:
+            figures[key] = min(figures[key], _per_call(_stepping(plant, take=take), n, 1, plant.reset))
     plant = plants["rig sensors"]
     plant.reset()
     for k in range(FLIP // 2):                # a moving state, not the rest one

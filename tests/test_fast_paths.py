@@ -287,6 +287,31 @@ def test_plant_sensors_from_the_state_equal_numpy_and_the_kinematics_path(config
         assert len(kernel.signatures) == 1, "one specialization: no compiling per step"
 
 
+@pytest.mark.parametrize("config", [RIG, MIXED], ids=["rig", "mixed rates and delays"])
+def test_the_nodes_unpacked_readings_equal_the_readings(config):
+    # Plant.take_released (the node publishes from it; no Reading made) against take_readings,
+    # through groups of several rates that meet (one Reading of a kind at a stamp), faults and
+    # a reset
+    from flexmech_ros.core.sensors import _item
+
+    a, b = (Plant(command_timeout=1e3, sensors=config, seed=3) for _ in range(2))
+    events = _events(("crank_joint", "coupler_mid_gauge", "rocker_mid_gauge", "coupler_imu") if config == RIG
+                     else ("rocker_enc", "g2", "g3", "coupler_accel0"))
+    readings, items = [], []
+    for k in range(500):
+        for plant in (a, b):
+            if k % 100 == 0:
+                plant.command([0.1 if (k // 100) % 2 == 0 else -0.1])
+            if k in events:
+                events[k](plant)
+            plant.step()
+        readings += a.take_readings()
+        items += b.take_released()
+    assert len(items) > 1000 and items == [_item(r) for r in readings]
+    assert {i[0] for i in items} == {"encoders", "strain", "accel"}
+    assert all(type(v) is float for i in items for v in i[3])
+
+
 def _not_read(*args):
     """:meth:`SensorSuite.read_sense` declining (the plant then reads with numpy and samples at
     the step's end, :meth:`Plant._sense`)."""

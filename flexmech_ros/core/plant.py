@@ -408,9 +408,10 @@ class Plant:
 
             self.sensors = SensorSuite(sensor_config, mech, self.dt, seed=seed)
         self.seed = seed
-        #: Readings of the sensors released by the steps so far, oldest first; the caller
-        #: takes them (:meth:`take_readings`).
-        self.readings = []
+        #: What the sensors released in the steps so far, oldest first (Readings, and the
+        #: compiled steps' :class:`~flexmech_ros.core.sensors.Released`, unpacked when taken:
+        #: :meth:`take_readings`, :meth:`take_released`).
+        self._released = []
         #: Within a step: its number, for the reads that sample the sensors; and the last
         #: such read's ``(step, status, out)`` (:meth:`_read`).
         self._sense_k = self._spec = None
@@ -542,7 +543,7 @@ class Plant:
         self.t, self.steps = 0.0, 0
         self.disturbance = np.zeros(self.mech.n_in)
         self.reset()
-        self.readings = []
+        self._released = []
         if self.sensors is not None:
             for name in self.sensors.names:
                 self.sensors.set_fault(name, None)
@@ -637,9 +638,10 @@ class Plant:
             spec, self._spec, self._sense_k = self._spec, None, None
             try:
                 if spec is not None and spec[0] == self.steps and spec[1] >= 0:
-                    self.readings.extend(self.sensors.commit(*spec))   # sampled by the last read
+                    if (released := self.sensors.commit(*spec)) is not None:   # sampled by the last read
+                        self._released.append(released)
                 else:
-                    self.readings.extend(self._sense())
+                    self._released.extend(self._sense())
             except FlexmechError as exc:            # a sensor never stops the plant
                 self._fault(f"sensors: {exc}")
                 held = True
@@ -814,8 +816,14 @@ class Plant:
 
     def take_readings(self):
         """The sensor readings released since the last call (:class:`~flexmech_ros.core.sensors.Reading`)."""
-        out, self.readings = self.readings, []
-        return out
+        out, self._released = self._released, []
+        return [r for e in out for r in self.sensors.readings(e)]
+
+    def take_released(self):
+        """:meth:`take_readings` as :meth:`SensorSuite.items <flexmech_ros.core.sensors.SensorSuite.items>`
+        gives them: ``(kind, stamp, names, values)``, no Reading made (the plant node's path)."""
+        out, self._released = self._released, []
+        return [item for e in out for item in self.sensors.items(e)]
 
     def _read(self):
         """Read the state: its nodal kinematics and the joints, in one compiled call
@@ -832,9 +840,8 @@ class Plant:
         if tables is not None:
             jet, pv = np.empty((5, self.mech.n_full)), np.empty((2, len(self.joint_names)))
             readout = self.readout
-            if k is not None and self.atlas is not None and self.sensors.compiled and \
-                    (sense := tk.sense_tables()) is not None:
-                status, out = self.sensors.read_sense(k, redo, x, sense, readout, jet, pv,
+            if k is not None and not tk.geometric and self.atlas is not None and self.sensors.compiled:
+                status, out = self.sensors.read_sense(k, redo, x, tables, readout, jet, pv,   # sense_tables
                                                       *self._sense_inputs())
                 read = status != kernels.SENSE_NO_CELL
                 self._spec, redo = ((k, status, out) if read else None), redo and not read

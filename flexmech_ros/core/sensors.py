@@ -100,6 +100,41 @@ class Reading(typing.NamedTuple):
     angular_rate: float = None
 
 
+class Released(typing.NamedTuple):
+    """Readings one compiled step released, not unpacked yet (:meth:`SensorSuite.readings`,
+    :meth:`SensorSuite.items`): ``records``, one ``[step, kind, group, offset]`` per group
+    released (the sampling step, :data:`KINDS` index, its group, its values' offset in ``out``),
+    and ``out``, the values."""
+
+    records: list
+    out: np.ndarray
+
+
+def _runs(recs):
+    """``(step, kind, group, offset, several)`` per run of a compiled step's records of one
+    stamp and kind: ``several`` its records when it has more than one (groups of several
+    rates met), else None."""
+    i, n = 0, len(recs)
+    while i < n:
+        s, kind, j, at = recs[i]
+        e = i + 1
+        while e < n and recs[e][0] == s and recs[e][1] == kind:
+            e += 1
+        yield s, kind, j, at, (recs[i:e] if e > i + 1 else None)
+        i = e
+
+
+def _item(r):
+    """A :class:`Reading` as :meth:`SensorSuite.items` gives it."""
+    if r.kind == "encoders":
+        values = [v for pair in zip(r.position.tolist(), r.velocity.tolist()) for v in pair]
+    elif r.kind == "strain":
+        values = r.value.tolist()
+    else:
+        values = r.value.tolist() + ([] if r.angular_rate is None else [r.angular_rate])
+    return (r.kind, r.stamp, r.names, values)
+
+
 #: ``_new(Reading, fields)``: a Reading from its seven fields without the keyword handling of
 #: ``Reading(...)`` (a step makes several).
 _new = tuple.__new__
@@ -678,11 +713,12 @@ class SensorSuite:
         kernels.sense_undo(self._ibuf, self._fbuf, False)
 
     def commit(self, k, status, out):
-        """The Readings of the step ``k`` that :meth:`read_sense` sampled (``status`` >= 0 and
-        ``out`` as it returned them), as :meth:`sense` releases them."""
+        """What the step ``k`` that :meth:`read_sense` sampled (``status`` >= 0 and ``out`` as it
+        returned them) released, as :meth:`sense` releases it: a :class:`Released` to unpack
+        (:meth:`readings`, :meth:`items`), or None (nothing)."""
         self._step = k
         self._next = self._misc.item(0)
-        return self._built(out, status) if status else []
+        return Released(self._recs[:status].tolist(), out) if status else None
 
     def _step_of(self, t):
         """The step of ``t``, after the usage checks of :meth:`update` (changes nothing)."""
@@ -733,18 +769,44 @@ class SensorSuite:
 
     def _built(self, out, n):
         """The Readings of the ``n`` records of the last compiled step, values in ``out``."""
-        recs, dt, groups, builders = self._recs[:n].tolist(), self.dt, self._groups, self._builders
+        return self.readings(Released(self._recs[:n].tolist(), out))
+
+    def items(self, released):
+        """What ``released`` (:class:`Released`, or a :class:`Reading`) holds, as the plant node
+        publishes it: a list of ``(kind, stamp, names, values)``, ``values`` a list of floats
+        (encoders: angle and rate of each in turn; strain: one per gauge; accel: ``a_x, a_y``
+        and the rate with a gyro), in the order of :meth:`readings`. No Reading is made (it
+        cost the step 1 us each: four a step on the rig)."""
+        if isinstance(released, Reading):
+            return [_item(released)]
+        recs, out = released
+        values, dt, builders, items = out.tolist(), self.dt, self._builders, []
+        for s, kind, j, at, several in _runs(recs):
+            if several:                   # groups of several rates met: one Reading
+                items += [_item(r) for r in self.readings(Released(several, out))]
+            elif kind == 2:
+                stamp = s * dt
+                for names, gyro in builders[j]:
+                    items.append(("accel", stamp, names, values[at:at + 3 if gyro else at + 2]))
+                    at += 3
+            else:
+                names, m = builders[j]
+                items.append((KINDS[kind], s * dt, names, values[at:at + (2 * m if kind == 0 else m)]))
+        return items
+
+    def readings(self, released):
+        """The Readings of ``released`` (:class:`Released`, from :meth:`commit`; or a
+        :class:`Reading`: itself)."""
+        if isinstance(released, Reading):
+            return [released]
+        recs, out = released
+        dt, groups, builders = self.dt, self._groups, self._builders
         readings = []
-        i = 0
-        while i < n:
-            s, kind, j, at = recs[i]
-            e = i + 1
-            while e < n and recs[e][0] == s and recs[e][1] == kind:
-                e += 1
-            if e > i + 1:                 # groups of several rates met: one Reading
+        for s, kind, j, at, several in _runs(recs):
+            if several:                   # groups of several rates met: one Reading
                 readings += self._readings(s * dt, kind, [
                     (groups[jj], out[aa:aa + len(groups[jj].channels) * groups[jj].width].reshape(
-                        -1, groups[jj].width)) for _, _, jj, aa in recs[i:e]])
+                        -1, groups[jj].width)) for _, _, jj, aa in several])
             elif kind == 2:
                 stamp = s * dt
                 for names, gyro in builders[j]:
@@ -760,7 +822,6 @@ class SensorSuite:
                 names, m = builders[j]
                 readings.append(_new(Reading, ("strain", s * dt, names[:], None, None,
                                                out[at:at + m], None)))
-            i = e
         return readings
 
     def _readings(self, stamp, kind, released):

@@ -374,7 +374,7 @@ class PlantNode(Node):
             if self.player is not None:
                 self.player.before_step()
             integrated = plant.step()
-            readings = plant.take_readings()
+            readings = plant.take_released()
         if plant.watchdog_trips != self._trips_seen:
             if self.player is not None and plant.commands_accepted > 0 and self._in_scenario():
                 self.watchdog_trips_in_scenario += plant.watchdog_trips - self._trips_seen
@@ -386,7 +386,7 @@ class PlantNode(Node):
             self._n_timed += 1
         encoders_out = False
         for r in readings:
-            if r.kind == "encoders":
+            if r[0] == "encoders":
                 if self._answer_encoders and not encoders_out:
                     self._setpoint_lead()
                     self._arm_answer()
@@ -485,39 +485,43 @@ class PlantNode(Node):
         else:
             self.pub_setpoint.publish(Float64MultiArray(layout=self._setpoint_layout, data=value.tolist()))
 
-    def _reading_message(self, r):
-        """The message for readings of ``r``'s kind and sensors: made once, then reused (a
-        publication serializes it at once; building a ``JointState`` or an ``Imu`` cost as
+    def _reading_message(self, kind, names, gyro):
+        """The message for readings of ``kind`` from sensors ``names``: made once, then reused
+        (a publication serializes it at once; building a ``JointState`` or an ``Imu`` cost as
         much as publishing it: 8-12 us each, measured)."""
-        key = (r.kind, tuple(r.names))
+        key = (kind, tuple(names))
         msg = self._reading_msgs.get(key)
         if msg is None:
-            if r.kind == "accel":
+            if kind == "accel":
                 msg = Imu()
-                msg.header.frame_id = self.frame_prefix + r.names[0]
+                msg.header.frame_id = self.frame_prefix + names[0]
                 msg.orientation_covariance[0] = -1.0             # no orientation estimate
-                if r.angular_rate is None:
+                if not gyro:
                     msg.angular_velocity_covariance[0] = -1.0     # no gyro
             else:
                 msg = JointState()
-                msg.name = list(r.names)
+                msg.name = list(names)
             self._reading_msgs[key] = msg
         return msg
 
-    def _publish_reading(self, r):
-        msg = self._reading_message(r)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = topics.stamp_parts(r.stamp, self._epoch_ns)
-        if r.kind == "accel":
-            msg.linear_acceleration.x, msg.linear_acceleration.y = float(r.value[0]), float(r.value[1])
-            if r.angular_rate is not None:
-                msg.angular_velocity.z = float(r.angular_rate)
-            self.pub_accel[r.names[0]].publish(msg)
-        elif r.kind == "encoders":
-            msg.position, msg.velocity = _doubles(r.position), _doubles(r.velocity)
-            self._encoder_latest.update(zip(r.names, zip(r.position.tolist(), r.velocity.tolist())))
+    def _publish_reading(self, item):
+        """Publish one of :meth:`Plant.take_released <flexmech_ros.core.plant.Plant.take_released>`'s
+        ``(kind, stamp, names, values)``."""
+        kind, stamp, names, v = item
+        msg = self._reading_message(kind, names, len(v) > 2)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = topics.stamp_parts(stamp, self._epoch_ns)
+        if kind == "accel":
+            msg.linear_acceleration.x, msg.linear_acceleration.y = v[0], v[1]
+            if len(v) > 2:
+                msg.angular_velocity.z = v[2]
+            self.pub_accel[names[0]].publish(msg)
+        elif kind == "encoders":
+            position, velocity = v[0::2], v[1::2]
+            msg.position, msg.velocity = array.array("d", position), array.array("d", velocity)
+            self._encoder_latest.update(zip(names, zip(position, velocity)))
             self.pub_encoders.publish(msg)
         else:
-            msg.position = _doubles(r.value)
+            msg.position = array.array("d", v)
             self.pub_strain.publish(msg)
 
     def _setpoint_lead(self):
