@@ -272,7 +272,7 @@ def _spin_up(plant, torque=0.05, turns=1.0):
 
 def test_crank_rocker_coasts_100_revolutions_with_flat_memory():
     # Undamped and coasting after a spin-up (~10-12 rad/s): the energy changes only by the
-    # integrator's error; measured -3.3 % over the 100 turns. It is the 1 ms step's truncation
+    # integrator's error; measured -1.3 % over the 100 turns (-3.3 % with an earlier step). It is the 1 ms step's truncation
     # error at this speed, not the model: over 1 s the Radau reference on the same model holds
     # the energy to 0.08 %, the fixed step dips by 3.0 % (0.67 % at 0.5 ms, 0.10 % at 0.25 ms);
     # with geometric stiffening on, -5.1 %.

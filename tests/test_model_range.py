@@ -122,3 +122,32 @@ def test_a_deformed_state_no_other_chart_holds_passes_a_charts_end_at_speed():
     assert plant.status == "running" and plant.faults == 0, plant.error
     assert plant.sim.chart != chart.index and "diverged" in plant.model_limit
     assert abs(plant.qd - 117.0) < 5.0                 # the rigid motion kept
+
+
+def test_a_soft_pd_holding_the_four_bar_meets_no_limit():
+    """A user's PD on the crank's shaft (kp 0.5 N m/rad, kd 0.01 N m s/rad, 500 Hz, its command a
+    step late) holding 0.1 rad, the plant node's 1 % damping: the model's energy error in the
+    move (5.9e-7 J at 5e-4 J) was once taken out seconds later as 17 % of the energy left then
+    (velocities scaled by 0.89-0.94, every 5 s). The balance holds to the move's energy."""
+    plant = Plant(damping_ratio=0.01, command_timeout=100)
+    crank, held = plant.joint_names.index("crank_joint"), [0.0]
+
+    def pd(t, p):
+        if round(t / p.dt) % 2 == 0:
+            sp = 0.1 if t >= 1.0 else 0.0
+            held[0] = 0.5 * (sp - p._pos[crank]) - 0.01 * p._vel[crank]
+        return held[0]
+    e0 = sum(energy(plant))
+    peak = work = 0.0
+    angle0 = plant._pos[crank]
+    for k in range(20000):
+        plant.command([pd(k * plant.dt, plant)])
+        plant.step()
+        kinetic, elastic, _ = energy(plant)
+        peak = max(peak, kinetic + elastic)
+        work += plant.tau[0] * (plant._pos[crank] - angle0)
+        angle0 = plant._pos[crank]
+    assert plant.model_limit_events == 0 and plant.faults == 0
+    assert abs(plant._pos[crank] - 0.1) < 0.03
+    gain = sum(energy(plant)) - e0 - work            # the damping's loss makes it negative
+    assert gain < 2 * ENERGY_FLOOR * peak

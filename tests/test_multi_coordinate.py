@@ -363,6 +363,33 @@ def test_the_five_bar_keeps_off_its_singular_configurations():
     assert plant.sim.stops.contact_steps > 0
 
 
+def test_the_five_bar_halts_at_the_end_of_its_range_and_moves_on():
+    """A controller on the wrong joints (a PD of the left crank and elbow, at the default torque
+    limit) drives the arms past collinear, where the loop cannot close: before, a fault at 1.42 s
+    ("the mechanism cannot be assembled"). The linkage halts there instead, held while the
+    motors push on, and swings away once they let go."""
+    plant = Plant(config=FIVE_BAR, damping_ratio=0.01, command_timeout=100)
+    idx = [plant.joint_names.index(j) for j in ("left_joint", "left_elbow_joint")]
+    effector = plant.joint_names.index("effector_joint")
+    sp, held = [plant._pos[i] + 0.1 for i in idx], [0.0, 0.0]
+    for k in range(2000):
+        if k % 2 == 0:
+            held = [0.5 * ((s - 0.1 if k < 1000 else s) - plant._pos[i]) - 0.01 * plant._vel[i]
+                    for s, i in zip(sp, idx)]
+        plant.command(held)
+        plant.step()
+        assert plant.status == "running", plant.error
+    assert "end of the linkage's range" in plant.model_limit and "cannot be assembled" in plant.model_limit
+    assert plant._pos[effector] > -0.2, "at the stretched boundary, past the stop"
+    events = plant.model_limit_events
+    for _ in range(500):
+        plant.command([0.0, 0.0])
+        plant.step()
+        assert plant.status == "running", plant.error
+    assert plant._pos[effector] < -1.0 and plant.model_limit_events - events <= 2
+    assert all(np.all(np.isfinite(v)) for v in plant.measurements().values())
+
+
 def test_the_five_bar_resets_from_wherever_a_fault_left_it():
     """0.5 N m bang-bang drives the light five-bar through its workspace's limit (faults, latched
     and reported); ``reset`` after each brings it back to its reference configuration (the

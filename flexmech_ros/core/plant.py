@@ -28,6 +28,12 @@ then goes on as the machine would, with what the model cannot follow taken out a
   the elastic state is zeroed and the rigid rate scaled).
 * **A diverged step** is taken again from its start with the elastic state zeroed (the rigid
   motion kept; in parts if that fails).
+* **The end of the linkage's range.** A step that cannot assemble the linkage even so, or
+  meets a singular ERLS (a five-bar's arms driven past collinear, where the motors' angles stop
+  fixing the linkage: :data:`KINEMATIC_LIMITS`), halts it where the step began, its rates and
+  elastic state zeroed: a locked linkage's impact, inelastic. The next steps move it on, or
+  hold it there while its motors push on. A step that diverges from the rigid state too (a
+  torque far beyond the linkage's: its rates past any bound) is a fault.
 
 On the paper's path neither happens (tested: E1's pulse, the PID's step and its hold against
 gravity, the loop-growth study, the four-bar's crank saturated against a rocker stop). The
@@ -42,7 +48,8 @@ import numpy as np
 from . import kernels
 from .drive import Drives
 from .dynamics import FlexibleModel
-from .errors import ConfigurationError, FlexmechError, IntegrationError, require_positive
+from .errors import (AssemblyError, ConfigurationError, FlexmechError, IntegrationError, SingularERLSError,
+                     require_positive)
 from .integration import ExponentialIntegrator
 from .systems import LinearSystem, NonlinearSystem
 from .linearization import linearize, static_equilibrium
@@ -230,6 +237,9 @@ ENERGY_SCALE_TIME = 2.0
 #: Time constant [s] of a budget's approach to a lower energy (the fixed step's energy swings by
 #: 3 % both ways within a crank-rocker's turn at 10-12 rad/s, 0.55 s).
 BUDGET_RELAX_TIME = 0.5
+#: What a step meets at the end of the linkage's range, where the motors' angles stop fixing it
+#: (the loop does not close, or the ERLS choice is singular): the linkage halts there.
+KINEMATIC_LIMITS = (AssemblyError, SingularERLSError)
 #: A step from the rigid state (:meth:`Plant._integrate`) that fails is taken again in this
 #: many parts, with a change of chart allowed between them.
 RIGID_SPLIT = 4
@@ -661,6 +671,7 @@ class Plant:
                 reason += f"; {self._deflection_before()}"
             if self._energy_ref is None or not isinstance(exc, FlexmechError):
                 return reason
+            at_limit = str(exc) if isinstance(exc, KINEMATIC_LIMITS) else None
         rigid = self._rigid_state(x_before)          # in the chart of x_before: it is current
         self.model_limit_events += 1
         self.model_limit = f"t = {self.t:.4f} s: the step diverged ({reason}): stepped again with the elastic state zeroed"
@@ -677,6 +688,14 @@ class Plant:
                 return None
             except Exception as exc:  # noqa: BLE001
                 failure = exc
+                at_limit = at_limit or (str(exc) if isinstance(exc, KINEMATIC_LIMITS) else None)
+        if at_limit:            # the end of the linkage's range: it halts there (module notes)
+            rigid[:self._chart_model().n] = 0.0
+            self.sim.set_state(rigid, chart=chart_before)
+            self.model_limit = (f"t = {self.t:.4f} s: the step reached the end of the linkage's range "
+                                f"({at_limit}): halted where the step began, its rates and elastic "
+                                f"state zeroed")
+            return None
         self.sim.set_state(x_before, chart=chart_before)
         return f"{reason}, and the step without the elastic state failed too: {failure}"
 
@@ -724,8 +743,11 @@ class Plant:
         out (:meth:`_drop_energy`; ``rigid``: with the elastic state). The next check's reference
         is that budget, lowered towards a lower energy over :data:`BUDGET_RELAX_TIME` (the fixed
         step's energy swings by 3 % within a turn of a crank-rocker, both ways): a gain within the
-        tolerance does not raise it, so the tolerance does not add up over checks. Returns
-        whether energy was taken out."""
+        tolerance raises it only as the peak decays (over :data:`ENERGY_SCALE_TIME`), so the
+        tolerance does not add up over checks, and a gain let pass at a high energy is not taken
+        out seconds later at a low one (a PD holding the four-bar: 5.9e-7 J let pass in its step
+        at 5e-4 J, taken out 6 s later as 17 % of 3.4e-6 J). Returns whether energy was taken
+        out."""
         self._energy_count = 0
         kinetic, elastic, potential = self._energy()
         budget = self._energy_ref + self._work
@@ -739,8 +761,10 @@ class Plant:
             self._drop_energy(self._energy_ref + min(self._work, self._work_rigid), gain, rigid)
             self._watch_restart(keep_peak=True)
         else:          # a loss lowers the budget over BUDGET_RELAX_TIME: the step's error swings
-            relax = math.exp(-(self.t - self._peak_t) / BUDGET_RELAX_TIME)
-            self._energy_ref = min(total, budget) + max(0.0, budget - total) * relax
+            since = self.t - self._peak_t
+            relax, fade = math.exp(-since / BUDGET_RELAX_TIME), math.exp(-since / ENERGY_SCALE_TIME)
+            self._energy_ref = min(total, budget) + max(0.0, budget - total) * relax \
+                + max(0.0, total - budget) * (1.0 - fade)
             self._work = self._work_rigid = 0.0
         self._peak, self._peak_t = peak, self.t
         return dropped
