@@ -775,8 +775,9 @@ class SensorSuite:
         """What ``released`` (:class:`Released`, or a :class:`Reading`) holds, as the plant node
         publishes it: a list of ``(kind, stamp, names, values)``, ``values`` a list of floats
         (encoders: angle and rate of each in turn; strain: one per gauge; accel: ``a_x, a_y``
-        and the rate with a gyro), in the order of :meth:`readings`. No Reading is made (it
-        cost the step 1 us each: four a step on the rig)."""
+        and the rate with a gyro), in the order of :meth:`readings`. No Reading is made: the
+        plant node fills its messages from these lists (on the rig 3.1 us a step, from
+        Readings 5.1 us)."""
         if isinstance(released, Reading):
             return [_item(released)]
         recs, out = released
