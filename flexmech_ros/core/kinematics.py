@@ -175,7 +175,9 @@ class ErlsKinematics:
             if kernels.erls_newton(z, q, self._J0, self._ccos, self._csin, self._offset, self._q_dofs,
                                    self.tol, max_iter, out):
                 return out
-        for _ in range(max_iter):
+            if np.all(np.isfinite(out)):   # its last iterate: the same error, not 30 more in numpy
+                self._not_assembled(out, q, max_iter)    # (a linkage pushed against the end of its
+        for _ in range(max_iter):                        # range meets it at every step)
             res = self.residual(z, q)
             if np.max(np.abs(res)) < self.tol:
                 return z
@@ -188,6 +190,10 @@ class ErlsKinematics:
                     "(loop Jacobian is singular)") from None
             if not np.all(np.isfinite(z)):
                 break
+        self._not_assembled(z, q, max_iter)
+
+    def _not_assembled(self, z, q, max_iter):
+        """Raise the :class:`AssemblyError` of a Newton that ended at ``z`` without converging."""
         res = self.residual(z, q) if np.all(np.isfinite(z)) else np.full(self.n_z, np.inf)
         worst = int(np.argmax(np.abs(res[:2 * self.n_pairs]))) // 2
         raise AssemblyError(

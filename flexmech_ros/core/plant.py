@@ -688,7 +688,10 @@ class Plant:
                 return None
             except Exception as exc:  # noqa: BLE001
                 failure = exc
-                at_limit = at_limit or (str(exc) if isinstance(exc, KINEMATIC_LIMITS) else None)
+                if isinstance(exc, KINEMATIC_LIMITS):
+                    at_limit = str(exc)
+                    if self.atlas is None:    # no chart to change to between parts: not in parts
+                        break
         if at_limit:            # the end of the linkage's range: it halts there (module notes)
             rigid[:self._chart_model().n] = 0.0
             self.sim.set_state(rigid, chart=chart_before)
