@@ -390,9 +390,29 @@ def test_the_five_bar_halts_at_the_end_of_its_range_and_moves_on():
     assert all(np.all(np.isfinite(v)) for v in plant.measurements().values())
 
 
+def test_a_step_diverging_on_its_way_out_of_the_range_halts_too():
+    """The same wrong controller 0.5 rad off (an outside trial): the arms close on their stop at
+    90 rad/s and the step diverges from the rigid state too (the ERLS velocities grow without
+    bound towards the stretched configuration), a fault at 0.235 s before. Its rigid motion
+    leaves the range within the step: it halts."""
+    plant = Plant(config=FIVE_BAR, damping_ratio=0.01, command_timeout=100)
+    idx = [plant.joint_names.index(j) for j in ("left_joint", "left_elbow_joint")]
+    sp, held, messages = [plant._pos[i] + 0.5 for i in idx], [0.0, 0.0], set()
+    for k in range(600):
+        if k % 2 == 0:
+            held = [0.5 * (s - plant._pos[i]) - 0.01 * plant._vel[i] for s, i in zip(sp, idx)]
+        plant.command(held)
+        plant.step()
+        assert plant.status == "running", plant.error
+        messages.add(plant.model_limit.split(" s: ", 1)[-1])
+    assert any("end of the linkage's range (its rigid motion leaves the range within the step" in m
+               for m in messages), sorted(messages)[:3]
+
+
 def test_the_five_bar_resets_from_wherever_a_fault_left_it():
-    """0.5 N m bang-bang drives the light five-bar through its workspace's limit (faults, latched
-    and reported); ``reset`` after each brings it back to its reference configuration (the
+    """0.5 N m bang-bang drives the light five-bar into steps that diverge near its singular
+    configurations (faults, latched and reported: 4 in 6 s; where the step would leave its
+    range it halts instead); ``reset`` after each brings it back to its reference configuration (the
     kinematics start again from the reference branch: before, walking back from q = (-8.0,
     -7.7) left the workspace and ``reset`` raised)."""
     plant = Plant(config=FIVE_BAR, damping_ratio=0.01, command_timeout=100, torque_limit=0.5)
@@ -402,7 +422,7 @@ def test_the_five_bar_resets_from_wherever_a_fault_left_it():
         p.reset()
         resets.append(p.erls[0])
 
-    bang_bang(plant, 0.5, 3000, reset)
+    bang_bang(plant, 0.5, 6000, reset)
     assert len(resets) >= 2
     np.testing.assert_allclose(resets, [plant.mech.reference_q] * len(resets), atol=1e-12)
 

@@ -30,9 +30,11 @@ then goes on as the machine would, with what the model cannot follow taken out a
   motion kept; in parts if that fails).
 * **The end of the linkage's range.** A step that cannot assemble the linkage even so, or
   meets a singular ERLS (a five-bar's arms driven past collinear, where the motors' angles stop
-  fixing the linkage: :data:`KINEMATIC_LIMITS`), halts it where the step began, its rates and
-  elastic state zeroed: a locked linkage's impact, inelastic. The next steps move it on, or
-  hold it there while its motors push on. A step that diverges from the rigid state too (a
+  fixing the linkage: :data:`KINEMATIC_LIMITS`), or diverges from the rigid state too while
+  that state's rigid motion would leave the range within the step (the ERLS velocities grow
+  without bound on the way), halts it where the step began, its rates and elastic state
+  zeroed: a locked linkage's impact, inelastic. The next steps move it on, or hold it there
+  while its motors push on. A step that diverges from the rigid state within the range (a
   torque far beyond the linkage's: its rates past any bound) is a fault.
 
 On the paper's path neither happens (tested: E1's pulse, the PID's step and its hold against
@@ -672,12 +674,21 @@ class Plant:
             if self._energy_ref is None or not isinstance(exc, FlexmechError):
                 return reason
             at_limit = str(exc) if isinstance(exc, KINEMATIC_LIMITS) else None
+            diverged = isinstance(exc, IntegrationError)
         rigid = self._rigid_state(x_before)          # in the chart of x_before: it is current
         self.model_limit_events += 1
         self.model_limit = f"t = {self.t:.4f} s: the step diverged ({reason}): stepped again with the elastic state zeroed"
         self._redone = True        # the balance checks and restarts after it, with the step's
         self._input_angles = self._angles(self._nodal(rigid, chart_before)[0])   # work from it
-        for parts in (1, RIGID_SPLIT):     # in parts, the chart may change between them
+        failure, retries = None, (1, RIGID_SPLIT)
+        if self.atlas is None:         # several coordinates: their range has an end
+            if diverged:               # a rigid motion leaving it within the step: no retry
+                at_limit = self._beyond_range(x_before)
+            if np.array_equal(rigid, x_before):     # no elastic state (halted at the end of its
+                retries = (RIGID_SPLIT,)            # range, pushed on at every step): the retry
+            if at_limit and (diverged or retries == (RIGID_SPLIT,)):   # in one part is this step
+                retries = ()
+        for parts in retries:          # in parts, the chart may change between them
             self.sim.set_state(rigid, chart=chart_before)
             try:
                 if self.atlas is not None:    # a state too deformed for another chart may have
@@ -701,6 +712,26 @@ class Plant:
             return None
         self.sim.set_state(x_before, chart=chart_before)
         return f"{reason}, and the step without the elastic state failed too: {failure}"
+
+    def _beyond_range(self, x):
+        """Why the rigid motion of ``x`` leaves, within one step, the range where the linkage can
+        be assembled (the dynamics diverge on the way: the ERLS velocities grow without bound
+        towards the end of that range), or None. Several coordinates only: an atlas's charts
+        have no such end."""
+        if self.atlas is not None:
+            return None
+        m = self._chart_model()
+        q, qd = x[m.n + m.n_u:], x[m.n_u:m.n]
+        try:
+            m.kin.solve(q + qd * self.dt)
+        except KINEMATIC_LIMITS as exc:
+            return f"its rigid motion leaves the range within the step: {exc}"
+        finally:
+            try:
+                m.kin.solve(q)                   # the branch followed from the present state on
+            except FlexmechError:
+                pass
+        return None
 
     # -- the model's range -------------------------------------------------------------------
     def _energy(self):
