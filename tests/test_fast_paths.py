@@ -232,17 +232,17 @@ MIXED = {"encoders": [{"joint": "crank_joint", "counts_per_rev": 4096, "velocity
                              "quantization": 0.01}]}
 
 
-def _drive_plant(plant, steps, events=None):
+def _drive_plant(plant, steps, events=None, take="take_readings"):
     """Step ``plant`` under a torque that flips every 0.1 s (and ``events[k](plant)``): its
-    readings, in order."""
-    out = []
+    readings, in order (``take``: the plant's method that takes them)."""
+    out, taken = [], getattr(plant, take)
     for k in range(steps):
         if k % 100 == 0:
             plant.command([0.1 if (k // 100) % 2 == 0 else -0.1])
         if events and k in events:
             events[k](plant)
         assert plant.step() or plant.paused, plant.error
-        out += plant.take_readings()
+        out += taken()
     return out
 
 
@@ -297,16 +297,7 @@ def test_the_nodes_unpacked_readings_equal_the_readings(config):
     a, b = (Plant(command_timeout=1e3, sensors=config, seed=3) for _ in range(2))
     events = _events(("crank_joint", "coupler_mid_gauge", "rocker_mid_gauge", "coupler_imu") if config == RIG
                      else ("rocker_enc", "g2", "g3", "coupler_accel0"))
-    readings, items = [], []
-    for k in range(500):
-        for plant in (a, b):
-            if k % 100 == 0:
-                plant.command([0.1 if (k // 100) % 2 == 0 else -0.1])
-            if k in events:
-                events[k](plant)
-            plant.step()
-        readings += a.take_readings()
-        items += b.take_released()
+    readings, items = _drive_plant(a, 500, events), _drive_plant(b, 500, events, take="take_released")
     assert len(items) > 1000 and items == [_item(r) for r in readings]
     assert {i[0] for i in items} == {"encoders", "strain", "accel"}
     assert all(type(v) is float for i in items for v in i[3])

@@ -684,9 +684,11 @@ class Plant:
         if self.atlas is None:         # several coordinates: their range has an end
             if diverged:               # a rigid motion leaving it within the step: no retry
                 at_limit = self._beyond_range(x_before)
-            if np.array_equal(rigid, x_before):     # no elastic state (halted at the end of its
-                retries = (RIGID_SPLIT,)            # range, pushed on at every step): the retry
-            if at_limit and (diverged or retries == (RIGID_SPLIT,)):   # in one part is this step
+            # no elastic state (halted at the end of its range, pushed on at every step): the
+            # retry in one part would be this step again
+            if np.array_equal(rigid, x_before):
+                retries = () if at_limit else (RIGID_SPLIT,)
+            elif diverged and at_limit:
                 retries = ()
         for parts in retries:          # in parts, the chart may change between them
             self.sim.set_state(rigid, chart=chart_before)
@@ -716,10 +718,8 @@ class Plant:
     def _beyond_range(self, x):
         """Why the rigid motion of ``x`` leaves, within one step, the range where the linkage can
         be assembled (the dynamics diverge on the way: the ERLS velocities grow without bound
-        towards the end of that range), or None. Several coordinates only: an atlas's charts
-        have no such end."""
-        if self.atlas is not None:
-            return None
+        towards the end of that range), or None. Several coordinates only (no atlas: its charts
+        have no such end)."""
         m = self._chart_model()
         q, qd = x[m.n + m.n_u:], x[m.n_u:m.n]
         try:

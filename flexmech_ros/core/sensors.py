@@ -718,7 +718,11 @@ class SensorSuite:
         (:meth:`readings`, :meth:`items`), or None (nothing)."""
         self._step = k
         self._next = self._misc.item(0)
-        return Released(self._recs[:status].tolist(), out) if status else None
+        return self._release(status, out) if status else None
+
+    def _release(self, n, out):
+        """The :class:`Released` of the ``n`` records of the last compiled step, values ``out``."""
+        return Released(self._recs[:n].tolist(), out)
 
     def _step_of(self, t):
         """The step of ``t``, after the usage checks of :meth:`update` (changes nothing)."""
@@ -769,7 +773,7 @@ class SensorSuite:
 
     def _built(self, out, n):
         """The Readings of the ``n`` records of the last compiled step, values in ``out``."""
-        return self.readings(Released(self._recs[:n].tolist(), out))
+        return self.readings(self._release(n, out))
 
     def items(self, released):
         """What ``released`` (:class:`Released`, or a :class:`Reading`) holds, as the plant node
