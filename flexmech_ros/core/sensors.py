@@ -427,7 +427,9 @@ class SensorSuite:
         cf = np.zeros((n_ch, 7, 3))
         c0 = col = 0
         ring = 1
-        self._rows, self._builders = [], []
+        self._rows, self._builders, self._emit = [], [], []
+        #: One group per kind: no two records of a step share a stamp and a kind.
+        self._one_per_kind = len({g.kind for g in groups}) == len(groups)
         for j, g in enumerate(groups):
             n, w = len(g.channels), g.width
             counted = g.kind == 0 and g.counted
@@ -443,6 +445,12 @@ class SensorSuite:
             #: whether it has a gyro.
             self._builders.append((g.names, n) if g.kind < 2 else
                                   [([ch.name], ch.gyro) for ch in g.channels])
+            #: What :meth:`items` makes of the group's record: ``(kind, names, start, end)`` per
+            #: item, its values' span from the record's offset.
+            self._emit.append([(KINDS[0], g.names, 0, 2 * n)] if g.kind == 0 else
+                              [(KINDS[1], g.names, 0, n)] if g.kind == 1 else
+                              [(KINDS[2], [ch.name], 3 * i, 3 * i + (3 if ch.gyro else 2))
+                               for i, ch in enumerate(g.channels)])
             c0, col = c0 + n, col + n * w
         #: Samples waiting for their release: per group a ring of ``slots`` (grows when full).
         slots = max([g.lag // g.every + 2 for g in groups], default=1)
@@ -718,11 +726,11 @@ class SensorSuite:
         (:meth:`readings`, :meth:`items`), or None (nothing)."""
         self._step = k
         self._next = self._misc.item(0)
-        return self._release(status, out) if status else None
+        return _new(Released, (self._recs[:status].tolist(), out)) if status else None
 
     def _release(self, n, out):
         """The :class:`Released` of the ``n`` records of the last compiled step, values ``out``."""
-        return Released(self._recs[:n].tolist(), out)
+        return _new(Released, (self._recs[:n].tolist(), out))
 
     def _step_of(self, t):
         """The step of ``t``, after the usage checks of :meth:`update` (changes nothing)."""
@@ -785,7 +793,12 @@ class SensorSuite:
         if isinstance(released, Reading):
             return [_item(released)]
         recs, out = released
-        values, dt, builders, items = out.tolist(), self.dt, self._builders, []
+        values, dt = out.tolist(), self.dt
+        if self._one_per_kind:            # a record is a run
+            emit = self._emit
+            return [(kind, s * dt, names, values[at + a:at + b])
+                    for s, _, j, at in recs for kind, names, a, b in emit[j]]
+        builders, items = self._builders, []
         for s, kind, j, at, several in _runs(recs):
             if several:                   # groups of several rates met: one Reading
                 items += [_item(r) for r in self.readings(Released(several, out))]
