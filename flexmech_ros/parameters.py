@@ -210,7 +210,10 @@ def check_parameters(table, values, who):
         raise ConfigurationError(f"unknown parameter(s) {', '.join(unknown)} for {who}; its parameters: "
                             f"{', '.join(table)}")
     out = {name: spec.default for name, spec in table.items()}
-    out.update({name: table[name].check(name, v) for name, v in values.items()})
+    try:
+        out.update({name: table[name].check(name, v) for name, v in values.items()})
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"{who}: {exc}") from None
     return out
 
 

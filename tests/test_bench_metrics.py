@@ -268,3 +268,19 @@ def test_a_real_time_run_that_fell_behind_is_reported_so():
                     info={"warnings": warnings})
     lines = report.summary().splitlines()
     assert lines[-2].startswith("WARNING: the plant ran at 0.81x") and lines[-1].startswith("PASSED")
+
+
+def test_a_value_the_run_has_not_reads_not_reached_or_not_measured():
+    # an outside trial's invalid run showed peak torque "not reached": it had not been measured
+    from flexmech_ros.bench import Report
+    from flexmech_ros.bench.metrics import Result
+
+    nan = float("nan")
+    report = Report("step", "ctl", "lockstep", [
+        Result("rise_time[crank_joint,step0]", nan, "<= 0.2", False),
+        Result("residual_vibration_rms[coupler@0.264]", nan, "<= 1e-4", False),
+        Result("peak_torque[crank_joint]", nan, "<= 2", False),
+        Result("iae[crank_joint,step0]", 0.0123, "<= 1", True)])
+    lines = report.summary().splitlines()[1:5]
+    assert [line.split()[2:4] for line in lines] == [
+        ["not", "reached"], ["not", "reached"], ["not", "measured"], ["0.0123", "rad"]], lines

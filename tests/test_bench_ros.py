@@ -121,20 +121,31 @@ def test_lockstep_on_the_encoders_answers_a_controller_of_the_encoders(flexmech_
     assert "INVALID" in hung.summary() and "no verdict" in hung.summary()
 
 
-def test_a_controller_whose_every_command_is_rejected_is_bad_input(tmp_path, domain_id):
-    """NaN torques in lockstep (an outside trial): a rejected command answers nothing, so the
+@pytest.mark.parametrize("mode, within", [
+    (["--lockstep", "sensors/encoders", "--first-command-timeout", "3"], "within 3 s"),
+    ([], "over the run"),
+], ids=["lockstep", "real-time-run-shorter-than-the-timeout"])
+def test_a_controller_whose_every_command_is_rejected_is_bad_input(tmp_path, domain_id, mode, within):
+    """NaN torques (outside trials): in lockstep a rejected command answers nothing, so the
     plant would wait lockstep_timeout for every publication; the harness stops with exit 2 and
-    the plant's reason after --first-command-timeout."""
+    the plant's reason after --first-command-timeout. A real-time run shorter than that timeout
+    (the default 10 s) is bad input too (it was judged, exit 1): its error in report.json and
+    junit.xml."""
     path = tmp_path / "rig_step.yaml"
     path.write_text(yaml.safe_dump({"scenario": {**SHORT["scenario"], "sensors": "rig"}}))
+    out = tmp_path / "o"
     r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller", "--scenario", str(path),
-                        "--controller", f"{ENCODER_PD} --nan", "--out", str(tmp_path / "o"),
-                        "--lockstep", "sensors/encoders", "--first-command-timeout", "3",
+                        "--controller", f"{ENCODER_PD} --nan", "--out", str(out), *mode,
                         "--domain-id", str(domain_id)],
                        env=ros_env(domain_id), capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "rejected every one" in r.stderr and "finite" in r.stderr, r.stderr
+    assert within in r.stderr, r.stderr
     assert not subprocess.run(["pgrep", "-f", "encoder_pd.py --nan"], capture_output=True).stdout, \
         "controller left running"
+    report = yaml.safe_load((out / "report.json").read_text())
+    assert report["passed"] is False and "rejected every one" in report["error"], report
+    junit = (out / "junit.xml").read_text()
+    assert 'errors="1"' in junit and junit.count("<testcase") == 1 and "rejected every one" in junit
 
 
 def test_a_real_time_run_is_recorded_from_its_first_step(flexmech_scenario, short):
@@ -225,8 +236,8 @@ def test_a_bad_controller_fails_with_exit_1_and_the_failing_criteria_named(short
     out = tmp_path / "bad"
     r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", "test-controller", "--scenario", short,
                         "--controller", PID + " --ros-args -p kp:=0.3", "--out", str(out), "--lockstep",
-                        "--domain-id", str(domain_id)], env=ros_env(domain_id), capture_output=True, text=True,
-                       timeout=240)
+                        "--set", "torque_limit=2.0", "--domain-id", str(domain_id)], env=ros_env(domain_id),
+                       capture_output=True, text=True, timeout=240)
     assert r.returncode == 1, r.stdout + r.stderr
     assert "FAIL  rise_time[crank_joint,step0]" in r.stdout and "FAILED:" in r.stdout, r.stdout
     failed = r.stderr.split("failed: ", 1)[1].split("\n")[0].split(", ")
@@ -237,6 +248,9 @@ def test_a_bad_controller_fails_with_exit_1_and_the_failing_criteria_named(short
     vib = next(c for c in report["criteria"] if c["name"].startswith("residual"))
     assert vib["value"] is None and vib["t_from"] is None, vib
     assert report["passed"] is False and [c["passed"] for c in report["criteria"]].count(False) >= 1
+    # what the run set, its default value too (an outside trial's --set torque_limit=2.0 over a
+    # scenario's 0.2 was left out)
+    assert report["plant_parameters"]["torque_limit"] == 2.0 and report["plant_parameters"]["lockstep"]
     junit = (out / "junit.xml").read_text()
     assert junit.count("<testcase") == len(report["criteria"]) and "<failure" in junit
     assert (out / "report.png").stat().st_size > 10_000 and (out / "run" / "metadata.yaml").exists()
@@ -307,6 +321,7 @@ def test_a_controller_that_never_publishes_is_bad_input(short, tmp_path, domain_
                        env=ros_env(domain_id), capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "never published on /effort_controller/commands" in r.stderr, r.stderr
     assert not subprocess.run(["pgrep", "-f", str(script)], capture_output=True).stdout, "controller left running"
+    assert "never published" in (tmp_path / "o" / "junit.xml").read_text()
 
 
 def test_the_rig_sensors_over_topics(tmp_path, domain_id):

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import subprocess
 import sys
 
@@ -10,6 +11,9 @@ import pytest
 import scipy.io
 
 from flexmech_ros.core.experiments import COLUMNS
+from flexmech_ros.core.mechanism import config_dir
+
+SCENARIOS = os.path.join(config_dir(), "scenarios")
 
 
 def flexmech(*args):
@@ -116,7 +120,11 @@ def test_simulate_writes_the_spec_columns(tmp_path):
     (["modes", "--config", "/nonexistent.yaml"], "cannot read mechanism config"),
     (["linearize", "--q", "0", "--out", "model.txt"], "must end in .npz or .mat"),
     (["simulate", "--experiment", "E1", "--dt", "0.0007", "--out", "x.csv"], "must divide the output period"),
-], ids=["experiment", "assembly", "nan", "elements", "config", "suffix", "dt"])
+    # the test bench sets these itself: an outside trial's --set lockstep=true ran in real time
+    (["test-controller", "--scenario", os.path.join(SCENARIOS, "step.yaml"), "--controller", "true",
+      "--out", "o", "--set", "lockstep=true"], "plant parameter lockstep (--set): the test bench sets "
+     "it (its --lockstep option)"),
+], ids=["experiment", "assembly", "nan", "elements", "config", "suffix", "dt", "bench-parameter"])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     r = subprocess.run([sys.executable, "-m", "flexmech_ros.cli.main", *args], capture_output=True,
                        text=True, cwd=tmp_path, timeout=120)

@@ -309,3 +309,79 @@ def test_resolve_path(tmp_path, monkeypatch):
 def test_bench_does_not_import_rclpy():
     code = "import sys, flexmech_ros.bench; assert 'rclpy' not in sys.modules, 'rclpy imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+#: A scenario on the rig's four-bar that fits it; FITS edit it into ones that do not.
+ON_RIG = {"scenario": {
+    "name": "on_rig", "duration": 2.0, "sensors": "rig",
+    "setpoints": {"crank_joint": {"initial": 0.0, "segments": [
+        {"type": "step", "time": 0.5, "value": 0.02}]}},
+    "disturbances": [{"type": "torque_pulse", "time": 1.0, "duration": 0.01, "torque": 0.1},
+                     {"type": "sensor_fault", "time": 1.5, "sensor": "coupler_mid_gauge",
+                      "mode": "dead"}],
+    "criteria": {"rise_time": {"max": 1.0},
+                 "residual_vibration_rms": {"point": {"link": "rocker", "position": 0.15},
+                                            "max": 1e-3},
+                 "residual_vibration_peak": [{"quantity": "strain", "sensor": "crank_root_gauge",
+                                              "max": 1e-3},
+                                             {"quantity": "acceleration", "sensor": "coupler_imu",
+                                              "max": 100.0}]}}}
+VIBS = ("scenario", "criteria", "residual_vibration_peak")
+#: (id, path of the edit in ON_RIG, new value, text the error must contain)
+FITS = [
+    ("link", ("scenario", "criteria", "residual_vibration_rms", "point", "link"), "rockr",
+     "scenario 'on_rig': criterion residual_vibration_rms[rockr@0.15]: point on link 'rockr': no "
+     "such link (links: crank, coupler, rocker)"),
+    ("off-link", ("scenario", "criteria", "residual_vibration_rms", "point", "position"), 0.7,
+     "criterion residual_vibration_rms[rocker@0.7]: point rocker@0.7: outside the link"),
+    ("gauge", VIBS + (0, "sensor"), "coupler_imu",
+     "criterion residual_vibration_peak[strain:coupler_imu]: 'coupler_imu' is not a strain gauge "
+     "of the plant (strain gauges: crank_root_gauge, coupler_mid_gauge, rocker_mid_gauge)"),
+    ("accelerometer", VIBS + (1, "sensor"), "tip_imu",
+     "'tip_imu' is not an accelerometer of the plant (accelerometers: coupler_imu, rocker_imu)"),
+    ("ideal", ("scenario", "sensors"), "ideal",
+     "sensor fault on 'coupler_mid_gauge', which is not a sensor of the plant (ideal sensors: none)"),
+    ("input", ("scenario", "disturbances", 0, "input"), "tau2",
+     "'tau2' is not an input of the mechanism"),
+    ("fault", ("scenario", "disturbances", 1, "sensor"), "dead_gauge",
+     "sensor fault on 'dead_gauge', which is not a sensor of the plant"),
+    ("motor", ("scenario", "setpoints"), {"rocker_joint": {"initial": 0.0, "segments": [
+        {"type": "step", "time": 0.5, "value": 0.02}]}},
+     "set-point for 'rocker_joint', which is not a motor joint"),
+]
+
+
+def _on_rig(path=(), value=None):
+    doc = copy.deepcopy(ON_RIG)
+    node = doc
+    for key in path[:-1]:
+        node = node[key]
+    if path:
+        node[path[-1]] = value
+    return load_scenario(doc)
+
+
+@pytest.mark.parametrize("path,value,message", [f[1:] for f in FITS], ids=[f[0] for f in FITS])
+def test_a_scenario_that_does_not_fit_its_plant_is_rejected_before_any_run(path, value, message):
+    # an outside trial's misspelt link was found after the whole run (12.9 s), its error naming
+    # neither the scenario nor the criterion; a pulse on no input, when the plant started
+    from flexmech_ros.bench import sweep
+    from flexmech_ros.bench.offline import check_scenario, scenario_parameters
+
+    s = _on_rig()
+    assert check_scenario(s, scenario_parameters(s)).name == "gasparetto2001_fourbar"
+    bad = _on_rig(path, value)
+    with pytest.raises(ConfigurationError) as exc:
+        check_scenario(bad, scenario_parameters(bad))
+    assert message in str(exc.value)
+    with pytest.raises(ConfigurationError) as exc:     # a sweep, before its first run
+        sweep.plan(bad, grid={"kp": [2.0, 3.0]})
+    assert message in str(exc.value)
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=os.path.basename)
+def test_shipped_scenarios_fit_their_plants(path):
+    from flexmech_ros.bench.offline import check_scenario, scenario_parameters
+
+    s = load_scenario(path)
+    check_scenario(s, scenario_parameters(s))

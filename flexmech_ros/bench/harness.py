@@ -100,9 +100,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     from ..launch import NodeGroup, ros_env, wait_for
     from ..parameters import PLANT_PARAMETERS
     from .judge import judge, run_from_bag
-    from .offline import scenario_mechanism, scenario_parameters
-    from .player import motor_setpoints
-    from .scenario import load_scenario
+    from .offline import check_scenario, scenario_parameters
+    from .scenario import BENCH_PARAMETERS, load_scenario
 
     t_wall0 = time.monotonic() if started is None else started
     answers = lockstep if isinstance(lockstep, str) else LOCKSTEP_ANSWERS[0]
@@ -110,9 +109,12 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         raise ConfigurationError(f"lockstep {lockstep!r}: the controller answers one of "
                                  f"{', '.join(LOCKSTEP_ANSWERS)}")
     scenario = load_scenario(scenario_path)
+    for name in plant_overrides or {}:
+        if name in BENCH_PARAMETERS:
+            raise ConfigurationError(f"plant parameter {name} (--set): the test bench sets it "
+                                     f"({BENCH_PARAMETERS[name]})")
     params = scenario_parameters(scenario, plant_overrides)
-    mech = scenario_mechanism(params)
-    motor_setpoints(scenario, mech)              # before any process starts
+    mech = check_scenario(scenario, params)     # before any process starts
     argv = _controller_command(controller)
     if os.path.exists(out_dir) and os.listdir(out_dir):
         raise ConfigurationError(f"output folder {out_dir!r} is not empty: give a new one (nothing is overwritten)")
@@ -121,7 +123,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     domain = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "0"))
     env = ros_env(domain)
     bag = os.path.join(out_dir, "run")
-    plant_params = {k: v for k, v in params.items() if v != PLANT_PARAMETERS[k].default}
+    named = set(scenario.plant) | set(plant_overrides or {})      # what the run set, and the rest
+    plant_params = {k: v for k, v in params.items() if k in named or v != PLANT_PARAMETERS[k].default}
     plant_params.update(publish_clock=True, scenario=os.path.abspath(scenario_path), lockstep=bool(lockstep),
                         diagnostics_rate=max(params["diagnostics_rate"], 5.0), start_wait=start_timeout)
     if lockstep and answers != LOCKSTEP_ANSWERS[0]:
@@ -223,6 +226,11 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         # answered no publication
         commands = summary["commands_accepted"] + (summary.get("commands_rejected") or 0) \
             + (summary.get("lockstep_extra_commands") or 0)
+    if summary.get("commands_accepted") == 0 and summary.get("commands_rejected"):
+        # a run shorter than first_command_timeout: no command of it tested the controller
+        raise ControllerError(
+            f"the plant rejected every one of the controller's {summary['commands_rejected']} commands "
+            f"over the run, the last one: {probe.last_rejection or '?'}; its log:\n{_tail(ctrl_log)}")
     run = recorded_from_start(run_from_bag(bag, torque_limit=params["torque_limit"]), bag)
     run.faults = faults
     run = _trim(run, scenario.duration)

@@ -79,18 +79,25 @@ def gauge_units(sensors):
                                        for g in sensors.gauges}
 
 
-def transverse_displacement(mech, link, position, q, u):
-    """Transverse elastic displacement [m] at ``position`` [m] from ``link``'s start joint.
-
-    ``q`` (k, n_q) ERLS coordinates, ``u`` (k, n_full) elastic nodal displacements (world
-    frame); returns (k,). See the module docstring for the definition.
-    """
+def link_of_point(mech, link, position):
+    """The link of the point ``position`` [m] from ``link``'s start joint; raises
+    :class:`ConfigurationError` when there is no such link or the point is off it."""
     links = {lk.name: lk for lk in mech.links}
     if link not in links:
         raise ConfigurationError(f"point on link {link!r}: no such link (links: {', '.join(links)})")
     lk = links[link]
     if not 0.0 <= position <= lk.length * (1 + 1e-12):
         raise ConfigurationError(f"point {link}@{position:g}: outside the link, [0, {lk.length:g}] m")
+    return lk
+
+
+def transverse_displacement(mech, link, position, q, u):
+    """Transverse elastic displacement [m] at ``position`` [m] from ``link``'s start joint.
+
+    ``q`` (k, n_q) ERLS coordinates, ``u`` (k, n_full) elastic nodal displacements (world
+    frame); returns (k,). See the module docstring for the definition.
+    """
+    lk = link_of_point(mech, link, position)
     n_el = lk.n_elements
     s = position / lk.length * n_el
     e = min(max(int(np.ceil(s - 1e-9)) - 1, 0), n_el - 1)

@@ -160,6 +160,42 @@ def scenario_mechanism(p):
                                     payload=payload))
 
 
+def check_scenario(scenario, p, mech=None):
+    """``scenario`` against its plant, of checked parameters ``p`` (its mechanism ``mech``:
+    :func:`scenario_mechanism` when not given), before anything runs: its set-points on the
+    motor joints (:func:`~.player.motor_setpoints`), its torque pulses on inputs, its sensor
+    faults on sensors of the plant, and its criteria's points on links and sensors of the kind
+    their quantity needs (a strain on a gauge, an acceleration on an accelerometer). Raises
+    :class:`ConfigurationError` naming the scenario and what is wrong; returns ``mech``."""
+    from ..core.sensors import SensorSuite
+    from ..parameters import _rig_file
+    from .judge import link_of_point
+    from .player import check_sensor_faults, motor_setpoints
+
+    mech = scenario_mechanism(p) if mech is None else mech
+    motor_setpoints(scenario, mech)
+    scenario.disturbance_torque(0.0, inputs=mech.input_names)
+    rig = _rig_file(p["sensors"], "sensors")
+    sensors = None if rig is None else SensorSuite.from_yaml(rig, mech, p["physics_dt"], compiled=False)
+    check_sensor_faults(scenario, sensors)
+    kinds = {"strain": ("a strain gauge", [] if sensors is None else sensors.gauges),
+             "acceleration": ("an accelerometer", [] if sensors is None else sensors.accelerometers)}
+    for c in scenario.criteria:
+        where = f"scenario {scenario.name!r}: criterion {c.key}"
+        if c.quantity == "displacement":
+            try:
+                link_of_point(mech, c.link, c.position)
+            except ConfigurationError as exc:
+                raise ConfigurationError(f"{where}: {exc}") from None
+        elif c.quantity in kinds:
+            kind, present = kinds[c.quantity]
+            names = [s.name for s in present]
+            if c.sensor not in names:
+                raise ConfigurationError(f"{where}: {c.sensor!r} is not {kind} of the plant "
+                                         f"({kind.split(' ', 1)[1]}s: {', '.join(names) or 'none'})")
+    return mech
+
+
 def _relative(spec, scenario):
     import os
 

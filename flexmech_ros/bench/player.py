@@ -27,6 +27,18 @@ def motor_setpoints(scenario, mech):
     return [j for j in motors if j in scenario.joint_names]
 
 
+def check_sensor_faults(scenario, sensors):
+    """Every sensor fault of ``scenario`` on a sensor of ``sensors`` (a
+    :class:`~flexmech_ros.core.sensors.SensorSuite`, None: ideal sensors); raises
+    :class:`ConfigurationError` naming the first that is not."""
+    names = sensors.names if sensors is not None else []
+    for d in scenario.disturbances:
+        if d["type"] == "sensor_fault" and d["sensor"] not in names:
+            raise ConfigurationError(
+                f"scenario {scenario.name!r}: sensor fault on {d['sensor']!r}, which is not a sensor "
+                f"of the plant ({', '.join(names) or 'ideal sensors: none'})")
+
+
 class ScenarioPlayer:
     """Applies a :class:`~flexmech_ros.bench.scenario.Scenario` to a
     :class:`~flexmech_ros.core.plant.Plant`.
@@ -45,12 +57,7 @@ class ScenarioPlayer:
         scenario.disturbance_torque(0.0, inputs=self._inputs)         # names checked now
         self._faults = sorted((d for d in scenario.disturbances if d["type"] == "sensor_fault"),
                               key=lambda d: d["time"])
-        names = plant.sensors.names if plant.sensors is not None else []
-        for d in self._faults:
-            if d["sensor"] not in names:
-                raise ConfigurationError(
-                    f"scenario {scenario.name!r}: sensor fault on {d['sensor']!r}, which is not a sensor "
-                    f"of the plant ({', '.join(names) or 'ideal sensors: none'})")
+        check_sensor_faults(scenario, plant.sensors)
         self._next_fault = 0
 
     def setpoint(self, t):

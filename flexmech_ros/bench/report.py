@@ -4,6 +4,7 @@
 import json
 import math
 import os
+import textwrap
 from dataclasses import asdict, dataclass, field
 from xml.sax.saxutils import escape, quoteattr
 
@@ -50,7 +51,7 @@ class Report:
         lines = [f"scenario {self.scenario} ({self.mode}), controller: {self.controller}"]
         width = max(len(r.name) for r in self.results)
         for r in self.results:
-            lines.append(f"  {'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  {_fmt(r.value):>11} "
+            lines.append(f"  {'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  {_valued(r):>12} "
                          f"{_shown_unit(r):<6} {r.judged}")
         lines += [f"WARNING: {w}" for w in self.info.get("warnings", [])]
         n_fail = len(self.failed)
@@ -97,20 +98,29 @@ def _definition(name):
 FAULTS_DEFINITION = "faults the plant latched (overspeed, overdeflection, divergence): none allowed"
 
 
-def _fmt(v):
+#: Metrics whose value is an instant or follows one (the joint reaching its target): without a
+#: value they were not reached; any other was not measured (a run stopped before its end).
+REACHED = ("rise_time", "settling_time", "residual_vibration_rms", "residual_vibration_peak")
+
+
+def _fmt(v, name=""):
     if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "not reached"
+        return "not reached" if _metric(name) in REACHED else "not measured"
     return f"{v:.4g}"
 
 
+def _valued(r):
+    return _fmt(r.value, r.name)
+
+
 def _shown_unit(r):
-    """The unit shown after a result's value: none when it was not reached."""
-    return "" if _fmt(r.value) == "not reached" else _unit(r)
+    """The unit shown after a result's value: none when it has none."""
+    return "" if _valued(r).startswith("not ") else _unit(r)
 
 
 def _measured(r):
     """A result's value with its unit."""
-    return f"{_fmt(r.value)} {_shown_unit(r)}".rstrip()
+    return f"{_valued(r)} {_shown_unit(r)}".rstrip()
 
 
 def _json_value(v):
@@ -133,7 +143,7 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
     d = _json_value(report.as_dict())
     with open(os.path.join(out_dir, "report.json"), "w") as fh:
         json.dump(d, fh, indent=2, default=str, allow_nan=False)
-    rows = "\n".join(f"| {r.name} | {_fmt(r.value)} | {_unit(r)} | {r.judged} | "
+    rows = "\n".join(f"| {r.name} | {_valued(r)} | {_unit(r)} | {r.judged} | "
                      f"{'pass' if r.passed else '**FAIL**'} |" for r in report.results)
     info = "\n".join(f"- {k}: {v}" for k, v in report.info.items() if not isinstance(v, (dict, list)))
     with open(os.path.join(out_dir, "report.md"), "w") as fh:
@@ -164,6 +174,22 @@ def write_report(report, out_dir, run=None, scenario=None, mech=None):
                  title=report.summary().splitlines()[-1])
 
 
+def write_error_report(out_dir, scenario, controller, error):
+    """``report.json`` and ``junit.xml`` of a run that ended in ``error`` (exit 2: a controller
+    that did not start, exited or never published, a run that cannot be judged) in
+    ``out_dir``: no criterion judged, the run one test case in error."""
+    message = str(error)
+    with open(os.path.join(out_dir, "report.json"), "w") as fh:
+        json.dump({"scenario": scenario, "controller": controller, "passed": False, "invalid": None,
+                   "error": message, "error_type": type(error).__name__, "criteria": []}, fh, indent=2)
+    name = quoteattr("flexmech." + scenario)
+    with open(os.path.join(out_dir, "junit.xml"), "w") as fh:
+        fh.write(f'<?xml version="1.0" encoding="utf-8"?>\n<testsuite name={name} tests="1" failures="0" '
+                 f'errors="1">\n  <testcase classname={name} name="run" time="0"><error '
+                 f'message={quoteattr(message.splitlines()[0])}>{escape(message)}</error></testcase>\n'
+                 "</testsuite>\n")
+
+
 def plot_run(run, scenario, mech, path, *, title=""):
     """Joints and set-points, motor torques, and the judged displacements of a run."""
     try:
@@ -177,7 +203,7 @@ def plot_run(run, scenario, mech, path, *, title=""):
     from .scenario import Setpoints
 
     sp = Setpoints(scenario)
-    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True, layout="constrained")
     for i, j in enumerate(sp.joint_names):
         ax[0].plot(run.t, run.joints[j], label=f"{j}")
         ax[0].plot(run.t, sp.value(run.t)[:, i], "--", label=f"{j} set-point")
@@ -196,8 +222,7 @@ def plot_run(run, scenario, mech, path, *, title=""):
         a.grid(True, lw=0.3)
         if a.lines:
             a.legend(fontsize=7, loc="best")
-    fig.suptitle(f"{scenario.name}: {title}", fontsize=9)
-    fig.tight_layout()
+    fig.suptitle(textwrap.fill(f"{scenario.name}: {title}", 120), fontsize=9)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

@@ -41,7 +41,7 @@ import numpy as np
 from ..core.errors import ConfigurationError, FlexmechError
 from ..parameters import PLANT_PARAMETERS, check_parameters, check_plant_parameters
 from .metrics import METRICS
-from .offline import controller_class, run_offline, scenario_plant
+from .offline import check_scenario, controller_class, run_offline, scenario_parameters, scenario_plant
 from .scenario import Scenario, load_scenario
 
 __all__ = ["DEFAULT_CONTROLLER", "OFFLINE_PARAMETERS", "RunSpec", "Sweep", "SweepError",
@@ -64,6 +64,10 @@ OFFLINE_PARAMETERS = ("physics_dt", "publish_rate", "model", "mechanism_config",
                       "payload_mass")
 #: Columns of ``results.csv`` that no grid name may take.
 RESERVED = ("run", "mc_index", "passed", "wall_time_s")
+#: The plant parameters a scenario's set-points, pulses, faults and criteria are checked on
+#: (:func:`~.offline.check_scenario`: once per grid point of new values of them).
+SCENARIO_FIT = ("mechanism_config", "elements", "payload_joint", "payload_mass", "sensors",
+                "physics_dt")
 #: Grid values up to this many are the plots' ticks.
 MAX_TICKS = 12
 _CACHE = threading.local()
@@ -445,7 +449,7 @@ def plan(scenario, controller=DEFAULT_CONTROLLER, grid=None, fixed=None, *, mont
     sweep = Sweep(scen, path, {n: _grid_values(n, v, targets[n]) for n, v in grid.items()},
                   {n: _checked(n, v, targets[n]) for n, v in fixed.items()}, targets,
                   monte_carlo, seed)
-    made = set()
+    made, fitted = set(), set()
     for combo in itertools.product(*sweep.grid.values()):
         point = dict(zip(sweep.grid, combo))
         kwargs, plant = sweep.split({**sweep.fixed, **point})
@@ -466,6 +470,14 @@ def plan(scenario, controller=DEFAULT_CONTROLLER, grid=None, fixed=None, *, mont
             raise ConfigurationError(f"Monte Carlo draws the sensors' noise seed, but the "
                                      f"plant{at} has ideal sensors (no noise): give the scenario "
                                      "sensors, or set sensors=rig")
+        p = scenario_parameters(scen, plant)
+        fit = tuple(repr(p[k]) for k in SCENARIO_FIT)
+        if fit not in fitted:             # the set-points, pulses, faults and criteria on it
+            fitted.add(fit)
+            try:
+                check_scenario(scen, p)
+            except FlexmechError as exc:
+                raise ConfigurationError(f"{exc}{at}") from None
     return sweep
 
 

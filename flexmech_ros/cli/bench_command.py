@@ -4,6 +4,7 @@ Exit codes: 0 every criterion met, 1 one or more failed, 2 bad input (unknown sc
 a controller that does not start or never publishes).
 """
 
+import os
 import sys
 
 from .common import CliError, RunFailed
@@ -52,6 +53,9 @@ def parse_assignments(items, table):
 
 def cmd_test_controller(args):
     from ..bench.harness import process_start, run_controller
+    from ..bench.report import write_error_report
+    from ..bench.scenario import load_scenario
+    from ..core.errors import FlexmechError
     from ..parameters import PLANT_PARAMETERS
 
     tty = sys.stderr.isatty()
@@ -61,11 +65,18 @@ def cmd_test_controller(args):
             return
         print(msg, end=end, file=sys.stderr, flush=True)
 
-    report = run_controller(args.scenario, args.controller, args.out, lockstep=args.lockstep or False,
-                             started=process_start(),
-                             domain_id=args.domain_id, progress=say,
-                             plant_overrides=parse_assignments(args.set, PLANT_PARAMETERS),
-                             start_timeout=args.start_timeout, first_command_timeout=args.first_command_timeout)
+    started = process_start()
+    overrides = parse_assignments(args.set, PLANT_PARAMETERS)
+    fresh = not os.path.exists(args.out) or not os.listdir(args.out)
+    try:
+        report = run_controller(args.scenario, args.controller, args.out, lockstep=args.lockstep or False,
+                                started=started, domain_id=args.domain_id, progress=say,
+                                plant_overrides=overrides, start_timeout=args.start_timeout,
+                                first_command_timeout=args.first_command_timeout)
+    except FlexmechError as exc:          # a run this command began: its error in report.json, junit.xml
+        if fresh and os.path.isdir(args.out) and os.listdir(args.out):     # its processes started
+            write_error_report(args.out, load_scenario(args.scenario).name, args.controller, exc)
+        raise
     print(report.summary())
     print(f"report: {args.out}/report.md, report.json, report.png, junit.xml; overhead "
           f"{report.info['overhead_s']:.1f} s beyond the run's {report.info['run_wall_time_s']:.1f} s")
