@@ -1,7 +1,9 @@
 """``flexmech test-controller``: a controller through a scenario over ROS, with a verdict.
 
-Exit codes: 0 every criterion met, 1 one or more failed, 2 bad input (unknown scenario key,
-a controller that does not start or never publishes).
+Exit codes: 0 every criterion met, 1 one or more failed, 2 bad input (unknown scenario key, a
+scenario that does not fit its plant, a controller that does not start, never publishes or has
+every command rejected) or an invalid run; a run that began leaves its error in ``report.json``
+and ``junit.xml``.
 """
 
 import os
