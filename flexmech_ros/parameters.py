@@ -221,12 +221,15 @@ def _rig_file(value, kind):
     """The YAML a ``sensors`` / ``drive`` parameter names (None: ideal)."""
     if value in ("", "ideal"):
         return None
-    if value == "rig":
-        import os
+    import os
 
+    if value == "rig":
         from .core.mechanism import config_dir
 
         return os.path.join(config_dir(), "rig.yaml")
+    if not os.path.isfile(value):
+        raise ConfigurationError(f"{kind} {value!r}: no such file (give 'ideal', 'rig' for "
+                                 "config/rig.yaml, or a rig file's path)")
     return value
 
 

@@ -280,7 +280,9 @@ def test_a_value_the_run_has_not_reads_not_reached_or_not_measured():
         Result("rise_time[crank_joint,step0]", nan, "<= 0.2", False),
         Result("residual_vibration_rms[coupler@0.264]", nan, "<= 1e-4", False),
         Result("peak_torque[crank_joint]", nan, "<= 2", False),
-        Result("iae[crank_joint,step0]", 0.0123, "<= 1", True)])
-    lines = report.summary().splitlines()[1:5]
+        Result("iae[crank_joint,step0]", 0.0123, "<= 1", True),
+        Result("tracking_max_error[left_joint]", 0.05000000001612892, "<= 0.05", False)])
+    lines = report.summary().splitlines()[1:6]
     assert [line.split()[2:4] for line in lines] == [
-        ["not", "reached"], ["not", "reached"], ["not", "measured"], ["0.0123", "rad"]], lines
+        ["not", "reached"], ["not", "reached"], ["not", "measured"], ["0.0123", "rad"],
+        ["0.05000000002", "rad"]], lines       # a failed value that reads as its bound: more digits

@@ -94,7 +94,9 @@ def test_payload_disturbance_and_sensor_fault_act_at_their_times():
                                                                  "sensor": "coupler_mid_gauge", "mode": "dead"}])
     run, _, _ = run_offline(dead, PidController())
     t, v = run.sensors["coupler_mid_gauge"]
-    assert np.all(v[t >= 0.2 + 1e-9] == 0.0) and np.any(v[t < 0.2] != 0.0)
+    # from the fault's instant on, the samples taken before it live (an outside trial: the gauge,
+    # 2 ms of transport delay, read dead from its sample at 0.199 s)
+    assert np.all(v[t >= 0.2 + 1e-9] == 0.0) and np.all(v[(t > 0.15) & (t <= 0.2 + 1e-9)] != 0.0)
 
 
 def test_faults_fail_the_run_and_bad_controllers_are_named():

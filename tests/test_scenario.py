@@ -345,6 +345,9 @@ FITS = [
      "'tau2' is not an input of the mechanism"),
     ("fault", ("scenario", "disturbances", 1, "sensor"), "dead_gauge",
      "sensor fault on 'dead_gauge', which is not a sensor of the plant"),
+    ("rig-file", ("scenario", "sensors"), "rigg",
+     "scenario 'on_rig': sensors 'rigg': no such file (give 'ideal', 'rig' for config/rig.yaml, or a "
+     "rig file's path)"),
     ("motor", ("scenario", "setpoints"), {"rocker_joint": {"initial": 0.0, "segments": [
         {"type": "step", "time": 0.5, "value": 0.02}]}},
      "set-point for 'rocker_joint', which is not a motor joint"),
@@ -379,9 +382,32 @@ def test_a_scenario_that_does_not_fit_its_plant_is_rejected_before_any_run(path,
     assert message in str(exc.value)
 
 
+def test_a_rig_on_a_mechanism_of_several_coordinates_is_refused_before_any_run():
+    # an outside trial's --set drive=rig on the arm was refused by the plant node, started
+    from flexmech_ros.bench.offline import check_scenario, scenario_parameters
+    from flexmech_ros.core.mechanism import config_dir
+
+    arm = load_scenario(os.path.join(config_dir(), "scenarios", "arm_step.yaml"))
+    for key in ("drive", "sensors"):
+        with pytest.raises(ConfigurationError, match="scenario 'arm_step': two_link_flexible_arm has 2 "
+                                                     "free coordinates: its plant does not take a rig's"):
+            check_scenario(arm, scenario_parameters(arm, {key: "rig"}))
+
+
 @pytest.mark.parametrize("path", SCENARIOS, ids=os.path.basename)
 def test_shipped_scenarios_fit_their_plants(path):
     from flexmech_ros.bench.offline import check_scenario, scenario_parameters
 
     s = load_scenario(path)
     check_scenario(s, scenario_parameters(s))
+
+
+def test_a_criterion_on_a_faulted_sensor_is_warned_of():
+    # an outside trial's dead gauge scored 0 V RMS and passed, silently
+    from flexmech_ros.bench.judge import faulted_sensor_warnings
+
+    assert faulted_sensor_warnings(_on_rig()) == []
+    w = faulted_sensor_warnings(_on_rig(VIBS + (0, "sensor"), "coupler_mid_gauge"))
+    assert w == ["criterion residual_vibration_peak[strain:coupler_mid_gauge] judges the readings of "
+                 "coupler_mid_gauge, which the scenario faults (dead from t = 1.5 s): what it measured "
+                 "from then on is the fault's"], w

@@ -322,6 +322,29 @@ def test_faults_dead_stuck_offset_noisy(link):
             suite.set_fault(*args)
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
+@pytest.mark.parametrize("mode", ["dead", "stuck"])
+def test_a_fault_acts_from_the_next_sample_not_on_those_in_the_delay(link, compiled, mode):
+    # an outside trial: a gauge's fault set at 2.0 s read dead from its sample stamped 1.999 s,
+    # released after 2.0 s (2 ms of delay); a fault acts on what is sampled from its instant on
+    suite = SensorSuite({"strain_gauges": [gauge("g", delay=2 * DT)]}, link, DT, compiled=compiled)
+    kins = [bend(link, rigid_kin(link, 0.0), 0.0, 1e-4 * (k + 1)) for k in range(8)]
+    truth = [-C * 2e-4 * (k + 1) for k in range(8)]
+    suite.reset(kins[0])
+    released = {}
+    for k in range(8):
+        if k == 4:                              # samples 2 and 3 are in the delay
+            suite.set_fault("g", mode)
+        for r in suite.update((k + 1) * DT, kins[k]):
+            if r.kind == "strain":
+                released[round(r.stamp / DT) - 1] = r.value[0]
+    assert sorted(released) == [0, 1, 2, 3, 4, 5]
+    for k in range(4):
+        assert released[k] == pytest.approx(truth[k], rel=1e-9), f"sample {k}: taken before the fault"
+    held = 0.0 if mode == "dead" else truth[3]
+    assert released[4] == pytest.approx(held, rel=1e-9) and released[5] == pytest.approx(held, rel=1e-9)
+
+
 # -- configuration -------------------------------------------------------------------------
 BAD = [
     ({"sensor": []}, "sensors: unknown key 'sensor'"),

@@ -99,8 +99,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     """
     from ..launch import NodeGroup, ros_env, wait_for
     from ..parameters import PLANT_PARAMETERS
-    from .judge import judge, run_from_bag
-    from .offline import check_scenario, scenario_parameters
+    from .judge import faulted_sensor_warnings, judge, run_from_bag
+    from .offline import check_scenario, parameters_gauge_units, scenario_parameters
     from .scenario import BENCH_PARAMETERS, load_scenario
 
     t_wall0 = time.monotonic() if started is None else started
@@ -234,9 +234,10 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
     run = recorded_from_start(run_from_bag(bag, torque_limit=params["torque_limit"]), bag)
     run.faults = faults
     run = _trim(run, scenario.duration)
-    run.units = _gauge_units(params, mech)
+    run.units = parameters_gauge_units(params, mech)
     values, results = judge(scenario, run, mech, measured=stopped is None)
-    warnings = start_warnings + rejection_warnings(summary) + watchdog_warnings(summary, params["command_timeout"])
+    warnings = start_warnings + rejection_warnings(summary) + watchdog_warnings(summary, params["command_timeout"]) \
+        + faulted_sensor_warnings(scenario)
     invalid = None
     if lockstep:
         invalid, more = lockstep_warnings(summary, answers)
@@ -254,7 +255,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                           "elements": {lk.name: lk.n_elements for lk in mech.links},
                           "plant_exit_code": plant_code, "recorder_exit_code": rec_code,
                           **{f"plant_{k}" if not k.startswith("lockstep") else k: v for k, v in summary.items()},
-                          "ros_domain_id": domain, "bag": os.path.abspath(bag), "warnings": warnings})
+                          "ros_domain_id": domain, "out_dir": os.path.abspath(out_dir),
+                          "bag": os.path.abspath(bag), "warnings": warnings})
     plot_run(run, scenario, mech, os.path.join(out_dir, "report.png"), title=report.summary().splitlines()[-1])
     wall = time.monotonic() - t_wall0          # start to verdict: the files' writing is all that is left
     report.info.update(wall_time_s=round(wall, 2), overhead_s=round(wall - t_run, 2))
@@ -290,7 +292,8 @@ def lockstep_warnings(summary, answers):
         f"{missed} of the plant's {answers} publications went unanswered after the controller's first "
         f"command (the plant waited lockstep_timeout for each, then stepped on without it): the "
         f"controller does not publish one command per {answers} message, so this was no lockstep run; "
-        f"a controller that answers {other} runs with --lockstep {other}")
+        f"a controller that answers {other} runs with --lockstep {other}, one that publishes at its "
+        f"own rate (a timer) in real time (no --lockstep)")
     warnings = [] if not extra else [
         f"{extra} commands answered no publication (each came after the plant had its answer and "
         f"before its next publication): the controller publishes more than one command per {answers} "
@@ -357,18 +360,6 @@ def _trim(run, duration):
                                q=run.q[keep_el], u=run.u[keep_el],
                                sensors={k: (t[t <= duration + 1e-9], v[t <= duration + 1e-9])
                                         for k, (t, v) in run.sensors.items()})
-
-
-def _gauge_units(params, mech):
-    """The gauges' units of the plant parameters ``params`` (its ``sensors``), as
-    :func:`~.judge.gauge_units`."""
-    from ..core.sensors import SensorSuite
-    from ..parameters import _rig_file
-    from .judge import gauge_units
-
-    path = _rig_file(params["sensors"], "sensors")
-    return {} if path is None else gauge_units(
-        SensorSuite.from_yaml(path, mech, params["physics_dt"], compiled=False))
 
 
 def _stop(proc, timeout=10.0):

@@ -186,6 +186,20 @@ def measure(scenario, run, mech):
     return values
 
 
+def faulted_sensor_warnings(scenario):
+    """A warning per criterion that judges a sensor the scenario faults (a dead gauge reads 0
+    and passes any bound on its vibration): the criterion judges the fault too."""
+    out = []
+    for c in scenario.criteria:
+        faults = [d for d in scenario.disturbances
+                  if d["type"] == "sensor_fault" and d["sensor"] == c.sensor and d["time"] < scenario.duration]
+        if faults:
+            what = ", ".join(f"{d['mode']} from t = {d['time']:g} s" for d in faults)
+            out.append(f"criterion {c.key} judges the readings of {c.sensor}, which the scenario "
+                       f"faults ({what}): what it measured from then on is the fault's")
+    return out
+
+
 def judge(scenario, run, mech, measured=True):
     """``(values, results)``: :func:`measure`, then :func:`~flexmech_ros.bench.metrics.evaluate`,
     and last the criterion every run has, ``plant_faults == 0``: a fault the plant latched

@@ -167,16 +167,21 @@ def check_scenario(scenario, p, mech=None):
     faults on sensors of the plant, and its criteria's points on links and sensors of the kind
     their quantity needs (a strain on a gauge, an acceleration on an accelerometer). Raises
     :class:`ConfigurationError` naming the scenario and what is wrong; returns ``mech``."""
+    from ..core.plant import check_several_coordinates
     from ..core.sensors import SensorSuite
     from ..parameters import _rig_file
     from .judge import link_of_point
     from .player import check_sensor_faults, motor_setpoints
 
     mech = scenario_mechanism(p) if mech is None else mech
+    try:
+        rig = _rig_file(p["sensors"], "sensors")
+        check_several_coordinates(mech, p["model"], p["initial_q"], rig, _rig_file(p["drive"], "drive"))
+        sensors = None if rig is None else SensorSuite.from_yaml(rig, mech, p["physics_dt"], compiled=False)
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"scenario {scenario.name!r}: {exc}") from None
     motor_setpoints(scenario, mech)
     scenario.disturbance_torque(0.0, inputs=mech.input_names)
-    rig = _rig_file(p["sensors"], "sensors")
-    sensors = None if rig is None else SensorSuite.from_yaml(rig, mech, p["physics_dt"], compiled=False)
     check_sensor_faults(scenario, sensors)
     kinds = {"strain": ("a strain gauge", [] if sensors is None else sensors.gauges),
              "acceleration": ("an accelerometer", [] if sensors is None else sensors.accelerometers)}
@@ -194,6 +199,17 @@ def check_scenario(scenario, p, mech=None):
                 raise ConfigurationError(f"{where}: {c.sensor!r} is not {kind} of the plant "
                                          f"({kind.split(' ', 1)[1]}s: {', '.join(names) or 'none'})")
     return mech
+
+
+def parameters_gauge_units(p, mech):
+    """The gauges' units (:func:`~.judge.gauge_units`) of the plant of checked parameters
+    ``p`` (its ``sensors``) on ``mech``."""
+    from ..core.sensors import SensorSuite
+    from ..parameters import _rig_file
+
+    path = _rig_file(p["sensors"], "sensors")
+    return {} if path is None else gauge_units(
+        SensorSuite.from_yaml(path, mech, p["physics_dt"], compiled=False))
 
 
 def _relative(spec, scenario):

@@ -49,6 +49,9 @@ class Report:
     def summary(self):
         """The one-screen verdict."""
         lines = [f"scenario {self.scenario} ({self.mode}), controller: {self.controller}"]
+        if self.info.get("out_dir"):
+            lines.append(f"files: {self.info['out_dir']} (report.md, report.json, report.png, "
+                         "junit.xml, the bag run/, the processes' logs)")
         width = max(len(r.name) for r in self.results)
         for r in self.results:
             lines.append(f"  {'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  {_valued(r):>12} "
@@ -110,7 +113,12 @@ def _fmt(v, name=""):
 
 
 def _valued(r):
-    return _fmt(r.value, r.name)
+    """A result's value as shown: with the digits that set it apart from its bound when it
+    failed but reads as the bound (the five-bar's tracking error 0.05000000002 rad failed <= 0.05)."""
+    text = _fmt(r.value, r.name)
+    if not r.passed and text in r.judged.split():
+        text = f"{r.value:.10g}"
+    return text
 
 
 def _shown_unit(r):

@@ -41,7 +41,8 @@ import numpy as np
 from ..core.errors import ConfigurationError, FlexmechError
 from ..parameters import PLANT_PARAMETERS, check_parameters, check_plant_parameters
 from .metrics import METRICS
-from .offline import check_scenario, controller_class, run_offline, scenario_parameters, scenario_plant
+from .offline import (check_scenario, controller_class, parameters_gauge_units, run_offline,
+                      scenario_mechanism, scenario_parameters, scenario_plant)
 from .scenario import Scenario, load_scenario
 
 __all__ = ["DEFAULT_CONTROLLER", "OFFLINE_PARAMETERS", "RunSpec", "Sweep", "SweepError",
@@ -741,6 +742,11 @@ def _plots(result, out_dir):
 
     crit = {c.key: c for c in result.sweep.scenario.criteria}
     rows, out = result.rows, []
+    try:                                      # a gauge's: strain or a bridge's volts
+        p = scenario_parameters(result.sweep.scenario, result.sweep.split(result.sweep.fixed)[1])
+        gauges = parameters_gauge_units(p, scenario_mechanism(p))
+    except FlexmechError:
+        gauges = {}
     for name, values in result.sweep.grid.items():
         numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
         x = [r[name] if numeric else values.index(r[name]) for r in rows]
@@ -757,7 +763,7 @@ def _plots(result, out_dir):
             n_nan = int(np.count_nonzero(~np.isfinite(y)))
             nan = f" ({n_nan} runs NaN: not shown)" if n_nan else ""
             ax.set_title(f"{key} {bound}{nan}", fontsize=8)
-            ax.set_ylabel(f"[{_unit(c)}]", fontsize=8)
+            ax.set_ylabel(f"[{_unit(c, gauges)}]", fontsize=8)
             ax.tick_params(labelsize=7)
         if not numeric:
             axes[-1].set_xticks(range(len(values)), [_text(v) for v in values])
@@ -771,10 +777,13 @@ def _plots(result, out_dir):
     return out
 
 
-def _unit(c):
-    """The unit of a criterion's value (None: the judge's own, a count)."""
+def _unit(c, gauges):
+    """The unit of a criterion's value (None: the judge's own, a count); ``gauges``: the
+    gauges' units by name."""
     if c is None:
         return "-"
+    if c.quantity == "strain":
+        return gauges.get(c.sensor, "- or V")
     return {"displacement": "m", "acceleration": "m/s^2"}.get(c.quantity, METRICS[c.metric].unit)
 
 

@@ -80,8 +80,8 @@ def cmd_test_controller(args):
             write_error_report(args.out, load_scenario(args.scenario).name, args.controller, exc)
         raise
     print(report.summary())
-    print(f"report: {args.out}/report.md, report.json, report.png, junit.xml; overhead "
-          f"{report.info['overhead_s']:.1f} s beyond the run's {report.info['run_wall_time_s']:.1f} s")
+    print(f"overhead {report.info['overhead_s']:.1f} s beyond the run's "
+          f"{report.info['run_wall_time_s']:.1f} s")
     if report.invalid:
         raise CliError(f"the run is invalid: {report.invalid}")
     if not report.passed:

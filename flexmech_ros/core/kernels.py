@@ -489,7 +489,7 @@ def accel_truth(r, u, bdd, bd, dofs, weights, gravity_local, out):
 SENSE_REFILL, SENSE_FULL, SENSE_NO_CELL, SENSE_NONFINITE = -1, -2, -3, -4
 #: Columns of the group table ``gi`` (G, 14): kind, steps per sample, steps of delay, first
 #: channel row, channels, width, first noise column, counting encoders; then the state:
-#: noise rows drawn, queue head and length, a value released since the reset, samples since
+#: noise rows drawn, queue head and length, a value sampled since the reset, samples since
 #: the reset (encoders), a fault set.
 (G_KIND, G_EVERY, G_LAG, G_C0, G_N, G_WIDTH, G_NOISE, G_COUNTED, G_DRAWN, G_HEAD, G_COUNT,
  G_LAST, G_I, G_FAULTED) = range(14)
@@ -497,7 +497,7 @@ SENSE_REFILL, SENSE_FULL, SENSE_NO_CELL, SENSE_NONFINITE = -1, -2, -3, -4
 #: fault mode, velocity window (encoders).
 C_TRUTH, C_MODE, C_WINDOW = range(3)
 #: Rows of the channel floats ``cf`` (N, 7, 3): bias, sigma, quantization, fault offset, last
-#: released value, the sample being taken, ``(angle0, resolution, window time)`` (encoders).
+#: sampled value (its faults applied), the sample being taken, ``(angle0, resolution, window time)`` (encoders).
 F_BIAS, F_SIGMA, F_QUANT, F_OFFSET, F_LAST, F_SAMPLE, F_ENC = range(7)
 _F_DEAD, _F_STUCK = 1, 2          # as sampling.FAULTS
 
@@ -658,10 +658,23 @@ def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, ou
             for j in range(w):
                 if not math.isfinite(cf[c, F_SAMPLE, j]):
                     return SENSE_NONFINITE - g
+        # the faults act on what is sampled from their instant on (a sample still in the
+        # transport delay when one is set was taken before it)
+        faulted, has_last = gi[g, G_FAULTED] != 0, gi[g, G_LAST] != 0
         slot = (gi[g, G_HEAD] + gi[g, G_COUNT]) % n_slots
         for c in range(c0, c0 + n):
+            mode = ci[c, C_MODE]
             for j in range(w):
-                fval[slot, c, j] = cf[c, F_SAMPLE, j]
+                v = cf[c, F_SAMPLE, j]
+                if faulted:
+                    v = v + cf[c, F_OFFSET, j]
+                    if mode == _F_DEAD:
+                        v = 0.0
+                    elif mode == _F_STUCK and has_last:
+                        v = cf[c, F_LAST, j]
+                cf[c, F_LAST, j] = v
+                fval[slot, c, j] = v
+        gi[g, G_LAST] = 1
         fstep[slot, g] = k
         gi[g, G_COUNT] += 1
     n_rec = 0
@@ -677,22 +690,11 @@ def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, ou
             break
         g = best
         h, c0, n, w = gi[g, G_HEAD], gi[g, G_C0], gi[g, G_N], gi[g, G_WIDTH]
-        faulted, has_last = gi[g, G_FAULTED] != 0, gi[g, G_LAST] != 0
         recs[n_rec, 0], recs[n_rec, 1], recs[n_rec, 2], recs[n_rec, 3] = bs, gi[g, G_KIND], g, o
         for c in range(c0, c0 + n):
-            mode = ci[c, C_MODE]
             for j in range(w):
-                v = fval[h, c, j]
-                if faulted:
-                    v = v + cf[c, F_OFFSET, j]
-                    if mode == _F_DEAD:
-                        v = 0.0
-                    elif mode == _F_STUCK and has_last:
-                        v = cf[c, F_LAST, j]
-                cf[c, F_LAST, j] = v
-                out[o] = v
+                out[o] = fval[h, c, j]
                 o += 1
-        gi[g, G_LAST] = 1
         n_rec += 1
         gi[g, G_HEAD] = (h + 1) % n_slots
         gi[g, G_COUNT] -= 1

@@ -344,8 +344,7 @@ class Plant:
         #: Several free coordinates: no chart atlas, no table: the exact step (its terms and
         #: modes at every step, compiled).
         self._several = mech.n_q != 1
-        if self._several:
-            _several_coordinates(mech, model_kind, initial_q, sensors, drive)
+        check_several_coordinates(mech, model_kind, initial_q, sensors, drive)
         q0 = mech.reference_q.copy() if self._several else np.array([float(initial_q)])
         if zeta > 0:
             alpha, beta = rayleigh_for_damping(mech, q0, zeta)
@@ -1057,8 +1056,11 @@ class Plant:
                 "u": U, "ud": Ud, "r": r, "b": b}
 
 
-def _several_coordinates(mech, model_kind, initial_q, sensors, drive):
-    """What the plant of a mechanism with several free coordinates does not take, refused."""
+def check_several_coordinates(mech, model_kind, initial_q, sensors, drive):
+    """What the plant of a mechanism with several free coordinates does not take, refused
+    (:class:`ConfigurationError`); nothing for one coordinate."""
+    if mech.n_q == 1:
+        return
     what = None
     if model_kind != "nonlinear":
         what = "the linear model (`flexmech linearize` gives it)"

@@ -197,10 +197,12 @@ class ChannelGroup:
         self.offset[i], self.sigma[i] = offset, self.noise[i] * scale
         self.faulted = bool(self.mode.any())
 
-    def release(self, v):
-        """The values the channels report for their samples ``v``, under their faults.
+    def fault(self, v):
+        """The values the channels report for their samples ``v`` just taken, under their
+        faults: a fault acts on the samples taken from its instant on (one set while a sample
+        is in the transport delay leaves that sample as it was taken).
 
-        ``dead`` reads 0, ``stuck`` holds the last released value, ``offset`` adds its value;
+        ``dead`` reads 0, ``stuck`` holds the last sample's value, ``offset`` adds its value;
         ``noisy`` scaled the noise when sampling.
         """
         if self.faulted:

@@ -581,13 +581,15 @@ class SensorSuite:
         self._pending, self._step, self._ready = [], None, True
 
     def set_fault(self, sensor_name, mode, value=None):
-        """Inject a fault into a sensor, from its next sample (``noisy``) or release on.
+        """Inject a fault into a sensor, from its next sample on (the samples already taken,
+        waiting out their transport delay, are released as they were taken: a sensor's
+        wire breaking does not change what its converter had sampled before).
 
         Parameters
         ----------
         sensor_name : str
         mode : {'dead', 'stuck', 'offset', 'noisy'} or None
-            ``'dead'`` reads 0, ``'stuck'`` holds the last released value, ``'offset'`` adds
+            ``'dead'`` reads 0, ``'stuck'`` holds its last sample's value, ``'offset'`` adds
             ``value`` (a number or one per component it acts on: the encoder's position, the
             gauge's value, the accelerometer's ``a_x, a_y``), ``'noisy'`` multiplies the
             noise by ``value`` >= 0; None clears the fault.
@@ -641,14 +643,14 @@ class SensorSuite:
             if not g.finite(v):
                 raise NonFiniteError(f"{KINDS[g.kind]} at t = {t:g} s: non-finite readings "
                                      f"{v.tolist()} from kin {sorted(arrays)}")
-            heapq.heappush(self._pending, (k + g.lag, k, g.kind, gi, v))
+            heapq.heappush(self._pending, (k + g.lag, k, g.kind, gi, g.fault(v)))
         due = []
         while self._pending and self._pending[0][0] <= k:
             due.append(heapq.heappop(self._pending))
         due.sort(key=lambda item: item[1:4])
         return [r for (step, kind), items in itertools.groupby(due, key=lambda it: it[1:3])
                 for r in self._readings(step * self.dt, kind, [
-                    (self._groups[gi], self._groups[gi].release(v)) for *_, gi, v in items])]
+                    (self._groups[gi], v) for *_, gi, v in items])]
 
     def sense(self, t, jet, joint_position, joint_velocity, x, tau, disturbance, table):
         """:meth:`update` from a plant's state, in one compiled call
