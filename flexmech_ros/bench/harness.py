@@ -24,6 +24,7 @@ import os
 import shlex
 import shutil
 import subprocess
+import threading
 import time
 
 from ..core.errors import ConfigurationError
@@ -136,7 +137,11 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         # its publisher (this probe then matches the plant's topics before its first step: the
         # plant waits for a subscriber on each, the recorder's may be the first, and a plant
         # started with the others ran a whole lockstep run before this probe heard it); the
-        # plant's first step waits for the recorder's subscriptions (its start_wait)
+        # plant's first step waits for the recorder's subscriptions (its start_wait). A plant
+        # started with the others and held by a gate until the recorder reported every
+        # publisher matched (session 16, 2 s less overhead) lost a run's first 30 commands: a
+        # subscription matches a publisher before the publisher matches it, and what it
+        # publishes meanwhile does not reach the recorder; the plant's build covers that here
         rec = group.start("recorder_node", {"output": os.path.abspath(bag)})
         ctrl = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True)
@@ -158,6 +163,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
                                   f"{', '.join(probe.unrecorded_publishers())} "
                                   f"{start_timeout:g} s after the controller's start: the bag may miss their "
                                   f"first messages")
+        say(f"the controller publishes ({time.monotonic() - t_ctrl:.1f} s after the recorder's "
+            "subscriptions); starting the plant")
         plant = group.start("plant_node", plant_params)
         # the plant's build is not the start timeout's: a first start after an install compiles
         # its kernels (a minute; more on a loaded machine, where a CI run's plant took longer)
@@ -209,6 +216,8 @@ def run_controller(scenario_path, controller, out_dir, *, lockstep=False, domain
         say(f"t = {probe.sim_time:6.2f} / {scenario.duration:g} s simulated, done: {sim_run:.2f} s of it "
             f"in {t_run:.1f} s of wall time, {sim_run / t_run:.2f}x real time (from t = {sim0:.2f} s, when "
             "this harness first heard the plant)")
+        # the plot's matplotlib imported (0.8 s) while the processes stop (1.5-2 s of waiting)
+        threading.Thread(target=_import_plotting, daemon=True).start()
         _stop(ctrl)
         plant_code = plant.stop()
         time.sleep(0.3)
@@ -362,6 +371,16 @@ def _trim(run, duration):
                                         for k, (t, v) in run.sensors.items()})
 
 
+def _import_plotting():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot  # noqa: F401
+    except ImportError:                   # no plot then (report.png is optional)
+        pass
+
+
 def _stop(proc, timeout=10.0):
     import signal
 
@@ -407,8 +426,6 @@ class _Probe:
         self.recorder_matched = None           # topic -> publishers the recorder has matched
 
     def __enter__(self):
-        import threading
-
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from diagnostic_msgs.msg import DiagnosticArray
