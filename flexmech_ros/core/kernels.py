@@ -497,7 +497,8 @@ SENSE_REFILL, SENSE_FULL, SENSE_NO_CELL, SENSE_NONFINITE = -1, -2, -3, -4
 #: fault mode, velocity window (encoders).
 C_TRUTH, C_MODE, C_WINDOW = range(3)
 #: Rows of the channel floats ``cf`` (N, 7, 3): bias, sigma, quantization, fault offset, last
-#: sampled value (its faults applied), the sample being taken, ``(angle0, resolution, window time)`` (encoders).
+#: sampled value (its faults applied), the sample being taken, ``(angle0, resolution, window
+#: time)`` (encoders).
 F_BIAS, F_SIGMA, F_QUANT, F_OFFSET, F_LAST, F_SAMPLE, F_ENC = range(7)
 _F_DEAD, _F_STUCK = 1, 2          # as sampling.FAULTS
 
