@@ -197,6 +197,9 @@ def check_plant_parameters(p):
     if p["max_lag"] < p["max_burst"] * dt:
         raise ConfigurationError(f"parameter max_lag = {p['max_lag']:g} s rejected: it must be at least "
                             f"max_burst steps ({p['max_burst'] * dt:g} s)")
+    if p["command_timeout"] < dt:             # no command could keep the torque on (an outside trial)
+        raise ConfigurationError(f"parameter command_timeout = {p['command_timeout']:g} s rejected: it must "
+                                 f"be at least one physics step (physics_dt = {dt:g} s)")
     if p["real_time_factor"] != 1.0 and not p["publish_clock"]:
         raise ConfigurationError(f"parameter real_time_factor = {p['real_time_factor']:g} rejected: "
                             "it can differ from 1 only with publish_clock:=true")

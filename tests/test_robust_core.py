@@ -203,3 +203,32 @@ def test_charts_built_by_worker_processes_equal_a_serial_build(tmp_path, monkeyp
             tb.build()
             for x, y in zip(ta._stores, tb._stores):
                 np.testing.assert_array_equal(x, y)
+
+
+def test_a_rigid_retry_that_leaves_the_charts_tables_halts_the_four_bar():
+    # an outside trial: the four-bar at speed near its crank's toggle under random 2 N m torques
+    # met a step whose predictor and rigid retries left the tables of every chart they tried
+    # (OutOfRangeError), a latched fault; the linkage now halts there and moves on
+    from flexmech_ros.core.errors import OutOfRangeError
+
+    plant = Plant(command_timeout=1e3)
+    plant.command([0.5])
+    for _ in range(300):
+        plant.step()
+    real, calls = plant.sim.step, []
+
+    def leaves_the_tables(v, h=None):
+        calls.append(h)
+        raise OutOfRangeError("q = 2.6200 rad is outside the term table of this chart (for the test)")
+
+    plant.sim.step = leaves_the_tables
+    plant.step()
+    plant.sim.step = real
+    assert plant.error is None and plant.status == "running", plant.error
+    assert calls == [None, None, pytest.approx(plant.dt / 4)], calls   # the step, rigid, in parts
+    assert "reached the end of the linkage's range (q = 2.6200 rad is outside" in plant.model_limit
+    m = plant._chart_model()
+    assert np.all(plant.sim.x[:m.n] == 0.0) and np.all(plant.sim.x[m.n:m.n + m.n_u] == 0.0), "halted"
+    for _ in range(200):                     # and on: the torque moves it again
+        plant.step()
+    assert plant.error is None and abs(plant.qd) > 0.1, plant.qd

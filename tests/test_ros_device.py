@@ -110,6 +110,9 @@ def test_typed_parameters_with_ranges_at_runtime_and_startup(env, probe):
         assert not res.successful and "marker_rate" in res.reason
         res = probe.set_parameters("plant_node", physics_dt=0.002)[0]
         assert not res.successful and "read-only" in res.reason.lower()
+        # a watchdog no command could satisfy (an outside trial's 1e-9 s tripped it 129 times in 4 s)
+        res = probe.set_parameters("plant_node", command_timeout=1e-9)[0]
+        assert not res.successful and "at least one physics step" in res.reason, res.reason
         assert probe.set_parameters("plant_node", use_sim_time=True)[0].successful
         n = len(diag)
         assert probe.wait_for(lambda: len(diag) > n + 5, 5), "diagnostics go on with use_sim_time"

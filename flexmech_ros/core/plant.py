@@ -34,8 +34,10 @@ then goes on as the machine would, with what the model cannot follow taken out a
   that state's rigid motion would leave the range within the step (the ERLS velocities grow
   without bound on the way), halts it where the step began, its rates and elastic state
   zeroed: a locked linkage's impact, inelastic. The next steps move it on, or hold it there
-  while its motors push on. A step that diverges from the rigid state within the range (a
-  torque far beyond the linkage's: its rates past any bound) is a fault.
+  while its motors push on. So does a rigid retry that leaves the charts' tables even in parts
+  (a four-bar at speed near its crank's toggle, where the charts change). A step that
+  diverges from the rigid state within the range (a torque far beyond the linkage's: its
+  rates past any bound) is a fault.
 
 On the paper's path neither happens (tested: E1's pulse, the PID's step and its hold against
 gravity, the loop-growth study, the four-bar's crank saturated against a rocker stop). The
@@ -50,8 +52,8 @@ import numpy as np
 from . import kernels
 from .drive import Drives
 from .dynamics import FlexibleModel
-from .errors import (AssemblyError, ConfigurationError, FlexmechError, IntegrationError, SingularERLSError,
-                     require_positive)
+from .errors import (AssemblyError, ConfigurationError, FlexmechError, IntegrationError, OutOfRangeError,
+                     SingularERLSError, require_positive)
 from .integration import ExponentialIntegrator
 from .systems import LinearSystem, NonlinearSystem
 from .linearization import linearize, static_equilibrium
@@ -704,6 +706,11 @@ class Plant:
                     at_limit = str(exc)
                     if self.atlas is None:    # no chart to change to between parts: not in parts
                         break
+                elif isinstance(exc, OutOfRangeError) and self.atlas is not None and parts == retries[-1]:
+                    # the rigid motion leaves the charts' tables even in parts: the end of what
+                    # the model tabulates (an outside trial's four-bar at speed near its crank's
+                    # toggle under random 2 N m torques; a latched fault before)
+                    at_limit = str(exc)
         if at_limit:            # the end of the linkage's range: it halts there (module notes)
             rigid[:self._chart_model().n] = 0.0
             self.sim.set_state(rigid, chart=chart_before)
