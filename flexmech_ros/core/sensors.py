@@ -728,7 +728,7 @@ class SensorSuite:
         (:meth:`readings`, :meth:`items`), or None (nothing)."""
         self._step = k
         self._next = self._misc.item(0)
-        return _new(Released, (self._recs[:status].tolist(), out)) if status else None
+        return self._release(status, out) if status else None
 
     def _release(self, n, out):
         """The :class:`Released` of the ``n`` records of the last compiled step, values ``out``."""
@@ -795,23 +795,16 @@ class SensorSuite:
         if isinstance(released, Reading):
             return [_item(released)]
         recs, out = released
-        values, dt = out.tolist(), self.dt
+        values, dt, emit = out.tolist(), self.dt, self._emit
         if self._one_per_kind:            # a record is a run
-            emit = self._emit
             return [(kind, s * dt, names, values[at + a:at + b])
                     for s, _, j, at in recs for kind, names, a, b in emit[j]]
-        builders, items = self._builders, []
-        for s, kind, j, at, several in _runs(recs):
+        items = []
+        for s, _, j, at, several in _runs(recs):
             if several:                   # groups of several rates met: one Reading
                 items += [_item(r) for r in self.readings(Released(several, out))]
-            elif kind == 2:
-                stamp = s * dt
-                for names, gyro in builders[j]:
-                    items.append(("accel", stamp, names, values[at:at + 3 if gyro else at + 2]))
-                    at += 3
             else:
-                names, m = builders[j]
-                items.append((KINDS[kind], s * dt, names, values[at:at + (2 * m if kind == 0 else m)]))
+                items += [(kind, s * dt, names, values[at + a:at + b]) for kind, names, a, b in emit[j]]
         return items
 
     def readings(self, released):
