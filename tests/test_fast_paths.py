@@ -232,11 +232,12 @@ MIXED = {"encoders": [{"joint": "crank_joint", "counts_per_rev": 4096, "velocity
                              "quantization": 0.01}]}
 
 
-def _drive_plant(plant, steps, events=None, take="take_readings"):
-    """Step ``plant`` under a torque that flips every 0.1 s (and ``events[k](plant)``): its
-    readings, in order (``take``: the plant's method that takes them)."""
-    out, taken = [], getattr(plant, take)
-    for k in range(steps):
+def _drive_plant(plant, steps, events=None, take="take_readings", start=0):
+    """Step ``plant`` under a torque that flips every 0.1 s (and ``events[k](plant)``), steps
+    ``start`` to ``start + steps``: its readings, in order (``take``: the plant's method that
+    takes them at every step; None: none taken)."""
+    out, taken = [], getattr(plant, take) if take else list
+    for k in range(start, start + steps):
         if k % 100 == 0:
             plant.command([0.1 if (k // 100) % 2 == 0 else -0.1])
         if events and k in events:
@@ -306,7 +307,7 @@ def test_the_nodes_unpacked_readings_equal_the_readings(config):
 def _not_read(*args):
     """:meth:`SensorSuite.read_sense` declining (the plant then reads with numpy and samples at
     the step's end, :meth:`Plant._sense`)."""
-    return kernels.SENSE_NO_CELL, None
+    return kernels.SENSE_NO_CELL
 
 
 def test_a_step_read_again_samples_its_last_state_once(monkeypatch):
@@ -393,8 +394,8 @@ def test_a_sensor_that_does_not_sample_makes_no_call_and_needs_no_accelerations(
     plant = Plant(command_timeout=1e3, sensors=config)
     real = kernels.read_sense
 
-    def spy(*a):                          # a[12]: the step; misc[0]: the next one to sample at
-        if a[12] >= plant.sensors._misc[0]:
+    def spy(*a):                          # a[12]: the step; sense_next: the next one to sample at
+        if a[12] >= kernels.sense_next(a[12], plant.sensors._ibuf):
             calls.append(a[12])
         return real(*a)
 
@@ -406,7 +407,7 @@ def test_a_sensor_that_does_not_sample_makes_no_call_and_needs_no_accelerations(
                                                              "rate": 500.0}]},
                         plant.mech, plant.dt)
     suite.reset(plant.kinematics(accelerations=True))
-    state = (plant._jet, plant._pos, plant._vel, plant.x, plant.tau, plant.disturbance, None)
+    state = (plant._jet, plant._pos, plant._vel, plant.x, plant._inputs(), None)
     # without a table: the steps where the IMU samples need the kinematics, the others not
     assert suite.sense(1 * plant.dt, *state) == []
     assert suite.sense(2 * plant.dt, *state) is None and suite._step == 1, "nothing changed"
@@ -450,3 +451,27 @@ def test_compiled_terms_and_kinematics_equal_numpy(config, overrides):
         v = rng.normal(size=mech.n_in + mech.n_stops)
         want = numpy_model.rhs(x, v)
         assert np.abs(compiled_model.rhs(x, v) - want).max() <= 1e-11 * np.abs(want).max()
+
+
+@pytest.mark.parametrize("config", [RIG, MIXED], ids=["rig", "mixed rates and delays"])
+def test_readings_taken_once_after_many_steps_equal_those_taken_at_every_step(config):
+    # a compiled suite keeps what it releases in its buffers until taken; steps that may not fit
+    # in what is left of them take them aside first (every 16 steps or so on the rig): taken
+    # once after 700 steps (through faults, a reset, a pause and a refill of the noise), or
+    # every 7 steps, they are the readings taken at every step (a restart drops what was not
+    # taken: none here)
+    events = _events(("crank_joint", "coupler_mid_gauge", "rocker_mid_gauge", "coupler_imu") if config == RIG
+                     else ("rocker_enc", "g2", "g3", "coupler_accel0"))
+    del events[450]
+    every = _drive_plant(Plant(command_timeout=1e3, sensors=config, seed=3), 700, events)
+    once = Plant(command_timeout=1e3, sensors=config, seed=3)
+    _drive_plant(once, 700, events, take=None)
+    sometimes = Plant(command_timeout=1e3, sensors=config, seed=3)
+    items = []
+    for k in range(0, 700, 7):
+        _drive_plant(sometimes, 7, events, take=None, start=k)
+        items += sometimes.take_released()
+    from flexmech_ros.core.sensors import _item
+    assert len(every) > 1000
+    _readings_equal(once.take_readings(), every, exact=True)
+    assert items == [_item(r) for r in every]

@@ -104,7 +104,9 @@ class Drives:
         self.compiled = not self.ideal and kernels.available("drive")
         self._params_array = np.column_stack([
             self.k_t, self.i_max, self._mean, self._decay, self.viscous, self.coulomb,
-            self._delay_each, np.full(len(self.names), h)])
+            self._delay_each, np.full(len(self.names), h), np.zeros(len(self.names))])
+        #: The delay line's rows, then the currents (:func:`~.kernels.drive_step`).
+        self._state = np.zeros((self.delay_steps + 2, len(self.names)))
         self._no_dofs = np.zeros(0, dtype=np.int64)
         self.reset()
 
@@ -115,8 +117,7 @@ class Drives:
         self._motor = np.zeros(n)
         self._friction = np.zeros(n)
         self._line = [[0.0] * n for _ in range(self.delay_steps + 1)]
-        self._line_array = np.zeros((self.delay_steps + 1, n))
-        self._current_array = np.zeros(n)
+        self._state[:] = 0.0
         self._k = 0
         # per input, as floats: a drive's step is a few scalar operations (numpy calls on
         # arrays of one or two inputs would cost more than the arithmetic)
@@ -126,7 +127,7 @@ class Drives:
     @property
     def current(self):
         """Motor current of each drive at the end of the last step [A], shape (n_in,)."""
-        return self._current_array.copy() if self.compiled else np.array(self._current)
+        return self._state[-1].copy() if self.compiled else np.array(self._current)
 
     @property
     def motor_torque(self):
@@ -191,10 +192,28 @@ class Drives:
             return self.step(command, [rates[d] + 0.0 for d in dofs], inertia)
         return self._compiled_step(command, rates, dofs, inertia)
 
+    def stepper(self, dofs, inertia):
+        """:meth:`step_nodal` with its ``dofs`` and ``inertia`` bound, as a function of
+        ``(command, rates)`` (a plant's step: its compiled call made with the arguments
+        prepared once)."""
+        if self.ideal or not self.compiled:
+            return lambda command, rates: self.step_nodal(command, rates, dofs, inertia)
+        kernel, params, state, n = kernels.drive_step, self._params_array.copy(), self._state, len(self.names)
+        params[:, kernels.D_INERTIA] = inertia
+
+        def step(command, rates):
+            out = np.empty((3, n))
+            kernel(command, rates, dofs, params, state, self._k, out)
+            self._k += 1
+            self._motor, self._friction = out[1], out[2]
+            return out[0]
+        return step
+
     def _compiled_step(self, command, rate, dofs, inertia):
+        params = self._params_array
+        params[:, kernels.D_INERTIA] = inertia
         out = np.empty((3, len(self.names)))
-        kernels.drive_step(command, rate, dofs, inertia, self._params_array, self._line_array,
-                           self._k, self._current_array, out)
+        kernels.drive_step(command, rate, dofs, params, self._state, self._k, out)
         self._k += 1
         self._motor, self._friction = out[1], out[2]
         return out[0]

@@ -434,59 +434,19 @@ def state_derivative(x, v, values, slopes, filled, grid, dims, out):
     return OK
 
 
-@_jit
-def _direction(r, d):
-    """``(cos, sin)`` of the ERLS angle of the element with the DOFs ``d`` (6,)."""
-    dx = r[d[3]] - r[d[0]]
-    dy = r[d[4]] - r[d[1]]
-    h = math.hypot(dx, dy)
-    return dx / h, dy / h
-
-
-@_jit
-def strain_truth(r, u, dofs, weights, out):
-    """Every gauge's ``[cos, sin, 1] @ weights @ u_e`` into ``out`` (n_g, 1) (see
-    :meth:`SensorSuite._strain_truth`)."""
-    for i in range(dofs.shape[0]):
-        d = dofs[i]
-        c, s = _direction(r, d)
-        acc = 0.0
-        for j in range(6):
-            acc += (c * weights[i, 0, j] + s * weights[i, 1, j] + weights[i, 2, j]) * u[d[j]]
-        out[i, 0] = acc
-
-
-@_jit
-def accel_truth(r, u, bdd, bd, dofs, weights, gravity_local, out):
-    """Every accelerometer's ``[a_x, a_y, omega_z]`` into ``out`` (n_a, 3) (see
-    :meth:`SensorSuite._accel_truth`; ``weights`` (n_a, 3, 4, 18) act on
-    ``[u_e, bdd_e, bd_e]``)."""
-    for i in range(dofs.shape[0]):
-        d = dofs[i]
-        c, s = _direction(r, d)
-        q0 = q1 = q2 = q3 = 0.0
-        for j in range(18):
-            src = u if j < 6 else (bdd if j < 12 else bd)
-            e = src[d[j % 6]]
-            q0 += (c * weights[i, 0, 0, j] + s * weights[i, 1, 0, j] + weights[i, 2, 0, j]) * e
-            q1 += (c * weights[i, 0, 1, j] + s * weights[i, 1, 1, j] + weights[i, 2, 1, j]) * e
-            q2 += (c * weights[i, 0, 2, j] + s * weights[i, 1, 2, j] + weights[i, 2, 2, j]) * e
-            q3 += (c * weights[i, 0, 3, j] + s * weights[i, 1, 3, j] + weights[i, 2, 3, j]) * e
-        fx = q0 - (c * gravity_local[0, 0] + s * gravity_local[1, 0])
-        fy = q1 - (c * gravity_local[0, 1] + s * gravity_local[1, 1])
-        cw, sw = math.cos(q2), math.sin(q2)
-        out[i, 0] = cw * fx + sw * fy
-        out[i, 1] = cw * fy - sw * fx
-        out[i, 2] = q3
-
-
 # -- the sensors' step: sampling, errors, queueing and release in one call --------------------
-#: Statuses of :func:`sense_kin` and :func:`sense_state` below 0 (>= 0: the records written).
+# The tables live in one integer and one float buffer (:func:`sense_layout`), read by offset:
+# the kernels make no views of them and allocate nothing but the state derivative's, so that
+# the step's machine code stays small (a plant's step runs it between Python's bytecodes, whose
+# working set evicts it from the instruction cache every step: in the plant's loop a kernel
+# costs what its code size makes it, several times its cost in a loop of its own).
+#: Statuses of :func:`sense_kin` and :func:`sense_state` below 0 (>= 0: the records released).
 #: Before any change of state: a group due to sample has used its block of noise
 #: (:data:`SENSE_REFILL`), a group's queue is full (:data:`SENSE_FULL`), the cell of ``q`` is
-#: not filled (:data:`SENSE_NO_CELL`). ``SENSE_NONFINITE - g``: group ``g`` sampled a
-#: non-finite value (the groups before it sampled, nothing was released).
-SENSE_REFILL, SENSE_FULL, SENSE_NO_CELL, SENSE_NONFINITE = -1, -2, -3, -4
+#: not filled (:data:`SENSE_NO_CELL`), the released records may not fit in what is left of the
+#: release buffers (:data:`SENSE_SPILL`: take them). ``SENSE_NONFINITE - g``: group ``g``
+#: sampled a non-finite value (the groups before it sampled, nothing was released).
+SENSE_REFILL, SENSE_FULL, SENSE_NO_CELL, SENSE_SPILL, SENSE_NONFINITE = -1, -2, -3, -4, -5
 #: Columns of the group table ``gi`` (G, 14): kind, steps per sample, steps of delay, first
 #: channel row, channels, width, first noise column, counting encoders; then the state:
 #: noise rows drawn, queue head and length, a value sampled since the reset, samples since
@@ -501,71 +461,58 @@ C_TRUTH, C_MODE, C_WINDOW = range(3)
 #: time)`` (encoders).
 F_BIAS, F_SIGMA, F_QUANT, F_OFFSET, F_LAST, F_SAMPLE, F_ENC = range(7)
 _F_DEAD, _F_STUCK = 1, 2          # as sampling.FAULTS
+#: Entries of ``misc`` (4,): the next step to call (-1 after a reset: :func:`sense_next`), the
+#: records and the values in the release buffers, the last step sampled (-1: none since the
+#: reset).
+M_NEXT, M_NREC, M_NVAL, M_STEP = range(4)
+NEVER = 2 ** 62                   # the next step to call of a suite without sensors
 
-
-#: Entries of the header of the sensors' integer buffer (its first :data:`SENSE_HEADER`):
-#: groups, channels, gauges, accelerometers, width of the encoders' count rings, noise
-#: columns, queue slots, noise rows.
-H_GROUPS, H_CHANNELS, H_GAUGES, H_ACCELS, H_RING, H_COLS, H_SLOTS, H_BLOCK = range(8)
-SENSE_HEADER = 8
+#: The header of the sensors' integer buffer (its first :data:`SENSE_HEADER` entries): groups,
+#: channels, gauges, accelerometers, width of the encoders' count rings, noise columns, queue
+#: slots, noise rows, release records and values the buffers hold, the mechanism's nodal DOFs;
+#: then where each section of :func:`sense_layout` starts (the integers' in the integer buffer,
+#: the floats' in the float buffer).
+(H_GROUPS, H_CHANNELS, H_GAUGES, H_ACCELS, H_RING, H_COLS, H_SLOTS, H_BLOCK, H_RECORDS, H_VALUES,
+ H_NFULL) = range(11)
+(O_GI, O_MISC, O_FSTEP, O_CI, O_GDOFS, O_ADOFS, O_RECS, O_IUNDO, O_CF, O_HISTORY, O_FVAL, O_GW,
+ O_AW, O_GRAVITY, O_NOISE, O_VALUES, O_SCRATCH, O_FUNDO) = range(11, 29)
+SENSE_HEADER = 29
 
 
 def sense_layout(header):
-    """The arrays of the sensors' integer and float buffers, in order: two lists of ``(name,
-    shape)`` (the integers after the header). :func:`_sense_unpack` reads them so.
+    """The sections of the sensors' integer and float buffers, in order: two lists of ``(name,
+    shape)`` (the integers after the header), as the offsets ``O_...`` of the header name them.
 
-    Integers: the group table ``gi``, the channel table ``ci``, the gauges' and the
-    accelerometers' element DOFs, ``misc`` (the next step to call), the queues' sample steps
-    ``fstep`` (slots, groups) and the release records ``recs``. Floats: the channel floats
-    ``cf``, the encoders' count rings ``history``, the gauges' and accelerometers' weights,
-    gravity in the element frame, the noise blocks, the queues' values ``fval``. Each buffer
-    ends with its ``undo`` section: a copy of what a step changes (:func:`sense_undo`).
+    Integers: the group table ``gi``, ``misc`` (:data:`M_NEXT` ...), the queues' sample steps
+    ``fstep`` (slots, groups), the channel table ``ci``, the gauges' and the accelerometers'
+    element DOFs, the release records ``recs`` (``[step, kind, group, offset in values]``).
+    Floats: the channel floats ``cf``, the encoders' count rings ``history``, the queues' values
+    ``fval``, the gauges' and accelerometers' weights, gravity in the element frame, the noise
+    blocks, the released ``values``, a scratch of the true values (gauges, then accelerometers
+    by three) and of ``u``, ``b_ddot``. Each buffer ends with its ``undo`` section: a copy of
+    what a step changes, its first sections (:func:`sense_undo`).
     """
-    G, N, NG, NA, H, COLS, C, B = (int(v) for v in header[:SENSE_HEADER])
-    ints = [("gi", (G, 14)), ("ci", (N, 3)), ("gdofs", (NG, 6)), ("adofs", (NA, 6)),
-            ("misc", (1,)), ("fstep", (C, G)), ("recs", (C * G, 4))]
-    floats = [("cf", (N, 7, 3)), ("history", (N, H)), ("gweights", (NG, 3, 6)),
-              ("aweights", (NA, 3, 4, 18)), ("gravity", (2, 2)), ("noise", (B, COLS)),
-              ("fval", (C, N, 3))]
-    # what a step changes, kept by read_sense before it changes it (sense_undo)
-    ints.append(("int_undo", (G * 14 + 1 + C * G,)))
-    floats.append(("float_undo", (N * 21 + N * H + C * N * 3,)))
+    G, N, NG, NA, H, COLS, C, B, R, V, NF = (int(v) for v in header[:O_GI])
+    ints = [("gi", (G, 14)), ("misc", (4,)), ("fstep", (C, G)), ("ci", (N, 3)),
+            ("gdofs", (NG, 6)), ("adofs", (NA, 6)), ("recs", (R, 4)),
+            ("int_undo", (G * 14 + 4 + C * G,))]
+    floats = [("cf", (N, 7, 3)), ("history", (N, H)), ("fval", (C, N, 3)),
+              ("gweights", (NG, 3, 6)), ("aweights", (NA, 3, 4, 18)), ("gravity", (2, 2)),
+              ("noise", (B, COLS)), ("values", (V,)), ("scratch", (NG + 3 * NA + 2 * NF,)),
+              ("float_undo", (N * 21 + N * H + C * N * 3,))]
     return ints, floats
 
 
-@_jit
-def _sense_unpack(ib, fb):
-    """The arrays of :func:`sense_layout` as views of the buffers ``ib``, ``fb``."""
-    G, N, NG, NA, H, COLS, C, B = ib[0], ib[1], ib[2], ib[3], ib[4], ib[5], ib[6], ib[7]
-    o = SENSE_HEADER
-    gi = ib[o:o + G * 14].reshape((G, 14))
-    o += G * 14
-    ci = ib[o:o + N * 3].reshape((N, 3))
-    o += N * 3
-    gdofs = ib[o:o + NG * 6].reshape((NG, 6))
-    o += NG * 6
-    adofs = ib[o:o + NA * 6].reshape((NA, 6))
-    o += NA * 6
-    misc = ib[o:o + 1]
-    o += 1
-    fstep = ib[o:o + C * G].reshape((C, G))
-    o += C * G
-    recs = ib[o:o + C * G * 4].reshape((C * G, 4))
-    o = 0
-    cf = fb[o:o + N * 21].reshape((N, 7, 3))
-    o += N * 21
-    history = fb[o:o + N * H].reshape((N, H))
-    o += N * H
-    gw = fb[o:o + NG * 18].reshape((NG, 3, 6))
-    o += NG * 18
-    aw = fb[o:o + NA * 216].reshape((NA, 3, 4, 18))
-    o += NA * 216
-    gravity = fb[o:o + 4].reshape((2, 2))
-    o += 4
-    noise = fb[o:o + B * COLS].reshape((B, COLS))
-    o += B * COLS
-    fval = fb[o:o + C * N * 3].reshape((C, N, 3))
-    return gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval
+def sense_header(sizes):
+    """The integer buffer's header from the sizes (its first entries, up to ``H_NFULL``): the
+    sizes and the offsets of :func:`sense_layout`'s sections; and the buffers' lengths."""
+    ints, floats = sense_layout(sizes)
+    starts, total = [], [SENSE_HEADER, 0]
+    for b, sections in enumerate((ints, floats)):
+        for _, shape in sections:
+            starts.append(total[b])
+            total[b] += math.prod(shape)
+    return [int(v) for v in sizes[:O_GI]] + starts, total
 
 
 @_jit
@@ -578,202 +525,253 @@ def _move(buf, i, j, n, forth):
 
 
 @_jit
-def _misc_offset(ib):
-    """Where ``misc`` starts in the sensors' integer buffer (:func:`sense_layout`)."""
-    return SENSE_HEADER + ib[0] * 14 + ib[1] * 3 + ib[2] * 6 + ib[3] * 6
-
-
-@_jit
 def sense_undo(ib, fb, save):
     """Copy what a sensors' step changes (the integers ``gi``, ``misc``, ``fstep``; the floats
     ``cf``, ``history``, ``fval``) into the buffers' ``undo`` sections (``save``), or back."""
-    G, N, NG, NA, H, COLS, C, B = ib[0], ib[1], ib[2], ib[3], ib[4], ib[5], ib[6], ib[7]
-    o_misc = _misc_offset(ib)
-    mi = o_misc + 1 + C * G + C * G * 4                 # the integers' undo section
-    a = N * 21 + N * H                                  # cf, history: the floats' start
-    fo = a + NG * 18 + NA * 216 + 4 + B * COLS          # fval
-    nv = C * N * 3
-    uf = fo + nv                                        # the floats' undo section
-    ni = G * 14
-    for i, j, n in ((SENSE_HEADER, mi, ni), (o_misc, mi + ni, 1 + C * G)):
-        _move(ib, i, j, n, save)
-    for i, j, n in ((0, uf, a), (fo, uf + a, nv)):
-        _move(fb, i, j, n, save)
+    G, N, H, C = ib[H_GROUPS], ib[H_CHANNELS], ib[H_RING], ib[H_SLOTS]
+    _move(ib, ib[O_GI], ib[O_IUNDO], G * 14 + 4 + C * G, save)
+    _move(fb, ib[O_CF], ib[O_FUNDO], N * 21 + N * H + C * N * 3, save)
 
 
 @_jit
-def _sense_check(k, gi, n_block, n_slots, need):
-    """Which kinds sample at step ``k`` into ``need`` (3,), or a status that stops the step
-    before any change: :data:`SENSE_REFILL`, :data:`SENSE_FULL`."""
-    need[0] = need[1] = need[2] = 0
-    for g in range(gi.shape[0]):
-        if k % gi[g, G_EVERY] == 0:
-            if gi[g, G_DRAWN] >= n_block:
+def sense_next(k, ib):
+    """The next step to call the sensors at; after a reset (``misc`` says -1), the first step
+    from ``k`` on at which a group samples, kept in ``misc``."""
+    m = ib[O_MISC]
+    nxt = ib[m + M_NEXT]
+    if nxt < 0:
+        nxt = NEVER
+        for g in range(ib[H_GROUPS]):
+            e = ib[ib[O_GI] + 14 * g + G_EVERY]
+            first = (k + e - 1) // e * e
+            if first < nxt:
+                nxt = first
+        ib[m + M_NEXT] = nxt
+    return nxt
+
+
+@_jit
+def _sense_check(k, ib):
+    """The kinds that sample at step ``k`` (bit ``kind`` set), or a status that stops the step
+    before any change: :data:`SENSE_REFILL`, :data:`SENSE_FULL`, :data:`SENSE_SPILL`."""
+    G, C, o = ib[H_GROUPS], ib[H_SLOTS], ib[O_GI]
+    need = 0
+    for g in range(G):
+        b = o + 14 * g
+        if k % ib[b + G_EVERY] == 0:
+            if ib[b + G_DRAWN] >= ib[H_BLOCK]:
                 return SENSE_REFILL
-            if gi[g, G_COUNT] >= n_slots:
+            if ib[b + G_COUNT] >= C:
                 return SENSE_FULL
-            need[gi[g, G_KIND]] = 1
-    return 0
+            need |= 1 << ib[b + G_KIND]
+    m = ib[O_MISC]                        # room for every queued sample released at once
+    if ib[m + M_NREC] + G * C > ib[H_RECORDS] or \
+            ib[m + M_NVAL] + C * ib[H_CHANNELS] * 3 > ib[H_VALUES]:
+        return SENSE_SPILL
+    return need
 
 
 @_jit
-def _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs, misc):
+def _direction(r, ib, d):
+    """``(cos, sin)`` of the ERLS angle of the element whose DOFs start at ``ib[d]``."""
+    dx = r[ib[d + 3]] - r[ib[d]]
+    dy = r[ib[d + 4]] - r[ib[d + 1]]
+    h = math.hypot(dx, dy)
+    return dx / h, dy / h
+
+
+@_jit
+def _strain_truth(r, u, ib, fb):
+    """Every gauge's ``[cos, sin, 1] @ weights @ u_e`` into the scratch (see
+    :meth:`SensorSuite._strain_truth`)."""
+    od, ow, ot = ib[O_GDOFS], ib[O_GW], ib[O_SCRATCH]
+    for i in range(ib[H_GAUGES]):
+        d, w = od + 6 * i, ow + 18 * i
+        c, s = _direction(r, ib, d)
+        acc = 0.0
+        for j in range(6):
+            acc += (c * fb[w + j] + s * fb[w + 6 + j] + fb[w + 12 + j]) * u[ib[d + j]]
+        fb[ot + i] = acc
+
+
+@_jit
+def _accel_truth(r, u, bdd, bd, ib, fb):
+    """Every accelerometer's ``[a_x, a_y, omega_z]`` into the scratch, after the gauges' (see
+    :meth:`SensorSuite._accel_truth`; its weights (n_a, 3, 4, 18) act on ``[u_e, bdd_e,
+    bd_e]``)."""
+    od, ow, og = ib[O_ADOFS], ib[O_AW], ib[O_GRAVITY]
+    ot = ib[O_SCRATCH] + ib[H_GAUGES]
+    for i in range(ib[H_ACCELS]):
+        d, w = od + 6 * i, ow + 216 * i
+        c, s = _direction(r, ib, d)
+        q0 = q1 = q2 = q3 = 0.0
+        for j in range(18):
+            src = u if j < 6 else (bdd if j < 12 else bd)
+            e = src[ib[d + j % 6]]
+            q0 += (c * fb[w + j] + s * fb[w + 72 + j] + fb[w + 144 + j]) * e
+            q1 += (c * fb[w + 18 + j] + s * fb[w + 90 + j] + fb[w + 162 + j]) * e
+            q2 += (c * fb[w + 36 + j] + s * fb[w + 108 + j] + fb[w + 180 + j]) * e
+            q3 += (c * fb[w + 54 + j] + s * fb[w + 126 + j] + fb[w + 198 + j]) * e
+        fx = q0 - (c * fb[og] + s * fb[og + 2])
+        fy = q1 - (c * fb[og + 1] + s * fb[og + 3])
+        cw, sw = math.cos(q2), math.sin(q2)
+        fb[ot + 3 * i] = cw * fx + sw * fy
+        fb[ot + 3 * i + 1] = cw * fy - sw * fx
+        fb[ot + 3 * i + 2] = q3
+
+
+@_jit
+def _sense_rest(k, pos, vel, ib, fb):
     """Sample the groups due at ``k`` from the true values (encoders: ``pos``, ``vel`` at their
-    joint; gauges ``gt`` (n_g, 1); accelerometers ``at`` (n_a, 3)), queue the samples, release
-    the due ones (faults applied) into ``out`` in (stamp, group) order, channel by channel,
-    one record ``(step, kind, group, first index in out)`` each in ``recs``; ``misc[0]``: the
-    next step at which a group samples or a sample is due. Returns the records, or
-    ``SENSE_NONFINITE - g``."""
-    n_slots = fval.shape[0]
-    m = history.shape[1]
-    n_groups = gi.shape[0]
-    misc[0] = 0
-    for g in range(n_groups):
-        if k % gi[g, G_EVERY] != 0:
+    joint; gauges and accelerometers: the scratch), queue the samples, release the due ones
+    (faults applied) in (stamp, group) order into the release buffers, channel by channel, one
+    record ``(step, kind, group, offset in values)`` each; ``misc``: the next step at which a
+    group samples or a sample is due, the released records and values, ``k``. Returns the
+    records released, or ``SENSE_NONFINITE - g``."""
+    G, N, H, COLS, C = ib[H_GROUPS], ib[H_CHANNELS], ib[H_RING], ib[H_COLS], ib[H_SLOTS]
+    o_gi, o_ci, o_fs, om = ib[O_GI], ib[O_CI], ib[O_FSTEP], ib[O_MISC]
+    o_cf, o_h, o_fv, o_t = ib[O_CF], ib[O_HISTORY], ib[O_FVAL], ib[O_SCRATCH]
+    o_a = o_t + ib[H_GAUGES]
+    ib[om + M_NEXT] = 0
+    ib[om + M_STEP] = k
+    for g in range(G):
+        b = o_gi + 14 * g
+        if k % ib[b + G_EVERY] != 0:
             continue
-        kind, c0, n, w = gi[g, G_KIND], gi[g, G_C0], gi[g, G_N], gi[g, G_WIDTH]
-        row, off = gi[g, G_DRAWN], gi[g, G_NOISE]
-        gi[g, G_DRAWN] = row + 1
+        kind, c0, n, w = ib[b + G_KIND], ib[b + G_C0], ib[b + G_N], ib[b + G_WIDTH]
+        row = ib[b + G_DRAWN]
+        ib[b + G_DRAWN] = row + 1
+        o_n = ib[O_NOISE] + row * COLS + ib[b + G_NOISE]
         for c in range(c0, c0 + n):
-            t = ci[c, C_TRUTH]
+            t, cb = ib[o_ci + 3 * c + C_TRUTH], o_cf + 21 * c
             for j in range(w):
                 if kind == 0:
                     tv = pos[t] if j == 0 else vel[t]
                 elif kind == 1:
-                    tv = gt[t, 0]
+                    tv = fb[o_t + t]
                 else:
-                    tv = at[t, j]
-                v = tv + cf[c, F_BIAS, j] + cf[c, F_SIGMA, j] * noise[row, off + (c - c0) * w + j]
-                q = cf[c, F_QUANT, j]
-                cf[c, F_SAMPLE, j] = q * np.rint(v / q) if q > 0.0 else v
-        if gi[g, G_COUNTED] != 0:
-            i = gi[g, G_I] + 1
-            gi[g, G_I] = i
+                    tv = fb[o_a + 3 * t + j]
+                v = tv + fb[cb + 3 * F_BIAS + j] + fb[cb + 3 * F_SIGMA + j] * fb[o_n + (c - c0) * w + j]
+                q = fb[cb + 3 * F_QUANT + j]
+                fb[cb + 3 * F_SAMPLE + j] = q * np.rint(v / q) if q > 0.0 else v
+        if ib[b + G_COUNTED] != 0:
+            i = ib[b + G_I] + 1
+            ib[b + G_I] = i
             for c in range(c0, c0 + n):
-                a0, res, span = cf[c, F_ENC, 0], cf[c, F_ENC, 1], cf[c, F_ENC, 2]
-                counts = np.floor((cf[c, F_SAMPLE, 0] - a0) / res)     # a float: NaN stays NaN
-                history[c, i % m] = counts
-                cf[c, F_SAMPLE, 0] = a0 + counts * res
-                cf[c, F_SAMPLE, 1] = (counts - history[c, (i - ci[c, C_WINDOW]) % m]) * res / span
+                cb, hb = o_cf + 21 * c, o_h + H * c
+                a0, res, span = fb[cb + 3 * F_ENC], fb[cb + 3 * F_ENC + 1], fb[cb + 3 * F_ENC + 2]
+                counts = np.floor((fb[cb + 3 * F_SAMPLE] - a0) / res)     # a float: NaN stays NaN
+                fb[hb + i % H] = counts
+                fb[cb + 3 * F_SAMPLE] = a0 + counts * res
+                fb[cb + 3 * F_SAMPLE + 1] = (counts - fb[hb + (i - ib[o_ci + 3 * c + C_WINDOW]) % H]) \
+                    * res / span
         for c in range(c0, c0 + n):
             for j in range(w):
-                if not math.isfinite(cf[c, F_SAMPLE, j]):
+                if not math.isfinite(fb[o_cf + 21 * c + 3 * F_SAMPLE + j]):
                     return SENSE_NONFINITE - g
         # the faults act on what is sampled from their instant on (a sample still in the
         # transport delay when one is set was taken before it)
-        faulted, has_last = gi[g, G_FAULTED] != 0, gi[g, G_LAST] != 0
-        slot = (gi[g, G_HEAD] + gi[g, G_COUNT]) % n_slots
+        faulted, has_last = ib[b + G_FAULTED] != 0, ib[b + G_LAST] != 0
+        slot = (ib[b + G_HEAD] + ib[b + G_COUNT]) % C
         for c in range(c0, c0 + n):
-            mode = ci[c, C_MODE]
+            mode, cb = ib[o_ci + 3 * c + C_MODE], o_cf + 21 * c
             for j in range(w):
-                v = cf[c, F_SAMPLE, j]
+                v = fb[cb + 3 * F_SAMPLE + j]
                 if faulted:
-                    v = v + cf[c, F_OFFSET, j]
+                    v = v + fb[cb + 3 * F_OFFSET + j]
                     if mode == _F_DEAD:
                         v = 0.0
                     elif mode == _F_STUCK and has_last:
-                        v = cf[c, F_LAST, j]
-                cf[c, F_LAST, j] = v
-                fval[slot, c, j] = v
-        gi[g, G_LAST] = 1
-        fstep[slot, g] = k
-        gi[g, G_COUNT] += 1
-    n_rec = 0
-    o = 0
+                        v = fb[cb + 3 * F_LAST + j]
+                fb[cb + 3 * F_LAST + j] = v
+                fb[o_fv + 3 * (slot * N + c) + j] = v
+        ib[b + G_LAST] = 1
+        ib[o_fs + slot * G + g] = k
+        ib[b + G_COUNT] += 1
+    n_rec, n_val = ib[om + M_NREC], ib[om + M_NVAL]
+    o_r, o_v = ib[O_RECS] + 4 * n_rec, ib[O_VALUES]
+    first_rec = n_rec
     while True:
         best, bs = -1, 0
-        for g in range(n_groups):
-            if gi[g, G_COUNT] > 0:
-                s = fstep[gi[g, G_HEAD], g]
-                if s + gi[g, G_LAG] <= k and (best < 0 or s < bs):
+        for g in range(G):
+            b = o_gi + 14 * g
+            if ib[b + G_COUNT] > 0:
+                s = ib[o_fs + ib[b + G_HEAD] * G + g]
+                if s + ib[b + G_LAG] <= k and (best < 0 or s < bs):
                     best, bs = g, s
         if best < 0:
             break
-        g = best
-        h, c0, n, w = gi[g, G_HEAD], gi[g, G_C0], gi[g, G_N], gi[g, G_WIDTH]
-        recs[n_rec, 0], recs[n_rec, 1], recs[n_rec, 2], recs[n_rec, 3] = bs, gi[g, G_KIND], g, o
+        g, b = best, o_gi + 14 * best
+        h, c0, n, w = ib[b + G_HEAD], ib[b + G_C0], ib[b + G_N], ib[b + G_WIDTH]
+        ib[o_r], ib[o_r + 1], ib[o_r + 2], ib[o_r + 3] = bs, ib[b + G_KIND], g, n_val
+        o_r += 4
         for c in range(c0, c0 + n):
             for j in range(w):
-                out[o] = fval[h, c, j]
-                o += 1
+                fb[o_v + n_val] = fb[o_fv + 3 * (h * N + c) + j]
+                n_val += 1
         n_rec += 1
-        gi[g, G_HEAD] = (h + 1) % n_slots
-        gi[g, G_COUNT] -= 1
+        ib[b + G_HEAD] = (h + 1) % C
+        ib[b + G_COUNT] -= 1
+    ib[om + M_NREC], ib[om + M_NVAL] = n_rec, n_val
     nxt = k + 1
     first = True
-    for g in range(n_groups):
-        e = gi[g, G_EVERY]
+    for g in range(G):
+        b = o_gi + 14 * g
+        e = ib[b + G_EVERY]
         cand = (k // e + 1) * e
-        if gi[g, G_COUNT] > 0:
-            due = fstep[gi[g, G_HEAD], g] + gi[g, G_LAG]
+        if ib[b + G_COUNT] > 0:
+            due = ib[o_fs + ib[b + G_HEAD] * G + g] + ib[b + G_LAG]
             if due < cand:
                 cand = due
         if first or cand < nxt:
             nxt, first = cand, False
-    misc[0] = nxt
-    return n_rec
+    ib[om + M_NEXT] = nxt
+    return n_rec - first_rec
 
 
 @_jit
-def sense_kin(k, r, u, bd, bdd, pos, vel, ibuf, fbuf, out):
+def sense_kin(k, r, u, bd, bdd, pos, vel, ibuf, fbuf):
     """The sensors' step ``k`` from the kinematics ``r``, ``u``, ``bd``, ``bdd``, ``pos``, ``vel``
     (see :meth:`SensorSuite.update`) and their buffers (:func:`sense_layout`): true values of
-    the kinds that sample (gauges as :func:`strain_truth`, accelerometers as
-    :func:`accel_truth`), then :func:`_sense_rest`."""
-    gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval = \
-        _sense_unpack(ibuf, fbuf)
-    need = np.zeros(3, np.int64)
-    status = _sense_check(k, gi, noise.shape[0], fval.shape[0], need)
-    if status < 0:
-        return status
-    gt = np.empty((gdofs.shape[0], 1))
-    at = np.empty((adofs.shape[0], 3))
-    if need[1] != 0:
-        strain_truth(r, u, gdofs, gw, gt)
-    if need[2] != 0:
-        accel_truth(r, u, bdd, bd, adofs, aw, gravity, at)
-    return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
-                       misc)
+    the kinds that sample, then :func:`_sense_rest`."""
+    need = _sense_check(k, ibuf)
+    if need < 0:
+        return need
+    if need & 2:
+        _strain_truth(r, u, ibuf, fbuf)
+    if need & 4:
+        _accel_truth(r, u, bdd, bd, ibuf, fbuf)
+    return _sense_rest(k, pos, vel, ibuf, fbuf)
 
 
 @_jit
-def sense_state(k, jet, pos, vel, x, tau, disturbance, values, slopes, filled, grid, dims, dofmap,
-                ibuf, fbuf, out):
+def sense_state(k, jet, pos, vel, x, v, values, slopes, filled, grid, dims, dofmap, ibuf, fbuf):
     """:func:`sense_kin` from the plant's state and its nodal kinematics ``jet`` (shape (5,
     n_full), rows ``r``, ``S``, ``dS/dq``, ``b``, ``b_dot``, as :func:`nodal_kinematics` gives
     them): ``u = b - r``, and, when an accelerometer samples, ``b_ddot = S q_ddot + dS/dq
-    q_dot^2 + P u_ddot`` from the state derivative under ``tau + disturbance``
+    q_dot^2 + P u_ddot`` from the state derivative under the model's inputs ``v``
     (:func:`state_derivative` on the term table, the arithmetic of :func:`nodal_kinematics`);
     :data:`SENSE_NO_CELL` when its cell is not filled."""
-    gi, ci, gdofs, adofs, misc, fstep, recs, cf, history, gw, aw, gravity, noise, fval = \
-        _sense_unpack(ibuf, fbuf)
-    need = np.zeros(3, np.int64)
-    status = _sense_check(k, gi, noise.shape[0], fval.shape[0], need)
-    if status < 0:
-        return status
-    nf = jet.shape[1]
-    r, bd = jet[0], jet[4]
-    gt = np.empty((gdofs.shape[0], 1))
-    at = np.empty((adofs.shape[0], 3))
-    if need[1] != 0 or need[2] != 0:
-        u = np.empty(nf)
+    need = _sense_check(k, ibuf)
+    if need < 0:
+        return need
+    if need & 6:
+        nf = jet.shape[1]
+        o = ibuf[O_SCRATCH] + ibuf[H_GAUGES] + 3 * ibuf[H_ACCELS]
+        u, r = fbuf[o:o + nf], jet[0]
         for i in range(nf):
             u[i] = jet[3, i] - r[i]
-        if need[2] != 0:
-            v = np.empty(tau.shape[0])
-            for i in range(tau.shape[0]):
-                v[i] = tau[i] + disturbance[i]
+        if need & 4:
             n = dims[4]
             x_dot = np.empty(2 * n)
             if state_derivative(x, v, values, slopes, filled, grid, dims, x_dot) != OK:
                 return SENSE_NO_CELL
-            bdd = np.empty(nf)
+            bdd = fbuf[o + nf:o + 2 * nf]
             _accelerations(jet, x[dims[5]], x_dot[dims[5]], x_dot, dofmap, bdd)
-            accel_truth(r, u, bdd, bd, adofs, aw, gravity, at)
-        if need[1] != 0:
-            strain_truth(r, u, gdofs, gw, gt)
-    return _sense_rest(k, pos, vel, gt, at, gi, ci, cf, history, noise, fval, fstep, out, recs,
-                       misc)
+            _accel_truth(r, u, bdd, jet[4], ibuf, fbuf)
+        if need & 2:
+            _strain_truth(r, u, ibuf, fbuf)
+    return _sense_rest(k, pos, vel, ibuf, fbuf)
 
 
 @_jit_exact
@@ -812,23 +810,25 @@ def read_state(x, values, slopes, filled, grid, dims, dofmap, ri, rf, fresh, jet
 
 
 @_jit
-def read_sense(x, values, slopes, filled, grid, dims, dofmap, ri, rf, fresh, jet, pv, k, tau,
-               disturbance, ibuf, fbuf, out, redo):
-    """:func:`read_state`, then the sensors' step ``k`` on what it read (:func:`sense_state`),
-    after keeping what that changes (:func:`sense_undo`; ``redo``: first put back what the last
-    call changed, the step being read again). Returns :data:`SENSE_NO_CELL` (nothing changed)
-    when the cell of ``q`` is not filled; else as :func:`sense_state`, with nothing of the
-    sensors changed on a negative status, and 0 without a call when nothing samples or is due
-    at ``k`` (``misc[0]``, the next step to call, later)."""
+def read_sense(x, values, slopes, filled, grid, dims, dofmap, ri, rf, fresh, jet, pv, k, v, ibuf,
+               fbuf, redo):
+    """:func:`read_state`, then the sensors' step ``k`` on what it read (:func:`sense_state`,
+    ``v`` the model's inputs), after keeping what that changes (:func:`sense_undo`; ``redo``:
+    first put back what the last call changed, the step being read again). Returns
+    :data:`SENSE_NO_CELL` (nothing changed) when the cell of ``q`` is not filled; else as
+    :func:`sense_state`, with nothing of the sensors changed on a negative status, and 0
+    without a call when nothing samples or is due at ``k`` (``misc``: the next step to call,
+    later)."""
     if read_state(x, values, slopes, filled, grid, dims, dofmap, ri, rf, fresh, jet, pv) != OK:
         return SENSE_NO_CELL
     if redo:
         sense_undo(ibuf, fbuf, False)
     sense_undo(ibuf, fbuf, True)
-    if k < ibuf[_misc_offset(ibuf)]:                        # misc[0]: the next step to call
+    if k < sense_next(k, ibuf):
+        ibuf[ibuf[O_MISC] + M_STEP] = k
         return 0
-    status = sense_state(k, jet, pv[0], pv[1], x, tau, disturbance, values, slopes, filled, grid,
-                         dims, dofmap, ibuf, fbuf, out)
+    status = sense_state(k, jet, pv[0], pv[1], x, v, values, slopes, filled, grid, dims, dofmap,
+                         ibuf, fbuf)
     if status < 0:
         sense_undo(ibuf, fbuf, False)
     return status
@@ -1293,40 +1293,41 @@ def exact_rhs(Minv, g, B, c, K, Gy, D, x, v, out):
 
 
 # -- the motor drives' step ------------------------------------------------------------------
-#: Columns of the drives' parameters (n_in, 8): torque constant, current limit, mean and end
+#: Columns of the drives' parameters (n_in, 9): torque constant, current limit, mean and end
 #: factors of the current's decay over a step, viscous and Coulomb friction, command delay
-#: [steps], physics step [s].
-D_KT, D_IMAX, D_MEAN, D_DECAY, D_VISCOUS, D_COULOMB, D_DELAY, D_H = range(8)
+#: [steps], physics step [s], the joint's step inertia [kg m^2].
+D_KT, D_IMAX, D_MEAN, D_DECAY, D_VISCOUS, D_COULOMB, D_DELAY, D_H, D_INERTIA = range(9)
 
 
 @_jit_exact
-def drive_step(command, rate, dofs, inertia, params, line, k, current, out):
+def drive_step(command, rate, dofs, params, state, k, out):
     """One step of every drive (see :mod:`~flexmech_ros.core.drive`): the ``command`` (n_in,)
-    into row ``k mod`` of the delay ``line``, then per input the delayed current reference,
-    the exact current loop (``current`` updated), the motor torque and the friction at the
-    joint's rate: ``rate[dofs[j]] + 0.0`` (the nodal rates and the DOF ``B`` selects), or
-    ``rate[j]`` when ``dofs`` is empty. Rows of ``out`` (3, n_in): the torque on the joints,
+    into row ``k mod`` of the delay line (the rows of ``state`` but its last, the currents),
+    then per input the delayed current reference, the exact current loop (the current
+    updated), the motor torque and the friction at the joint's rate: ``rate[dofs[j]] + 0.0``
+    (the nodal rates and the DOF ``B`` selects), or ``rate[j]`` when ``dofs`` is empty; its
+    step inertia ``params[j, D_INERTIA]``. Rows of ``out`` (3, n_in): the torque on the joints,
     the motor torques, the frictions. Python's ``min``/``max`` as comparisons, in their order."""
-    n_line = line.shape[0]
+    n_line = state.shape[0] - 1
     for j in range(command.shape[0]):
-        line[k % n_line, j] = command[j]
+        state[k % n_line, j] = command[j]
     for j in range(command.shape[0]):
         kt, i_max, mean, decay = params[j, D_KT], params[j, D_IMAX], params[j, D_MEAN], \
             params[j, D_DECAY]
         b, fc, d, h = params[j, D_VISCOUS], params[j, D_COULOMB], int(params[j, D_DELAY]), \
             params[j, D_H]
-        delayed = line[(k - d) % n_line, j] if k >= d else 0.0
+        delayed = state[(k - d) % n_line, j] if k >= d else 0.0
         i_ref = delayed / kt
         lo = -i_max
         if lo > i_ref:                     # max(i_ref, -i_max)
             i_ref = lo
         if i_max < i_ref:                  # min(., i_max)
             i_ref = i_max
-        i = current[j]
-        current[j] = i_ref + (i - i_ref) * decay
+        i = state[n_line, j]
+        state[n_line, j] = i_ref + (i - i_ref) * decay
         tau_m = kt * (i_ref + (i - i_ref) * mean)
         w = rate[dofs[j]] + 0.0 if dofs.shape[0] > 0 else rate[j]
-        stop = inertia[j] * w / h + tau_m - b * w
+        stop = params[j, D_INERTIA] * w / h + tau_m - b * w
         lo = -fc
         if lo > stop:
             stop = lo
@@ -1363,27 +1364,21 @@ def _dummy_cell():
 
 
 def _warm_sensors():
-    i8, cell = np.int64, _dummy_cell()
+    i8, cell, vec = np.int64, _dummy_cell(), np.zeros(1)
     state_derivative(np.zeros(2), np.zeros(1), *cell, np.zeros(2))
-    vec, none = np.zeros(1), np.zeros((0, 6), i8)
-    strain_truth(vec, vec, none, np.zeros((0, 3, 6)), np.zeros((0, 1)))
-    accel_truth(vec, vec, vec, vec, none, np.zeros((0, 3, 4, 18)), np.zeros((2, 2)),
-                np.zeros((0, 3)))
-    ibuf = np.zeros(SENSE_HEADER + 1, i8)         # no groups, no channels: misc only
-    ibuf[H_BLOCK] = 1
-    sense_kin(1, vec, vec, vec, vec, vec, vec, ibuf, np.zeros(4), np.zeros(0))
-    sense_state(1, np.zeros((5, 1)), vec, vec, np.zeros(2), vec, vec, *cell[:3], cell[3], cell[4],
-                np.zeros(1, i8), ibuf, np.zeros(4), np.zeros(0))
-    ibuf = np.zeros(2 * (SENSE_HEADER + 1), i8)   # with its undo section
-    ibuf[H_BLOCK] = 1
+    header, (n_int, n_float) = sense_header([0, 0, 0, 0, 1, 0, 1, 1, 0, 0, 1])   # misc only
+    ibuf, fbuf = np.zeros(n_int, i8), np.zeros(n_float)
+    ibuf[:SENSE_HEADER] = header
+    sense_next(1, ibuf)
+    sense_kin(1, vec, vec, vec, vec, vec, vec, ibuf, fbuf)
+    sense_state(1, np.zeros((5, 1)), vec, vec, np.zeros(2), vec, *cell, np.zeros(1, i8), ibuf, fbuf)
     read_sense(np.zeros(2), *cell, np.zeros(1, i8), np.zeros((1, 3), i8), np.zeros((2, 1)), True,
-               np.zeros((5, 1)), np.zeros((2, 1)), 1, vec, vec, ibuf, np.zeros(4), np.zeros(0),
-               False)
+               np.zeros((5, 1)), np.zeros((2, 1)), 1, vec, ibuf, fbuf, False)
 
 
 def _warm_drive():
     vec = np.zeros(1)
-    drive_step(vec, vec, np.zeros(0, np.int64), vec, np.ones((1, 8)), np.zeros((1, 1)), 0, vec,
+    drive_step(vec, vec, np.zeros(0, np.int64), np.ones((1, 9)), np.zeros((2, 1)), 0,
                np.zeros((3, 1)))
 
 

@@ -412,8 +412,10 @@ class Plant:
             #: The nodal DOF of each input's rate when ``B`` selects it (``B.T @ b_dot`` is then
             #: that entry, its zero positive), else None: the product.
             cols = [np.flatnonzero(self._B[:, k]) for k in range(mech.n_in)]
-            self._rate_dofs = np.array([c[0] for c in cols], dtype=np.int64) if all(
+            self._rate_dofs = dofs = np.array([c[0] for c in cols], dtype=np.int64) if all(
                 len(c) == 1 and self._B[c[0], k] == 1.0 for k, c in enumerate(cols)) else None
+            #: The drives' step from the command and the nodal rates, when ``B`` selects them.
+            self._drive_step = None if dofs is None else self.drives.stepper(dofs, self._drive_args)
         self.sensors = None
         sensor_config = _section(sensors, "sensors")
         if sensor_config:
@@ -421,14 +423,15 @@ class Plant:
 
             self.sensors = SensorSuite(sensor_config, mech, self.dt, seed=seed)
         self.seed = seed
-        #: What the sensors released in the steps so far, oldest first (Readings, and the
-        #: compiled steps' :class:`~flexmech_ros.core.sensors.Released`, unpacked when taken:
-        #: :meth:`take_readings`, :meth:`take_released`).
+        #: What the sensors released in the steps so far at a step's end, oldest first (lists
+        #: of Readings; the compiled steps' wait in the suite, older ones among them taken
+        #: aside: :meth:`take_readings`, :meth:`take_released`).
         self._released = []
         #: Within a step: its number, for the reads that sample the sensors; and the last
-        #: such read's ``(step, status, out)`` (:meth:`_read`).
+        #: such read's ``(step, status)`` (:meth:`_read`).
         self._sense_k = self._spec = None
         self.disturbance = np.zeros(mech.n_in)
+        self._inputs_of = (None, None, None)
         self.t = 0.0
         self.steps = 0
         self.reset()
@@ -450,7 +453,7 @@ class Plant:
     def set_disturbance(self, torque):
         """External torque [N m] on each input's joint (a load, a push), held until changed;
         not part of the drive's reported effort."""
-        v = np.asarray(torque, dtype=float).reshape(-1)
+        v = np.array(torque, dtype=float).reshape(-1)        # a copy: the caller's may change
         if v.shape != (self.mech.n_in,) or not np.all(np.isfinite(v)):
             raise ConfigurationError(f"disturbance must be {self.mech.n_in} finite torque(s) [N m], got {torque!r}")
         self.disturbance = v
@@ -561,6 +564,7 @@ class Plant:
             for name in self.sensors.names:
                 self.sensors.set_fault(name, None)
             self.sensors.reset(self.kinematics(), seed=self.seed if seed is None else seed)
+            self.sensors.take()           # what the last run released and no one took
 
     def pause(self):
         """Hold the mechanism where it is (velocities zeroed, the deflection kept), torque zero;
@@ -611,11 +615,10 @@ class Plant:
                 self.tau = override
             elif self.drives.ideal:
                 self.tau = self._latched
+            elif self._drive_step is not None:
+                self.tau = self._drive_step(self._latched, self._kin[1])
             else:
-                bd, dofs = self._kin[1], self._rate_dofs
-                self.tau = self.drives.step(self._latched, self._B.T @ bd, self._drive_args) \
-                    if dofs is None else self.drives.step_nodal(self._latched, bd, dofs,
-                                                                self._drive_args)
+                self.tau = self.drives.step(self._latched, self._B.T @ self._kin[1], self._drive_args)
             self._latched = self.applied_torque()
             x_before, chart_before = self.sim.x.copy(), self.sim.chart
             reason = self._integrate(x_before, chart_before)
@@ -649,15 +652,12 @@ class Plant:
                 held = True
         if self.sensors is not None:
             spec, self._spec, self._sense_k = self._spec, None, None
-            try:
-                if spec is not None and spec[0] == self.steps and spec[1] >= 0:
-                    if (released := self.sensors.commit(*spec)) is not None:   # sampled by the last read
-                        self._released.append(released)
-                else:
+            if spec is None or spec[0] != self.steps or spec[1] < 0:    # not sampled by the last read
+                try:
                     self._released.extend(self._sense())
-            except FlexmechError as exc:            # a sensor never stops the plant
-                self._fault(f"sensors: {exc}")
-                held = True
+                except FlexmechError as exc:            # a sensor never stops the plant
+                    self._fault(f"sensors: {exc}")
+                    held = True
         return not held
 
     def _integrate(self, x_before, chart_before):
@@ -847,18 +847,8 @@ class Plant:
             jet, table = np.array((r, zero, zero, b, bd)), None
         else:
             table = None if self.atlas is None else self.atlas.systems[self.sim.chart].table.kernels
-        out = self.sensors.sense(self.t, jet, self._pos, self._vel, self.sim.x, *self._sense_inputs(),
-                                 table)
+        out = self.sensors.sense(self.t, jet, self._pos, self._vel, self.sim.x, self._inputs(), table)
         return self.sensors.update(self.t, self.kinematics()) if out is None else out
-
-    def _sense_inputs(self):
-        """``(tau, disturbance)`` of the model's inputs over the last step, for the sensors'
-        accelerations: the motors', then the end stops' (the kernels add the two)."""
-        stops = self.sim.stops
-        if stops is None:                          # nothing allocated
-            return self.tau, self.disturbance
-        return (np.concatenate([self.tau, stops.torque]),
-                np.concatenate([self.disturbance, np.zeros(len(stops.torque))]))
 
     @property
     def motor_torque(self):
@@ -868,9 +858,15 @@ class Plant:
 
     def _inputs(self):
         """The model's inputs over the last step: the motors' torques and disturbances, then the
-        end stops' torques."""
-        v = self.tau + self.disturbance
-        return v if self.sim.stops is None else np.concatenate([v, self.sim.stops.torque])
+        end stops' torques (not to change: without stops the sum is kept while the torque and
+        the disturbance are the arrays it was made of, which never change)."""
+        tau, disturbance = self.tau, self.disturbance
+        if self.sim.stops is not None:
+            return np.concatenate([tau + disturbance, self.sim.stops.torque])
+        kept = self._inputs_of
+        if kept[0] is not tau or kept[1] is not disturbance:
+            kept = self._inputs_of = (tau, disturbance, tau + disturbance)
+        return kept[2]
 
     @property
     def stop_torque(self):
@@ -880,14 +876,18 @@ class Plant:
 
     def take_readings(self):
         """The sensor readings released since the last call (:class:`~flexmech_ros.core.sensors.Reading`)."""
+        if self.sensors is None:
+            return []
         out, self._released = self._released, []
-        return [r for e in out for r in self.sensors.readings(e)]
+        return [r for e in out + self.sensors.take() for r in self.sensors.readings(e)]
 
     def take_released(self):
         """:meth:`take_readings` as :meth:`SensorSuite.items <flexmech_ros.core.sensors.SensorSuite.items>`
         gives them: ``(kind, stamp, names, values)``, no Reading made (the plant node's path)."""
+        if self.sensors is None:
+            return []
         out, self._released = self._released, []
-        return [item for e in out for item in self.sensors.items(e)]
+        return [item for e in out for item in self.sensors.items(e)] + self.sensors.take_items()
 
     def _read(self):
         """Read the state: its nodal kinematics and the joints, in one compiled call
@@ -905,10 +905,10 @@ class Plant:
             jet, pv = np.empty((5, self.mech.n_full)), np.empty((2, len(self.joint_names)))
             readout = self.readout
             if k is not None and not tk.geometric and self.atlas is not None and self.sensors.compiled:
-                status, out = self.sensors.read_sense(k, redo, x, tables, readout, jet, pv,   # sense_tables
-                                                      *self._sense_inputs())
+                status = self.sensors.read_sense(k, redo, x, tables, readout, jet, pv,   # sense_tables
+                                                 self._inputs())
                 read = status != kernels.SENSE_NO_CELL
-                self._spec, redo = ((k, status, out) if read else None), redo and not read
+                self._spec, redo = ((k, status) if read else None), redo and not read
             else:
                 read = kernels.read_state(x, *tables, readout.ri, readout.rf, readout.fresh, jet,
                                           pv) == kernels.OK

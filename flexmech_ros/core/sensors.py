@@ -46,6 +46,10 @@ from .sampling import (NOISE_BLOCK, TOL, Channel, ChannelGroup, grouped, per_com
 
 #: Reading kinds, in the order readings of one instant are returned.
 KINDS = ("encoders", "strain", "accel")
+#: A compiled suite's release buffers hold this many steps that each release every queued
+#: sample (then :meth:`SensorSuite.take` empties them; a step that may not fit in what is left
+#: takes them aside first).
+RELEASE_STEPS = 16
 #: Top-level sections of a rig file: ``sensors`` (read here) and ``drive`` (its own loader).
 RIG_SECTIONS = ("sensors", "drive")
 _COMMON = ("name", "rate", "noise", "bias", "delay")
@@ -101,7 +105,7 @@ class Reading(typing.NamedTuple):
 
 
 class Released(typing.NamedTuple):
-    """Readings one compiled step released, not unpacked yet (:meth:`SensorSuite.readings`,
+    """Readings compiled steps released, not unpacked yet (:meth:`SensorSuite.readings`,
     :meth:`SensorSuite.items`): ``records``, one ``[step, kind, group, offset]`` per group
     released (the sampling step, :data:`KINDS` index, its group, its values' offset in ``out``),
     and ``out``, the values."""
@@ -384,7 +388,7 @@ class SensorSuite:
         if self.compiled:
             self._prepare_compiled()
         self._seed(seed)
-        self._pending, self._step, self._ready = [], None, False
+        self._pending, self._step, self._ready, self._spilled = [], None, False, []
 
     @property
     def names(self):
@@ -454,24 +458,27 @@ class SensorSuite:
             c0, col = c0 + n, col + n * w
         #: Samples waiting for their release: per group a ring of ``slots`` (grows when full).
         slots = max([g.lag // g.every + 2 for g in groups], default=1)
-        header = (len(groups), n_ch, len(self.gauges), len(self.accelerometers), ring, col, slots,
-                  NOISE_BLOCK)
-        self._pack(header, {"gi": gi, "ci": ci, "gdofs": self._g_dofs, "adofs": self._a_dofs,
-                            "cf": cf, "gweights": self._g_weights, "aweights": self._a_weights,
-                            "gravity": self._gravity_local})
-        #: No call before this step (nothing samples or is due); None: after a reset.
-        self._next = None
+        sizes = [len(groups), n_ch, len(self.gauges), len(self.accelerometers), ring, col, slots,
+                 NOISE_BLOCK, 0, 0, self.mech.n_full]
+        self._pack(sizes, {"gi": gi, "ci": ci, "gdofs": self._g_dofs, "adofs": self._a_dofs,
+                           "cf": cf, "gweights": self._g_weights, "aweights": self._a_weights,
+                           "gravity": self._gravity_local})
+        self._misc[:] = (-1, 0, 0, -1)    # the first step to call unknown; nothing released, nor sampled
         for j in range(len(groups)):
             self._sync(j)
 
-    def _pack(self, header, arrays):
-        """New buffers of ``header``'s sizes holding ``arrays`` (name -> array, as
-        :func:`~.kernels.sense_layout` names them; the rest zero), their views as attributes."""
+    def _pack(self, sizes, arrays):
+        """New buffers of ``sizes`` (:func:`~.kernels.sense_header`; the release buffers' for
+        :data:`RELEASE_STEPS` steps that release every queued sample) holding ``arrays`` (name
+        -> array, as :func:`~.kernels.sense_layout` names them; the rest zero), their views as
+        attributes."""
+        G, N, C = sizes[kernels.H_GROUPS], sizes[kernels.H_CHANNELS], sizes[kernels.H_SLOTS]
+        sizes[kernels.H_RECORDS], sizes[kernels.H_VALUES] = RELEASE_STEPS * G * C, RELEASE_STEPS * C * N * 3
+        header, (n_int, n_float) = kernels.sense_header(sizes)
         ints, floats = kernels.sense_layout(header)
-        self._ibuf = np.zeros(kernels.SENSE_HEADER + sum(math.prod(s) for _, s in ints),
-                              dtype=np.int64)
+        self._ibuf = np.zeros(n_int, dtype=np.int64)
         self._ibuf[:kernels.SENSE_HEADER] = header
-        self._fbuf = np.zeros(sum(math.prod(s) for _, s in floats))
+        self._fbuf = np.zeros(n_float)
         views = {}
         for buf, sections, o in ((self._ibuf, ints, kernels.SENSE_HEADER), (self._fbuf, floats, 0)):
             for name, shape in sections:
@@ -483,8 +490,7 @@ class SensorSuite:
         self._views = views
         self._gi, self._ci, self._cf = views["gi"], views["ci"], views["cf"]
         self._history, self._misc, self._recs = views["history"], views["misc"], views["recs"]
-        self._fval, self._fstep = views["fval"], views["fstep"]
-        self._out_size = self._fval.size
+        self._values = views["values"]
         self._noise_views = []
         for j, g in enumerate(self._groups):      # the groups' blocks of noise: its columns
             col, n, w = self._gi[j, kernels.G_NOISE], len(g.channels), g.width
@@ -493,10 +499,12 @@ class SensorSuite:
             self._noise_views.append(g._noise)
 
     def _grow(self):
-        """Twice the queue slots, the waiting samples kept in order."""
-        old, header = self._views, self._ibuf[:kernels.SENSE_HEADER].copy()
-        slots = header[kernels.H_SLOTS]
-        header[kernels.H_SLOTS] = 2 * slots
+        """Twice the queue slots, the waiting samples kept in order (the released ones taken
+        aside first, :meth:`_spill`)."""
+        self._spill()
+        old, sizes = self._views, self._ibuf[:kernels.O_GI].tolist()
+        slots = sizes[kernels.H_SLOTS]
+        sizes[kernels.H_SLOTS] = 2 * slots
         gi = old["gi"].copy()
         values, steps = np.zeros((2 * slots,) + old["fval"].shape[1:]), \
             np.zeros((2 * slots, gi.shape[0]), dtype=np.int64)
@@ -506,8 +514,8 @@ class SensorSuite:
             steps[:len(at), j] = old["fstep"][at, j]
         gi[:, kernels.G_HEAD] = 0
         keep = {name: v.copy() for name, v in old.items()
-                if name not in ("fval", "fstep", "recs", "int_undo", "float_undo")}
-        self._pack(tuple(header), {**keep, "gi": gi, "fval": values, "fstep": steps})
+                if name not in ("fval", "fstep", "recs", "values", "scratch", "int_undo", "float_undo")}
+        self._pack(sizes, {**keep, "gi": gi, "fval": values, "fstep": steps})
 
     def _sync(self, j):
         """Group ``j``'s errors and faults into the compiled tables."""
@@ -559,7 +567,8 @@ class SensorSuite:
     # -- state ---------------------------------------------------------------------------
     def reset(self, kin, seed=None):
         """At the plant's reset: encoders count from zero at ``kin``'s joint angles, pending
-        readings are dropped. Faults stay; ``seed`` restarts the noise streams (None: they go on).
+        readings (sampled, not released) are dropped; the released ones wait for :meth:`take`.
+        Faults stay; ``seed`` restarts the noise streams (None: they go on).
         """
         if seed is not None:
             self._seed(seed)
@@ -577,7 +586,8 @@ class SensorSuite:
             for col in (kernels.G_HEAD, kernels.G_COUNT, kernels.G_LAST, kernels.G_I):
                 gi[:, col] = 0
             self._history[:] = 0.0
-            self._next = None
+            self._spill()
+            self._misc[:] = (-1, 0, 0, -1)
         self._pending, self._step, self._ready = [], None, True
 
     def set_fault(self, sensor_name, mode, value=None):
@@ -616,7 +626,7 @@ class SensorSuite:
         self._step = k
         arrays = {key: self._kin(kin, key, n) for key, n in self._needs.items()}
         if self.compiled:
-            if k < (self._first(k) if self._next is None else self._next):
+            if k < kernels.sense_next(k, self._ibuf):
                 return []
             none = self._no_rate
             bd = arrays.get("bd")
@@ -627,12 +637,10 @@ class SensorSuite:
             args = (k, arrays.get("r", none), arrays.get("u", none), bd,
                     arrays.get("bdd", none), arrays.get("joint_position", js),
                     arrays.get("joint_velocity", js))
-            out = np.empty(self._out_size)
-            status = kernels.sense_kin(*args, self._ibuf, self._fbuf, out)
+            status = kernels.sense_kin(*args, self._ibuf, self._fbuf)
             if status < 0:
-                status, out = self._again(kernels.sense_kin, args, status, t)
-            self._next = self._misc.item(0)
-            return self._built(out, status) if status else []
+                self._again(kernels.sense_kin, args, status, t)
+            return self._taken_readings()
         truth = [None] * len(KINDS)
         for gi, g in enumerate(self._groups):
             if k % g.every:
@@ -652,13 +660,13 @@ class SensorSuite:
                 for r in self._readings(step * self.dt, kind, [
                     (self._groups[gi], v) for *_, gi, v in items])]
 
-    def sense(self, t, jet, joint_position, joint_velocity, x, tau, disturbance, table):
+    def sense(self, t, jet, joint_position, joint_velocity, x, inputs, table):
         """:meth:`update` from a plant's state, in one compiled call
         (:func:`~flexmech_ros.core.kernels.sense_state`): ``jet`` holds the nodal kinematics of
         the state (shape (5, n_full), rows ``r``, ``S``, ``dS/dq``, ``b``, ``b_dot``, as
         :meth:`~flexmech_ros.core.tables.TermTable.nodal` gives them; the rows ``S`` and
         ``dS/dq`` are read only with ``table``), ``u = b - r`` and, when an accelerometer
-        samples, ``bdd`` from the state derivative under ``tau + disturbance`` on the term
+        samples, ``bdd`` from the state derivative under the model's ``inputs`` on the term
         table's kernels ``table`` (:class:`~flexmech_ros.core.kernels.TermKernels`), as
         :meth:`~flexmech_ros.core.plant.Plant.kinematics` computes it.
 
@@ -675,64 +683,83 @@ class SensorSuite:
         if not self._ready or abs(t / self.dt - k) > 1e-6 or (
                 self._step is not None and k <= self._step):
             self._step_of(t)              # raises
-        if k < (self._first(k) if self._next is None else self._next):
+        if k < kernels.sense_next(k, self._ibuf):
             self._step = k
-            return []
+            return self._taken_readings()
         tables = None if table is None else table.sense_tables()
         if tables is None:
             if self._needs_bdd(k):
                 return None
             tables = self._no_table
-        args = (k, jet, joint_position, joint_velocity, x, tau, disturbance, *tables)
-        out = np.empty(self._out_size)
-        status = kernels.sense_state(*args, self._ibuf, self._fbuf, out)
-        if status < 0:
-            status, out = self._again(kernels.sense_state, args, status, t)
-            if status is None:
-                return None
-        self._step = k
-        self._next = self._misc.item(0)
-        return self._built(out, status) if status else []
+        args = (k, jet, joint_position, joint_velocity, x, inputs, *tables)
+        status = kernels.sense_state(*args, self._ibuf, self._fbuf)
+        if status < 0 and self._again(kernels.sense_state, args, status, t) is None:
+            return None
+        return self._taken_readings()
 
-    def read_sense(self, k, redo, x, tables, readout, jet, pv, tau, disturbance):
+    def read_sense(self, k, redo, x, tables, readout, jet, pv, inputs):
         """A plant's read of its state at step ``k`` and the sensors' step on it, in one
         compiled call (:func:`~flexmech_ros.core.kernels.read_sense`): ``x``, ``tables``
         (:meth:`~flexmech_ros.core.kernels.TermKernels.sense_tables`) and ``readout``
         (:class:`~flexmech_ros.core.plant.JointReadout`) give the nodal kinematics into ``jet``
         and the joints' angles and rates into ``pv`` (shape (2, n_joints)); the sensors sample
-        what :meth:`sense` would from them. :meth:`commit` makes the Readings of what it
-        released; until then the step may be read again (``redo``: this call first undoes the
-        last one's), or the call undone (:meth:`undo`). Call it on a compiled suite only.
+        what :meth:`sense` would from them (``inputs``: the model's, as there). What they
+        release waits in the suite's buffers until :meth:`take`; until the next step the step
+        may be read again (``redo``: this call first undoes the last one's), or the call
+        undone (:meth:`undo`). Call it on a compiled suite only.
 
         Returns
         -------
-        (status, out)
+        int
             :data:`~.kernels.SENSE_NO_CELL`: nothing read nor changed (the cell of ``q`` is not
             filled); another negative status: read, the sensors unchanged (call :meth:`sense`
-            at the step's end); else the number of records to :meth:`commit`.
+            at the step's end); else the number of records released.
         """
-        if self._next is None:                   # after a reset: the first step to call
-            self._misc[0] = self._first(k)
-        out = np.empty(self._out_size)
-        status = kernels.read_sense(x, *tables, readout.ri, readout.rf, readout.fresh, jet, pv, k,
-                                    tau, disturbance, self._ibuf, self._fbuf, out, redo)
-        return status, out
+        return kernels.read_sense(x, *tables, readout.ri, readout.rf, readout.fresh, jet, pv, k,
+                                  inputs, self._ibuf, self._fbuf, redo)
 
     def undo(self):
         """The sensors as before the last :meth:`read_sense`."""
         kernels.sense_undo(self._ibuf, self._fbuf, False)
 
-    def commit(self, k, status, out):
-        """What the step ``k`` that :meth:`read_sense` sampled (``status`` >= 0 and ``out`` as it
-        returned them) released, as :meth:`sense` releases it: a :class:`Released` to unpack
-        (:meth:`readings`, :meth:`items`), or None (nothing)."""
-        self._step = k
-        self._next = self._misc.item(0)
-        return self._release(status, out) if status else None
+    def take(self):
+        """What the compiled steps released since the last call: a list of :class:`Released`
+        (in order; to unpack with :meth:`readings` or :meth:`items`), empty for a numpy suite
+        (its :meth:`update` returns its Readings)."""
+        if self.compiled:
+            self._spill()
+        out, self._spilled = self._spilled, []
+        return out
 
-    def _release(self, n, out):
-        """The :class:`Released` of the ``n`` records of the last compiled step, values ``out``."""
-        return _new(Released, (self._recs[:n].tolist(), out))
+    def _spill(self):
+        """The release buffers' records and values, as a :class:`Released`, aside until
+        :meth:`take`; the buffers emptied."""
+        m = self._misc
+        n = m.item(kernels.M_NREC)
+        if n:
+            self._spilled.append(_new(Released, (self._recs[:n].tolist(),
+                                                 self._values[:m.item(kernels.M_NVAL)].copy())))
+        m[kernels.M_NREC] = m[kernels.M_NVAL] = 0
+
+    def _taken_readings(self):
+        """:meth:`take` as Readings."""
+        return [r for e in self.take() for r in self.readings(e)]
+
+    @property
+    def _step(self):
+        """The last step sampled since the reset, or None (a compiled suite keeps it in its
+        buffers, where its kernels set it)."""
+        if self.compiled:
+            k = self._misc.item(kernels.M_STEP)
+            return None if k < 0 else k
+        return self._numpy_step
+
+    @_step.setter
+    def _step(self, k):
+        if self.compiled:
+            self._misc[kernels.M_STEP] = -1 if k is None else k
+        else:
+            self._numpy_step = k
 
     def _step_of(self, t):
         """The step of ``t``, after the usage checks of :meth:`update` (changes nothing)."""
@@ -746,20 +773,15 @@ class SensorSuite:
                                    "call update once per physics step")
         return k
 
-    def _first(self, k):
-        """After a reset (nothing waits): the first step from ``k`` on at which a sensor samples."""
-        self._next = min((-(-k // g.every) * g.every for g in self._groups), default=math.inf)
-        return self._next
-
     def _needs_bdd(self, k):
         """Whether an accelerometer samples at step ``k``."""
         return any(g.kind == 2 and k % g.every == 0 for g in self._groups)
 
     def _again(self, kernel, args, status, t):
         """``kernel(*args, ...)`` after it stopped with ``status`` before changing anything:
-        the noise blocks refilled or the queues grown as it asked, until it runs. Returns
-        ``(records, out)``; ``(None, None)`` on :data:`~.kernels.SENSE_NO_CELL`; raises on a
-        non-finite sample (the step is then done)."""
+        the noise blocks refilled, the queues grown or the release buffers taken aside as it
+        asked, until it runs. Returns its status; None on :data:`~.kernels.SENSE_NO_CELL`;
+        raises on a non-finite sample (the step is then done: the next call samples)."""
         while status < 0:
             if status == kernels.SENSE_REFILL:
                 for j, g in enumerate(self._groups):
@@ -768,22 +790,18 @@ class SensorSuite:
                         self._gi[j, kernels.G_DRAWN] = 0
             elif status == kernels.SENSE_FULL:
                 self._grow()
+            elif status == kernels.SENSE_SPILL:
+                self._spill()
             elif status == kernels.SENSE_NO_CELL:
-                return None, None
+                return None
             else:
-                self._step, self._next = args[0], 0
                 j = kernels.SENSE_NONFINITE - status
                 g = self._groups[j]
                 v = self._cf[self._rows[j], kernels.F_SAMPLE, :g.width]
                 raise NonFiniteError(f"{KINDS[g.kind]} at t = {t:g} s: non-finite readings "
                                      f"{v.tolist()} from kin {sorted(self._needs)}")
-            out = np.empty(self._out_size)
-            status = kernel(*args, self._ibuf, self._fbuf, out)
-        return status, out
-
-    def _built(self, out, n):
-        """The Readings of the ``n`` records of the last compiled step, values in ``out``."""
-        return self.readings(self._release(n, out))
+            status = kernel(*args, self._ibuf, self._fbuf)
+        return status
 
     def items(self, released):
         """What ``released`` (:class:`Released`, or a :class:`Reading`) holds, as the plant node
@@ -795,6 +813,21 @@ class SensorSuite:
         if isinstance(released, Reading):
             return [_item(released)]
         recs, out = released
+        return self._items(recs, out)
+
+    def take_items(self):
+        """:meth:`take` as :meth:`items` gives it (the release buffers read once, no
+        :class:`Released` made: the plant node's path)."""
+        items = [item for e in self._spilled for item in self.items(e)] if self._spilled else []
+        self._spilled = []
+        if self.compiled and (n := self._misc.item(kernels.M_NREC)):
+            m = self._misc
+            items += self._items(self._recs[:n].tolist(), self._values[:m.item(kernels.M_NVAL)])
+            m[kernels.M_NREC] = m[kernels.M_NVAL] = 0
+        return items
+
+    def _items(self, recs, out):
+        """:meth:`items` of ``recs`` and their values ``out`` (an array: its values are copied)."""
         values, dt, emit = out.tolist(), self.dt, self._emit
         if self._one_per_kind:            # a record is a run
             return [(kind, s * dt, names, values[at + a:at + b])
@@ -808,7 +841,7 @@ class SensorSuite:
         return items
 
     def readings(self, released):
-        """The Readings of ``released`` (:class:`Released`, from :meth:`commit`; or a
+        """The Readings of ``released`` (:class:`Released`, from :meth:`take`; or a
         :class:`Reading`: itself)."""
         if isinstance(released, Reading):
             return [released]
