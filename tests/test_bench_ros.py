@@ -98,12 +98,16 @@ def test_lockstep_on_the_encoders_answers_a_controller_of_the_encoders(flexmech_
                                                  "disturbances": []}}))
     a = flexmech_scenario(str(path), ENCODER_PD, lockstep="sensors/encoders")
     b = flexmech_scenario(str(path), ENCODER_PD, lockstep="sensors/encoders")
-    assert a.invalid is None and a.info["lockstep_missed"] == 0 and a.info["lockstep_answers"] == "sensors/encoders"
+    for run in (a, b):
+        assert run.invalid is None and run.info["lockstep_missed"] == 0, run.invalid
+        assert run.info["lockstep_answers"] == "sensors/encoders"
     assert a.info["commands"] >= 490, "one command per reading"
     ta, tb = _plant_topics(a.info["bag"], 0.5), _plant_topics(b.info["bag"], 0.5)
     assert len(ta["/sensors/encoders"]) >= 499
+    counts = {key: (a.info.get(key), b.info.get(key)) for key in (
+        "lockstep_timeouts", "lockstep_extra_commands", "commands")}
     for topic in ta:
-        assert ta[topic] == tb[topic], f"{topic} differs between two lockstep runs"
+        assert ta[topic] == tb[topic], f"{topic} differs between two lockstep runs ({counts}; warnings {a.info['warnings']}, {b.info['warnings']})"
     wrong = flexmech_scenario(str(path), ENCODER_PD, plant={"lockstep_timeout": 0.02})
     # which command answers which publication then depends on timing: invalid (publications
     # unanswered), or at least the warning that commands answered none (a CI run under a heavy

@@ -453,16 +453,25 @@ def test_compiled_terms_and_kinematics_equal_numpy(config, overrides):
         assert np.abs(compiled_model.rhs(x, v) - want).max() <= 1e-11 * np.abs(want).max()
 
 
-@pytest.mark.parametrize("config", [RIG, MIXED], ids=["rig", "mixed rates and delays"])
-def test_readings_taken_once_after_many_steps_equal_those_taken_at_every_step(config):
+#: Two gauges of one rate, different delays: their readings of one stamp are released at two
+#: steps in turn (two Readings, as the numpy suite gives them, however rarely they are taken).
+TWO_DELAYS = {"encoders": [], "strain_gauges": [
+    {"link": "crank", "position": 0.02, "name": "gA", "delay": 0.002, "noise": 1e-6},
+    {"link": "rocker", "position": 0.1, "name": "gB", "delay": 0.003, "noise": 1e-6}]}
+
+
+@pytest.mark.parametrize("config,names", [
+    (RIG, ("crank_joint", "coupler_mid_gauge", "rocker_mid_gauge", "coupler_imu")),
+    (MIXED, ("rocker_enc", "g2", "g3", "coupler_accel0")), (TWO_DELAYS, None)],
+    ids=["rig", "mixed rates and delays", "one rate, two delays"])
+def test_readings_taken_once_after_many_steps_equal_those_taken_at_every_step(config, names):
     # a compiled suite keeps what it releases in its buffers until taken; steps that may not fit
     # in what is left of them take them aside first (every 16 steps or so on the rig): taken
     # once after 700 steps (through faults, a reset, a pause and a refill of the noise), or
-    # every 7 steps, they are the readings taken at every step (a restart drops what was not
-    # taken: none here)
-    events = _events(("crank_joint", "coupler_mid_gauge", "rocker_mid_gauge", "coupler_imu") if config == RIG
-                     else ("rocker_enc", "g2", "g3", "coupler_accel0"))
-    del events[450]
+    # every 7 steps, they are the readings taken at every step, and the numpy suite's (a
+    # restart drops what was not taken: none here)
+    events = {} if names is None else _events(names)
+    events.pop(450, None)
     every = _drive_plant(Plant(command_timeout=1e3, sensors=config, seed=3), 700, events)
     once = Plant(command_timeout=1e3, sensors=config, seed=3)
     _drive_plant(once, 700, events, take=None)
@@ -471,7 +480,12 @@ def test_readings_taken_once_after_many_steps_equal_those_taken_at_every_step(co
     for k in range(0, 700, 7):
         _drive_plant(sometimes, 7, events, take=None, start=k)
         items += sometimes.take_released()
+    numpy = Plant(command_timeout=1e3, sensors=config, seed=3)
+    section = yaml.safe_load(open(RIG))["sensors"] if config == RIG else config
+    numpy.sensors = SensorSuite(section, numpy.mech, numpy.dt, seed=3, compiled=False)
+    numpy.restart()
     from flexmech_ros.core.sensors import _item
     assert len(every) > 1000
     _readings_equal(once.take_readings(), every, exact=True)
     assert items == [_item(r) for r in every]
+    _readings_equal(_drive_plant(numpy, 700, events), every, exact=False)

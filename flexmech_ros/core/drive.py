@@ -195,7 +195,7 @@ class Drives:
     def stepper(self, dofs, inertia):
         """:meth:`step_nodal` with its ``dofs`` and ``inertia`` bound, as a function of
         ``(command, rates)`` (a plant's step: its compiled call made with the arguments
-        prepared once)."""
+        prepared once, the drives' parameters as they are now)."""
         if self.ideal or not self.compiled:
             return lambda command, rates: self.step_nodal(command, rates, dofs, inertia)
         kernel, params, state, n = kernels.drive_step, self._params_array.copy(), self._state, len(self.names)

@@ -436,7 +436,8 @@ def state_derivative(x, v, values, slopes, filled, grid, dims, out):
 
 # -- the sensors' step: sampling, errors, queueing and release in one call --------------------
 # The tables live in one integer and one float buffer (:func:`sense_layout`), read by offset:
-# the kernels make no views of them and allocate nothing but the state derivative's, so that
+# the kernels make no views of them (but two slices of the scratch) and allocate nothing but
+# the state derivative's, so that
 # the step's machine code stays small (a plant's step runs it between Python's bytecodes, whose
 # working set evicts it from the instruction cache every step: in the plant's loop a kernel
 # costs what its code size makes it, several times its cost in a loop of its own).
@@ -462,7 +463,7 @@ C_TRUTH, C_MODE, C_WINDOW = range(3)
 F_BIAS, F_SIGMA, F_QUANT, F_OFFSET, F_LAST, F_SAMPLE, F_ENC = range(7)
 _F_DEAD, _F_STUCK = 1, 2          # as sampling.FAULTS
 #: Entries of ``misc`` (4,): the next step to call (-1 after a reset: :func:`sense_next`), the
-#: records and the values in the release buffers, the last step sampled (-1: none since the
+#: records and the values in the release buffers, the last step called at (-1: none since the
 #: reset).
 M_NEXT, M_NREC, M_NVAL, M_STEP = range(4)
 NEVER = 2 ** 62                   # the next step to call of a suite without sensors
@@ -485,7 +486,8 @@ def sense_layout(header):
 
     Integers: the group table ``gi``, ``misc`` (:data:`M_NEXT` ...), the queues' sample steps
     ``fstep`` (slots, groups), the channel table ``ci``, the gauges' and the accelerometers'
-    element DOFs, the release records ``recs`` (``[step, kind, group, offset in values]``).
+    element DOFs, the release records ``recs`` (``[step, kind, group, offset in values,
+    step released]``).
     Floats: the channel floats ``cf``, the encoders' count rings ``history``, the queues' values
     ``fval``, the gauges' and accelerometers' weights, gravity in the element frame, the noise
     blocks, the released ``values``, a scratch of the true values (gauges, then accelerometers
@@ -494,7 +496,7 @@ def sense_layout(header):
     """
     G, N, NG, NA, H, COLS, C, B, R, V, NF = (int(v) for v in header[:O_GI])
     ints = [("gi", (G, 14)), ("misc", (4,)), ("fstep", (C, G)), ("ci", (N, 3)),
-            ("gdofs", (NG, 6)), ("adofs", (NA, 6)), ("recs", (R, 4)),
+            ("gdofs", (NG, 6)), ("adofs", (NA, 6)), ("recs", (R, 5)),
             ("int_undo", (G * 14 + 4 + C * G,))]
     floats = [("cf", (N, 7, 3)), ("history", (N, H)), ("fval", (C, N, 3)),
               ("gweights", (NG, 3, 6)), ("aweights", (NA, 3, 4, 18)), ("gravity", (2, 2)),
@@ -625,7 +627,7 @@ def _sense_rest(k, pos, vel, ib, fb):
     """Sample the groups due at ``k`` from the true values (encoders: ``pos``, ``vel`` at their
     joint; gauges and accelerometers: the scratch), queue the samples, release the due ones
     (faults applied) in (stamp, group) order into the release buffers, channel by channel, one
-    record ``(step, kind, group, offset in values)`` each; ``misc``: the next step at which a
+    record ``(step, kind, group, offset in values, k)`` each; ``misc``: the next step at which a
     group samples or a sample is due, the released records and values, ``k``. Returns the
     records released, or ``SENSE_NONFINITE - g``."""
     G, N, H, COLS, C = ib[H_GROUPS], ib[H_CHANNELS], ib[H_RING], ib[H_COLS], ib[H_SLOTS]
@@ -689,7 +691,7 @@ def _sense_rest(k, pos, vel, ib, fb):
         ib[o_fs + slot * G + g] = k
         ib[b + G_COUNT] += 1
     n_rec, n_val = ib[om + M_NREC], ib[om + M_NVAL]
-    o_r, o_v = ib[O_RECS] + 4 * n_rec, ib[O_VALUES]
+    o_r, o_v = ib[O_RECS] + 5 * n_rec, ib[O_VALUES]
     first_rec = n_rec
     while True:
         best, bs = -1, 0
@@ -703,8 +705,8 @@ def _sense_rest(k, pos, vel, ib, fb):
             break
         g, b = best, o_gi + 14 * best
         h, c0, n, w = ib[b + G_HEAD], ib[b + G_C0], ib[b + G_N], ib[b + G_WIDTH]
-        ib[o_r], ib[o_r + 1], ib[o_r + 2], ib[o_r + 3] = bs, ib[b + G_KIND], g, n_val
-        o_r += 4
+        ib[o_r], ib[o_r + 1], ib[o_r + 2], ib[o_r + 3], ib[o_r + 4] = bs, ib[b + G_KIND], g, n_val, k
+        o_r += 5
         for c in range(c0, c0 + n):
             for j in range(w):
                 fb[o_v + n_val] = fb[o_fv + 3 * (h * N + c) + j]

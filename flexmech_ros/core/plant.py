@@ -423,14 +423,14 @@ class Plant:
 
             self.sensors = SensorSuite(sensor_config, mech, self.dt, seed=seed)
         self.seed = seed
-        #: What the sensors released in the steps so far at a step's end, oldest first (lists
-        #: of Readings; the compiled steps' wait in the suite, older ones among them taken
-        #: aside: :meth:`take_readings`, :meth:`take_released`).
+        #: What the sensors released at the steps' ends so far, oldest first (Readings; what the
+        #: compiled reads released waits in the suite: :meth:`take_readings`,
+        #: :meth:`take_released`).
         self._released = []
         #: Within a step: its number, for the reads that sample the sensors; and the last
         #: such read's ``(step, status)`` (:meth:`_read`).
         self._sense_k = self._spec = None
-        self.disturbance = np.zeros(mech.n_in)
+        self.disturbance = _frozen(np.zeros(mech.n_in))
         self._inputs_of = (None, None, None)
         self.t = 0.0
         self.steps = 0
@@ -456,7 +456,7 @@ class Plant:
         v = np.array(torque, dtype=float).reshape(-1)        # a copy: the caller's may change
         if v.shape != (self.mech.n_in,) or not np.all(np.isfinite(v)):
             raise ConfigurationError(f"disturbance must be {self.mech.n_in} finite torque(s) [N m], got {torque!r}")
-        self.disturbance = v
+        self.disturbance = _frozen(v)
 
     def set_limits(self, *, torque_limit, command_timeout):
         """Validate and set the drive limits (usable while running)."""
@@ -557,7 +557,7 @@ class Plant:
         fault, the sensors' noise restarted from ``seed`` (None: the construction's). For a new
         offline run on the same plant (the node's :meth:`reset` keeps time going)."""
         self.t, self.steps = 0.0, 0
-        self.disturbance = np.zeros(self.mech.n_in)
+        self.disturbance = _frozen(np.zeros(self.mech.n_in))
         self.reset()
         self._released = []
         if self.sensors is not None:
@@ -1079,6 +1079,12 @@ def check_several_coordinates(mech, model_kind, initial_q, sensors, drive):
     if what is not None:
         raise ConfigurationError(f"{mech.name} has {mech.n_q} free coordinates: its plant does not "
                                  f"take {what}")
+
+
+def _frozen(a):
+    """``a``, read-only (held as it is: the plant keeps sums of it)."""
+    a.flags.writeable = False
+    return a
 
 
 def _section(spec, key):

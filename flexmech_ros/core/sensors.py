@@ -106,23 +106,23 @@ class Reading(typing.NamedTuple):
 
 class Released(typing.NamedTuple):
     """Readings compiled steps released, not unpacked yet (:meth:`SensorSuite.readings`,
-    :meth:`SensorSuite.items`): ``records``, one ``[step, kind, group, offset]`` per group
-    released (the sampling step, :data:`KINDS` index, its group, its values' offset in ``out``),
-    and ``out``, the values."""
+    :meth:`SensorSuite.items`): ``records``, one ``[step, kind, group, offset, released]`` per
+    group released (the sampling step, :data:`KINDS` index, its group, its values' offset in
+    ``out``, the step that released it), and ``out``, the values."""
 
     records: list
     out: np.ndarray
 
 
 def _runs(recs):
-    """``(step, kind, group, offset, several)`` per run of a compiled step's records of one
-    stamp and kind: ``several`` its records when it has more than one (groups of several
-    rates met), else None."""
+    """``(step, kind, group, offset, several)`` per run of compiled steps' records of one
+    stamp and kind released at one step: ``several`` its records when it has more than one
+    (groups of several rates met), else None."""
     i, n = 0, len(recs)
     while i < n:
-        s, kind, j, at = recs[i]
+        s, kind, j, at, k = recs[i]
         e = i + 1
-        while e < n and recs[e][0] == s and recs[e][1] == kind:
+        while e < n and recs[e][0] == s and recs[e][1] == kind and recs[e][4] == k:
             e += 1
         yield s, kind, j, at, (recs[i:e] if e > i + 1 else None)
         i = e
@@ -627,7 +627,7 @@ class SensorSuite:
         arrays = {key: self._kin(kin, key, n) for key, n in self._needs.items()}
         if self.compiled:
             if k < kernels.sense_next(k, self._ibuf):
-                return []
+                return self._taken_readings()
             none = self._no_rate
             bd = arrays.get("bd")
             if bd is None:                # the accelerometers' unreported rate reads it too
@@ -747,8 +747,8 @@ class SensorSuite:
 
     @property
     def _step(self):
-        """The last step sampled since the reset, or None (a compiled suite keeps it in its
-        buffers, where its kernels set it)."""
+        """The last step the suite was called at since the reset, or None (a compiled suite
+        keeps it in its buffers, where its kernels set it)."""
         if self.compiled:
             k = self._misc.item(kernels.M_STEP)
             return None if k < 0 else k
@@ -831,7 +831,7 @@ class SensorSuite:
         values, dt, emit = out.tolist(), self.dt, self._emit
         if self._one_per_kind:            # a record is a run
             return [(kind, s * dt, names, values[at + a:at + b])
-                    for s, _, j, at in recs for kind, names, a, b in emit[j]]
+                    for s, _, j, at, _ in recs for kind, names, a, b in emit[j]]
         items = []
         for s, _, j, at, several in _runs(recs):
             if several:                   # groups of several rates met: one Reading
@@ -852,7 +852,7 @@ class SensorSuite:
             if several:                   # groups of several rates met: one Reading
                 readings += self._readings(s * dt, kind, [
                     (groups[jj], out[aa:aa + len(groups[jj].channels) * groups[jj].width].reshape(
-                        -1, groups[jj].width)) for _, _, jj, aa in several])
+                        -1, groups[jj].width)) for _, _, jj, aa, _ in several])
             elif kind == 2:
                 stamp = s * dt
                 for names, gyro in builders[j]:
