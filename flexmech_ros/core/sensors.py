@@ -808,8 +808,8 @@ class SensorSuite:
         publishes it: a list of ``(kind, stamp, names, values)``, ``values`` a list of floats
         (encoders: angle and rate of each in turn; strain: one per gauge; accel: ``a_x, a_y``
         and the rate with a gyro), in the order of :meth:`readings`. No Reading is made: the
-        plant node fills its messages from these lists (on the rig 3.1 us a step, from
-        Readings 5.1 us)."""
+        plant node fills its messages from these lists (taking a step's on the rig,
+        :meth:`~flexmech_ros.core.plant.Plant.take_released`, 5.8 us; as Readings 10.6 us)."""
         if isinstance(released, Reading):
             return [_item(released)]
         recs, out = released
