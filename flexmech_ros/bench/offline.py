@@ -160,20 +160,20 @@ def scenario_mechanism(p):
                                     payload=payload))
 
 
-def check_scenario(scenario, p, mech=None):
-    """``scenario`` against its plant, of checked parameters ``p`` (its mechanism ``mech``:
-    :func:`scenario_mechanism` when not given), before anything runs: its set-points on the
+def check_scenario(scenario, p):
+    """``scenario`` against its plant, of checked parameters ``p`` (its mechanism
+    :func:`scenario_mechanism`), before anything runs: its set-points on the
     motor joints (:func:`~.player.motor_setpoints`), its torque pulses on inputs, its sensor
     faults on sensors of the plant, and its criteria's points on links and sensors of the kind
     their quantity needs (a strain on a gauge, an acceleration on an accelerometer). Raises
-    :class:`ConfigurationError` naming the scenario and what is wrong; returns ``mech``."""
+    :class:`ConfigurationError` naming the scenario and what is wrong; returns the mechanism."""
     from ..core.plant import check_several_coordinates
     from ..core.sensors import SensorSuite
     from ..parameters import _rig_file
     from .judge import link_of_point
     from .player import check_sensor_faults, motor_setpoints
 
-    mech = scenario_mechanism(p) if mech is None else mech
+    mech = scenario_mechanism(p)
     try:
         rig = _rig_file(p["sensors"], "sensors")
         check_several_coordinates(mech, p["model"], p["initial_q"], rig, _rig_file(p["drive"], "drive"))

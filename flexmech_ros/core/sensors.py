@@ -479,12 +479,10 @@ class SensorSuite:
         self._ibuf = np.zeros(n_int, dtype=np.int64)
         self._ibuf[:kernels.SENSE_HEADER] = header
         self._fbuf = np.zeros(n_float)
-        views = {}
-        for buf, sections, o in ((self._ibuf, ints, kernels.SENSE_HEADER), (self._fbuf, floats, 0)):
-            for name, shape in sections:
-                size = math.prod(shape)
-                views[name] = buf[o:o + size].reshape(shape)
-                o += size
+        views = {}                        # at the header's offsets (O_GI ..., in layout order)
+        bufs = [self._ibuf] * len(ints) + [self._fbuf] * len(floats)
+        for buf, (name, shape), o in zip(bufs, ints + floats, header[kernels.O_GI:]):
+            views[name] = buf[o:o + math.prod(shape)].reshape(shape)
         for name, v in arrays.items():
             views[name][...] = v
         self._views = views
